@@ -1,14 +1,13 @@
 """Atomic checkpoint files.
 
 A checkpoint is written to a temporary file in the same folder and moved into place with
-:func:`os.replace`, so a job killed at any instant (even by SIGKILL) leaves either the old or the new
-checkpoint, never a torn one. Loading uses ``weights_only=True``: a checkpoint holds tensors and plain
-data only, and loading never executes code.
+:func:`os.replace` (as every output is, see :mod:`autonav.utils.files`), so a job killed at any instant
+(even by SIGKILL) leaves either the old or the new checkpoint, never a torn one. Loading uses
+``weights_only=True``: a checkpoint holds tensors and plain data only, and loading never executes code.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import tempfile
 from pathlib import Path
@@ -17,28 +16,9 @@ from typing import Any
 import torch
 
 from autonav.errors import CheckpointError
+from autonav.utils.files import atomic_write_bytes, atomic_write_json
 
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temp file + fsync + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_json(path: str | Path, obj: Any) -> None:
-    """Write ``obj`` as indented JSON atomically."""
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
+__all__ = ["atomic_write_bytes", "atomic_write_json", "load_checkpoint", "save_checkpoint"]
 
 
 def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:

@@ -1,0 +1,401 @@
+"""Episode datasets in Habitat's PointNav format (JSON.gz), their validation and their generation.
+
+A file is ``{"episodes": [...]}``; each episode has Habitat's field names in autonav's frame (metres,
+z up, see docs/interfaces.md)::
+
+    {"episode_id": "0", "scene_id": "procgen/00042",
+     "start_position": [x, y, 0.0], "start_rotation": [0, 0, sin(yaw/2), cos(yaw/2)],
+     "goals": [{"position": [x, y, 0.0]}],
+     "info": {"geodesic_distance": 3.1, "euclidean_distance": 2.4, "difficulty": "medium"},
+     "goal_image_pose": {"position": [x, y, 0.0], "rotation": [0, 0, qz, qw]}}
+
+``goal_image_pose`` is where ImageNav renders the goal picture (the goal position with its own yaw);
+PointNav ignores it, so one file serves both tasks.
+
+Generation follows Habitat's PointNav generator: difficulty bands by geodesic distance, goals are only
+drawn where they are reachable from the start (the start is chosen on the goal's distance field), and
+near-straight episodes (geodesic / Euclidean < 1.1) are rejected except for a configurable fraction.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import gzip
+import json
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from autonav.errors import EpisodeError
+from autonav.utils.files import atomic_write_bytes
+
+if TYPE_CHECKING:
+    from autonav.sim.occupancy import OccupancyGrid
+    from autonav.sim.simulator import SimConfig
+
+#: Difficulty bands by start-to-goal geodesic distance, metres, ``[low, high)``.
+BANDS: dict[str, tuple[float, float]] = {"easy": (1.5, 3.0), "medium": (3.0, 5.0), "hard": (5.0, 10.0)}
+#: Episodes whose geodesic / Euclidean ratio is below this are "near-straight" (Habitat: 1.1).
+MIN_GEODESIC_RATIO = 1.1
+#: Fraction of near-straight episodes kept anyway (Habitat's ``_ratio_sample_rate``).
+STRAIGHT_KEEP_FRACTION = 0.2
+
+
+# --------------------------------------------------------------------------------------------------------
+# Episode record and frame helpers
+
+
+def yaw_to_quaternion(yaw: float) -> list[float]:
+    """Quaternion ``[qx, qy, qz, qw]`` of a rotation by ``yaw`` radians about +z."""
+    return [0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0)]
+
+
+def quaternion_to_yaw(q: Sequence[float]) -> float:
+    """Yaw (radians, in ``(-pi, pi]``) of a rotation about +z given as ``[qx, qy, qz, qw]``."""
+    return math.atan2(2.0 * q[2] * q[3], q[3] * q[3] - q[2] * q[2])
+
+
+@dataclass
+class Episode:
+    """One navigation episode, Habitat's fields in autonav's frame (z up)."""
+
+    episode_id: str
+    scene_id: str
+    start_position: list[float]
+    """``[x, y, z]`` with ``z = 0``."""
+    start_rotation: list[float]
+    """Quaternion ``[qx, qy, qz, qw]`` about +z."""
+    goals: list[dict[str, list[float]]]
+    """``[{"position": [x, y, z]}]``; the first goal is the target."""
+    info: dict[str, Any] = field(default_factory=dict)
+    """``geodesic_distance``, ``euclidean_distance`` (metres) and ``difficulty`` (band name)."""
+    goal_image_pose: dict[str, list[float]] | None = None
+    """ImageNav only: ``{"position", "rotation"}`` of the camera that takes the goal picture."""
+
+    @property
+    def start_xy(self) -> tuple[float, float]:
+        return float(self.start_position[0]), float(self.start_position[1])
+
+    @property
+    def start_yaw(self) -> float:
+        return quaternion_to_yaw(self.start_rotation)
+
+    @property
+    def goal_xy(self) -> tuple[float, float]:
+        pos = self.goals[0]["position"]
+        return float(pos[0]), float(pos[1])
+
+    @property
+    def goal_image_yaw(self) -> float:
+        """Yaw of the goal picture; episodes without a ``goal_image_pose`` look along the start heading."""
+        if self.goal_image_pose is None:
+            return self.start_yaw
+        return quaternion_to_yaw(self.goal_image_pose["rotation"])
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON record; ``goal_image_pose`` is left out when absent (plain Habitat PointNav)."""
+        record = dataclasses.asdict(self)
+        if record["goal_image_pose"] is None:
+            del record["goal_image_pose"]
+        return record
+
+
+# --------------------------------------------------------------------------------------------------------
+# Files
+
+
+def save_episodes(path: str | Path, episodes: Sequence[Episode]) -> None:
+    """Write ``{"episodes": [...]}`` as gzip-compressed JSON (atomically, so a crash leaves no torn file)."""
+    path = Path(path)
+    payload = gzip.compress(json.dumps({"episodes": [ep.to_dict() for ep in episodes]}).encode(), mtime=0)
+    atomic_write_bytes(path, payload)
+
+
+def load_episodes(
+    path: str | Path, sim_config: SimConfig | None = None, check_poses: bool = True
+) -> list[Episode]:
+    """Read and validate an episode file.
+
+    Every problem raises :class:`EpisodeError` with one line naming the file and the episode id: an
+    unreadable or malformed file, a missing or mistyped field, an unknown scene id, and (with
+    ``check_poses``) a start or goal inside an obstacle of the scene's occupancy grid (built with
+    ``sim_config``'s resolution and agent radius, the simulator defaults if omitted).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise EpisodeError(f"{path}: episode file not found")
+    try:
+        with gzip.open(path, "rt") as handle:
+            data = json.load(handle)
+    except (OSError, EOFError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise EpisodeError(f"{path}: not a gzip-compressed JSON episode file ({type(err).__name__})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("episodes"), list):
+        raise EpisodeError(f'{path}: expected {{"episodes": [...]}} at the top level')
+    try:
+        episodes = [episode_from_dict(record, where=f"episode #{i}") for i, record in enumerate(data["episodes"])]
+        validate_episodes(episodes, sim_config=sim_config, check_poses=check_poses)
+    except EpisodeError as err:
+        raise EpisodeError(f"{path}: {err}") from None
+    return episodes
+
+
+def episode_from_dict(record: Any, where: str = "episode") -> Episode:
+    """Build an :class:`Episode` from one JSON record, checking field presence, types and lengths."""
+    if not isinstance(record, dict):
+        raise EpisodeError(f"{where}: expected a mapping, got {type(record).__name__}")
+    eid = record.get("episode_id")
+    if eid is not None:
+        where = f"episode {eid}"
+    for key in ("episode_id", "scene_id", "start_position", "start_rotation", "goals"):
+        if key not in record:
+            raise EpisodeError(f"{where}: missing field '{key}'")
+    if not isinstance(record["episode_id"], (str, int)) or isinstance(record["episode_id"], bool):
+        raise EpisodeError(f"{where}: 'episode_id' must be a string")
+    if not isinstance(record["scene_id"], str):
+        raise EpisodeError(f"{where}: 'scene_id' must be a string")
+    start = _vector(record["start_position"], 3, f"{where}: 'start_position'")
+    rotation = _vector(record["start_rotation"], 4, f"{where}: 'start_rotation'")
+    _check_yaw_quaternion(rotation, f"{where}: 'start_rotation'")
+    goals = record["goals"]
+    if not isinstance(goals, list) or not goals:
+        raise EpisodeError(f"{where}: 'goals' must be a non-empty list of {{\"position\": [x, y, z]}}")
+    parsed_goals = []
+    for k, goal in enumerate(goals):
+        if not isinstance(goal, dict) or "position" not in goal:
+            raise EpisodeError(f"{where}: goals[{k}] must have a 'position'")
+        parsed_goals.append({"position": _vector(goal["position"], 3, f"{where}: goals[{k}].position")})
+    info = record.get("info", {})
+    if not isinstance(info, dict):
+        raise EpisodeError(f"{where}: 'info' must be a mapping")
+    pose = record.get("goal_image_pose")
+    parsed_pose = None
+    if pose is not None:
+        if not isinstance(pose, dict) or "position" not in pose or "rotation" not in pose:
+            raise EpisodeError(f"{where}: 'goal_image_pose' must have 'position' and 'rotation'")
+        parsed_pose = {
+            "position": _vector(pose["position"], 3, f"{where}: goal_image_pose.position"),
+            "rotation": _vector(pose["rotation"], 4, f"{where}: goal_image_pose.rotation"),
+        }
+        _check_yaw_quaternion(parsed_pose["rotation"], f"{where}: goal_image_pose.rotation")
+    return Episode(
+        episode_id=str(record["episode_id"]),
+        scene_id=record["scene_id"],
+        start_position=start,
+        start_rotation=rotation,
+        goals=parsed_goals,
+        info=dict(info),
+        goal_image_pose=parsed_pose,
+    )
+
+
+def validate_episodes(
+    episodes: Sequence[Episode], sim_config: SimConfig | None = None, check_poses: bool = True
+) -> None:
+    """Check scene ids, unique episode ids and (optionally) that starts and goals are on free space."""
+    from autonav.sim.splits import parse_scene_id
+
+    seen: set[str] = set()
+    for ep in episodes:
+        if ep.episode_id in seen:
+            raise EpisodeError(f"episode {ep.episode_id}: duplicate episode_id")
+        seen.add(ep.episode_id)
+        try:
+            parse_scene_id(ep.scene_id)
+        except EpisodeError as err:
+            raise EpisodeError(f"episode {ep.episode_id}: {err}") from None
+    if not check_poses:
+        return
+    grids: dict[str, OccupancyGrid] = {}
+    for ep in episodes:
+        if ep.scene_id not in grids:
+            grids[ep.scene_id] = scene_grid(parse_scene_id(ep.scene_id), sim_config)
+        grid = grids[ep.scene_id]
+        for what, xy in (("start position", ep.start_xy), ("goal position", ep.goal_xy)):
+            if not _grid_is_free(grid, xy):
+                raise EpisodeError(
+                    f"episode {ep.episode_id}: {what} ({xy[0]:.2f}, {xy[1]:.2f}) is inside an obstacle "
+                    f"or outside scene {ep.scene_id}"
+                )
+
+
+def _vector(value: Any, length: int, where: str) -> list[float]:
+    if (
+        not isinstance(value, (list, tuple))
+        or len(value) != length
+        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+    ):
+        raise EpisodeError(f"{where}: expected a list of {length} finite numbers, got {value!r}")
+    return [float(v) for v in value]
+
+
+def _check_yaw_quaternion(q: Sequence[float], where: str) -> None:
+    norm = math.sqrt(sum(v * v for v in q))
+    if abs(norm - 1.0) > 1e-3 or abs(q[0]) > 1e-3 or abs(q[1]) > 1e-3:
+        raise EpisodeError(f"{where}: expected a unit quaternion about +z [0, 0, qz, qw], got {list(q)}")
+
+
+# --------------------------------------------------------------------------------------------------------
+# Geometry helpers shared with the environments
+
+
+def scene_grid(scene_seed: int, sim_config: SimConfig | None = None) -> OccupancyGrid:
+    """Occupancy grid of a scene exactly as the :class:`~autonav.sim.simulator.Simulator` builds it,
+    without starting a renderer (validation and generation need geometry only)."""
+    from autonav.sim.occupancy import build_occupancy
+    from autonav.sim.scene import generate_scene
+    from autonav.sim.simulator import SimConfig
+
+    cfg = sim_config if sim_config is not None else SimConfig()
+    return build_occupancy(generate_scene(scene_seed), cfg.grid_resolution, cfg.agent_radius)
+
+
+def _grid_is_free(grid: OccupancyGrid, xy: Sequence[float]) -> bool:
+    try:
+        return bool(grid.is_free((float(xy[0]), float(xy[1]))))
+    except (IndexError, ValueError):  # outside the grid
+        return False
+
+
+def _navigable(grid: OccupancyGrid) -> np.ndarray:
+    """Cells where episodes may start and end: the largest connected free region."""
+    mask = getattr(grid, "largest_component", None)
+    return np.asarray(grid.free if mask is None else mask, dtype=bool)
+
+
+def _cell_xy(grid: OccupancyGrid, cell: Sequence[int]) -> tuple[float, float]:
+    xy = grid.cell_to_world((int(cell[0]), int(cell[1])))
+    return float(xy[0]), float(xy[1])
+
+
+def parse_bands(bands: str | Iterable[str]) -> list[str]:
+    """``"easy,hard"`` or a list of names → validated band names (``EpisodeError`` on an unknown one)."""
+    names = [b.strip() for b in bands.split(",")] if isinstance(bands, str) else [str(b) for b in bands]
+    names = [b for b in names if b]
+    if not names:
+        raise EpisodeError(f"bands: expected at least one of {', '.join(BANDS)}")
+    for name in names:
+        if name not in BANDS:
+            raise EpisodeError(f"bands: unknown difficulty band '{name}' (known: {', '.join(BANDS)})")
+    return names
+
+
+def sample_episode(
+    grid: OccupancyGrid,
+    distance_field: Callable[[tuple[float, float]], np.ndarray],
+    rng: np.random.Generator,
+    band: str,
+    episode_id: str,
+    scene_id: str,
+    min_ratio: float = MIN_GEODESIC_RATIO,
+    straight_keep_fraction: float = STRAIGHT_KEEP_FRACTION,
+    max_goal_tries: int = 20,
+    starts_per_goal: int = 8,
+) -> Episode | None:
+    """Draw one episode of difficulty ``band`` in one scene, or ``None`` after ``max_goal_tries`` goals.
+
+    The goal is a random cell of the largest free region; the start is drawn among the cells whose
+    geodesic distance to the goal lies in the band, read from the goal's distance field, so the goal is
+    reachable by construction and one field serves several start candidates. ``distance_field(goal_xy)``
+    is the simulator's (cached) field in metres with ``inf`` where unreachable.
+
+    Near-straight episodes: Habitat rejects a near-straight *candidate* with probability 0.8, which in
+    open scenes still leaves most of the set near-straight. Here the coin is tossed once per *episode*:
+    with probability ``straight_keep_fraction`` any ratio is accepted, otherwise the episode must have
+    geodesic / Euclidean >= ``min_ratio``; so the fraction is a bound on the data set's composition.
+    """
+    from autonav.sim.geodesic import lookup
+
+    lo, hi = BANDS[band]
+    navigable = _navigable(grid)
+    cells = np.argwhere(navigable)
+    if len(cells) == 0:
+        return None
+    allow_straight = bool(rng.random() < straight_keep_fraction)
+    for _ in range(max_goal_tries):
+        goal_xy = _cell_xy(grid, cells[rng.integers(len(cells))])
+        dist = np.asarray(distance_field(goal_xy))
+        in_band = np.argwhere(np.isfinite(dist) & (dist >= lo) & (dist < hi) & navigable)
+        if len(in_band) == 0:
+            continue
+        for _ in range(starts_per_goal):
+            cell = in_band[rng.integers(len(in_band))]
+            start_xy = _cell_xy(grid, cell)
+            geodesic = float(lookup(dist, grid, start_xy))
+            euclid = math.hypot(goal_xy[0] - start_xy[0], goal_xy[1] - start_xy[1])
+            if not (lo <= geodesic < hi):  # bilinear lookup can differ from the cell value at the edges
+                continue
+            if not allow_straight and geodesic / max(euclid, 1e-6) < min_ratio:
+                continue
+            return Episode(
+                episode_id=episode_id,
+                scene_id=scene_id,
+                start_position=[start_xy[0], start_xy[1], 0.0],
+                start_rotation=yaw_to_quaternion(float(rng.uniform(-math.pi, math.pi))),
+                goals=[{"position": [goal_xy[0], goal_xy[1], 0.0]}],
+                info={"geodesic_distance": geodesic, "euclidean_distance": euclid, "difficulty": band},
+                goal_image_pose={
+                    "position": [goal_xy[0], goal_xy[1], 0.0],
+                    "rotation": yaw_to_quaternion(float(rng.uniform(-math.pi, math.pi))),
+                },
+            )
+    return None
+
+
+def generate_episodes(
+    split: str,
+    num: int,
+    seed: int = 0,
+    bands: str | Sequence[str] = ("easy", "medium", "hard"),
+    episodes_per_scene: int = 50,
+    min_ratio: float = MIN_GEODESIC_RATIO,
+    straight_keep_fraction: float = STRAIGHT_KEEP_FRACTION,
+    sim_config: SimConfig | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> list[Episode]:
+    """Generate ``num`` episodes over the first ``ceil(num / episodes_per_scene)`` scenes of ``split``.
+
+    Bands are balanced (round-robin over a shuffled order) and episodes are grouped by scene, so an
+    environment walking the list rebuilds as few scenes as possible. Deterministic in ``seed``.
+    ``progress(k)`` is called with the number of episodes added since the last call.
+    """
+    from autonav.sim.geodesic import distance_field
+    from autonav.sim.splits import SPLITS, scene_id as make_scene_id, scene_seeds
+
+    if split not in SPLITS:
+        raise EpisodeError(f"split: unknown split '{split}' (known: {', '.join(SPLITS)})")
+    if num < 1:
+        raise EpisodeError(f"num: expected a positive number of episodes, got {num}")
+    band_names = parse_bands(bands)
+    rng = np.random.default_rng(seed)
+    num_scenes = min(len(SPLITS[split]), max(1, math.ceil(num / max(1, episodes_per_scene))))
+    seeds = scene_seeds(split, num_scenes)
+    order = [band_names[i % len(band_names)] for i in range(num)]
+    rng.shuffle(order)
+    per_scene = [num // num_scenes + (1 if i < num % num_scenes else 0) for i in range(num_scenes)]
+
+    episodes: list[Episode] = []
+    cursor = 0
+    for scene_seed, count in zip(seeds, per_scene):
+        if count == 0:
+            continue
+        grid = scene_grid(scene_seed, sim_config)
+        sid = make_scene_id(scene_seed)
+        for band in order[cursor : cursor + count]:
+            ep = sample_episode(
+                grid, lambda g: distance_field(grid, g), rng, band, str(len(episodes)), sid,
+                min_ratio=min_ratio, straight_keep_fraction=straight_keep_fraction,
+            )
+            if ep is None:
+                raise EpisodeError(
+                    f"could not sample a '{band}' episode ({BANDS[band][0]}-{BANDS[band][1]} m) in scene {sid} "
+                    f"of split {split}; the scene is too small for this band"
+                )
+            episodes.append(ep)
+            if progress is not None:
+                progress(1)
+        cursor += count
+    return episodes
