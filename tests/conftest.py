@@ -1,4 +1,4 @@
-"""Shared test settings: one torch thread (the suite runs on 2 shared cores; more threads only contend)."""
+"""Shared test settings: one torch thread (small convs on 2 shared cores run fastest single-threaded)."""
 
 import torch
 

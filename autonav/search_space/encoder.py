@@ -1,0 +1,133 @@
+"""The standalone visual encoder: one op per slot, then flatten + linear projection.
+
+Every encoder (standalone or supernet) returns :class:`EncoderOutput`, so the auxiliary heads (which
+need the spatial map) and the policy (which needs a flat vector) plug into any of them (STYLE.md item 5:
+``forward_features`` / ``forward_head`` as in timm).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, NamedTuple
+
+from torch import Tensor, nn
+
+from autonav.errors import ArchitectureError
+from autonav.search_space.complexity import Complexity, count_complexity
+from autonav.search_space.ops import build_op, output_shape
+from autonav.search_space.spaces import SearchSpace, get_space
+
+if TYPE_CHECKING:
+    from autonav.search_space.architecture import Architecture
+    from autonav.search_space.supernet import Supernet
+
+MIN_IMAGE_SIZE = 32
+"""Smallest side at which every layer of both spaces keeps at least one pixel (the paper uses 64–256)."""
+MAX_IMAGE_SIZE = 512
+
+
+class EncoderOutput(NamedTuple):
+    """What every encoder returns: the last feature map ``[B, C, h, w]`` and a flat feature ``[B, D]``."""
+
+    feature_map: Tensor
+    feature: Tensor
+
+
+def image_size_pair(value: object, field: str = "image_size") -> tuple[int, int]:
+    """``64`` or ``[64, 48]`` -> ``(64, 64)`` / ``(64, 48)``; raises ArchitectureError naming ``field``."""
+    items = list(value) if isinstance(value, (list, tuple)) else [value, value]
+    if len(items) != 2 or any(isinstance(v, bool) or not isinstance(v, int) for v in items):
+        raise ArchitectureError(f"{field}: expected an integer or [height, width], got {value!r}")
+    if not all(MIN_IMAGE_SIZE <= v <= MAX_IMAGE_SIZE for v in items):
+        raise ArchitectureError(f"{field}: sides must be in [{MIN_IMAGE_SIZE}, {MAX_IMAGE_SIZE}], got {value!r}")
+    return (items[0], items[1])
+
+
+def check_channels(value: object, field: str = "in_channels") -> int:
+    """Input channels must be a positive integer (1 depth, 3 RGB, 4 RGB-D; more for extra sensors)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 64:
+        raise ArchitectureError(f"{field}: expected an integer in [1, 64] (1 depth, 3 RGB, 4 RGB-D), got {value!r}")
+    return value
+
+
+def check_feature_dim(value: object) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ArchitectureError(f"feature_dim: expected a positive integer, got {value!r}")
+    return value
+
+
+def check_input(x: Tensor, in_channels: int, image_size: tuple[int, int]) -> None:
+    """The projection is sized for one resolution; say so instead of failing inside ``nn.Linear``."""
+    if x.dim() != 4 or x.shape[1] != in_channels or tuple(x.shape[-2:]) != image_size:
+        raise ValueError(
+            f"encoder built for input [B, {in_channels}, {image_size[0]}, {image_size[1]}], got {list(x.shape)}"
+        )
+
+
+class Encoder(nn.Module):
+    """A fixed architecture: ``features`` (the conv encoder) then ``projection`` (flatten + linear)."""
+
+    def __init__(
+        self,
+        space: str | SearchSpace,
+        ops: Sequence[str],
+        in_channels: int,
+        image_size: int | tuple[int, int],
+        feature_dim: int,
+    ) -> None:
+        super().__init__()
+        self.space = get_space(space)
+        self.in_channels = check_channels(in_channels)
+        self.image_size = image_size_pair(image_size)
+        self.feature_dim = check_feature_dim(feature_dim)
+        self.space.indices_of(ops)  # validates names, count and membership
+        self.op_names = tuple(self.space.full_ops(ops))
+        specs = self.space.layer_specs(in_channels)
+        self.features = nn.Sequential(*(build_op(name, spec) for name, spec in zip(self.op_names, specs)))
+        self.feature_map_shape = output_shape(self.features, in_channels, self.image_size)
+        flat = self.feature_map_shape[0] * self.feature_map_shape[1] * self.feature_map_shape[2]
+        self.projection = nn.Linear(flat, feature_dim)
+
+    def forward_features(self, x: Tensor) -> Tensor:
+        check_input(x, self.in_channels, self.image_size)
+        return self.features(x)
+
+    def forward_head(self, feature_map: Tensor) -> Tensor:
+        return self.projection(feature_map.flatten(1))
+
+    def forward(self, x: Tensor) -> EncoderOutput:
+        feature_map = self.forward_features(x)
+        return EncoderOutput(feature_map, self.forward_head(feature_map))
+
+    def complexity(self) -> tuple[Complexity, Complexity]:
+        """``(conv encoder, projection)`` counts at the built image size; the paper's figures are the first."""
+        conv = count_complexity(self.features, (self.in_channels, *self.image_size))
+        head = count_complexity(self.projection, (self.projection.in_features,))
+        return conv, head
+
+
+def build_encoder(arch: Architecture, feature_dim: int, supernet: Supernet | None = None) -> Encoder:
+    """Standalone encoder for ``arch``; with ``supernet``, copy the weights of the chosen ops from it.
+
+    The copy makes the standalone net compute exactly what ``supernet(x, arch.indices)`` computes, so a
+    searched architecture can be evaluated or fine-tuned without the supernet (weight inheritance).
+    """
+    encoder = Encoder(arch.space, arch.ops, arch.in_channels, arch.image_size, feature_dim)
+    if supernet is not None:
+        mismatch = [
+            (name, mine, theirs)
+            for name, mine, theirs in (
+                ("space", arch.space, supernet.space.name),
+                ("in_channels", arch.in_channels, supernet.in_channels),
+                ("image_size", arch.image_size, supernet.image_size),
+                ("feature_dim", feature_dim, supernet.feature_dim),
+            )
+            if mine != theirs
+        ]
+        if mismatch:
+            name, mine, theirs = mismatch[0]
+            raise ArchitectureError(f"{name}: architecture has {mine!r} but the supernet has {theirs!r}")
+        for target, source in zip(encoder.features, supernet.modules_for(arch.indices)):
+            target.load_state_dict(source.state_dict())
+        encoder.projection.load_state_dict(supernet.projection.state_dict())
+    return encoder

@@ -1,0 +1,164 @@
+"""The weight-sharing supernet: a list of candidate lists over the skeleton (SinglePathOneShot style).
+
+Each searchable slot is a :class:`MixedLayer` holding one module per candidate; fixed slots (S's pools)
+are plain modules. ``forward(x, arch)`` runs one explicit path (length- and range-checked);
+``forward_paths(x, paths)`` runs whatever a :mod:`~autonav.search_space.strategies` object chose.
+The architecture logits β (one vector per searchable layer, Sec. 3.3) are a separate parameter group,
+so the two stages of Algorithm 1 can freeze one group and optimise the other.
+
+Candidates that are not on a path are not executed, so their parameters get no gradient at all
+(``grad is None`` after ``zero_grad(set_to_none=True)``, torch's default) and torch optimisers skip them:
+no momentum, Adam moment or weight-decay drift on unsampled ops (STYLE.md item 9).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping, Sequence
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from autonav.search_space.architecture import Architecture
+from autonav.search_space.encoder import (
+    EncoderOutput,
+    check_channels,
+    check_feature_dim,
+    check_input,
+    image_size_pair,
+)
+from autonav.search_space.ops import LayerSpec, build_op, output_shape
+from autonav.search_space.spaces import SearchSpace, check_indices, get_space
+from autonav.search_space.strategies import PathChoice
+
+
+class MixedLayer(nn.Module):
+    """One searchable layer: every candidate op built for the same :class:`LayerSpec`.
+
+    Several weighted paths (Eq. 11) are summed as ``m = g_r + Σ_{k≠r} w_k (g_k - g_r)`` with ``r`` the last
+    path, which equals ``Σ_k w_k g_k`` because the weights sum to one (softmax). Autograd then keeps the
+    ``n - 1`` differences and ``m`` for backward instead of the ``n`` outputs and ``m``, so two paths
+    hold two ops' worth of activations, not two and a half; ``∂L/∂β`` is unchanged because
+    ``Σ_k ∂w_k/∂β = 0``. Weights that do not sum to one (``PathChoice.normalized=False``) use the plain sum.
+    """
+
+    def __init__(self, op_names: Sequence[str], spec: LayerSpec) -> None:
+        super().__init__()
+        self.op_names = tuple(op_names)
+        self.spec = spec
+        self.candidates = nn.ModuleList(build_op(name, spec) for name in self.op_names)
+
+    def forward(self, x: Tensor, choice: PathChoice) -> Tensor:
+        """Run the chosen candidates; several are summed with their weights (Eq. 11)."""
+        if choice.weights is None:
+            return self.candidates[choice.indices[0]](x)
+        weights = choice.weights
+        if not choice.normalized:
+            out = self.candidates[choice.indices[0]](x) * weights[0]
+            for k, index in enumerate(choice.indices[1:], start=1):
+                out = out.addcmul_(self.candidates[index](x), weights[k])  # in place: the sum is never saved
+            return out
+        ref = self.candidates[choice.indices[-1]](x)
+        if len(choice.indices) == 1:
+            return ref * weights[0]
+        out = None
+        for k, index in enumerate(choice.indices[:-1]):
+            diff = self.candidates[index](x) - ref
+            out = torch.addcmul(ref, diff, weights[k]) if out is None else out.addcmul_(diff, weights[k])
+        assert out is not None
+        return out
+
+
+class Supernet(nn.Module):
+    """All architectures of ``space`` with shared weights, a shared projection head, and logits β."""
+
+    def __init__(
+        self, space: str | SearchSpace, in_channels: int, feature_dim: int, image_size: int | tuple[int, int] = 64
+    ) -> None:
+        super().__init__()
+        self.space = get_space(space)
+        self.in_channels = check_channels(in_channels)
+        self.feature_dim = check_feature_dim(feature_dim)
+        self.image_size = image_size_pair(image_size)
+        layers: list[nn.Module] = []
+        for slot, spec in zip(self.space.slots, self.space.layer_specs(in_channels)):
+            layers.append(MixedLayer(slot.candidates, spec) if slot.searchable else build_op(slot.candidates[0], spec))
+        self.layers = nn.ModuleList(layers)
+        # β: zeros = uniform softmax at the start of the search.
+        self.arch_logits = nn.ParameterList(nn.Parameter(torch.zeros(n)) for n in self.space.num_choices)
+        first_path = nn.Sequential(*self.modules_for([0] * self.space.num_layers))
+        self.feature_map_shape = output_shape(first_path, in_channels, self.image_size)
+        c, h, w = self.feature_map_shape
+        self.projection = nn.Linear(c * h * w, feature_dim)
+
+    # -- parameter groups ------------------------------------------------------------------------------
+    @property
+    def num_choices(self) -> list[int]:
+        return self.space.num_choices
+
+    def arch_parameters(self) -> list[nn.Parameter]:
+        """β, one logit vector per searchable layer (optimised by Eq. 12)."""
+        return list(self.arch_logits)
+
+    def weight_parameters(self) -> list[nn.Parameter]:
+        """Every parameter except β: the shared op weights ω_f and the projection."""
+        arch = {id(p) for p in self.arch_logits}
+        return [p for p in self.parameters() if id(p) not in arch]
+
+    def set_arch_trainable(self, trainable: bool) -> None:
+        for p in self.arch_parameters():
+            p.requires_grad_(trainable)
+
+    def set_weights_trainable(self, trainable: bool) -> None:
+        for p in self.weight_parameters():
+            p.requires_grad_(trainable)
+
+    def arch_probabilities(self) -> list[Tensor]:
+        """softmax(β) per layer (the weights of Eq. 11)."""
+        return [torch.softmax(b.detach(), dim=0) for b in self.arch_logits]
+
+    # -- forward ---------------------------------------------------------------------------------------
+    def modules_for(self, arch: Sequence[int]) -> list[nn.Module]:
+        """The module of every slot on path ``arch`` (fixed slots included), for weight inheritance."""
+        chosen = iter(check_indices(self.space, arch))
+        return [layer.candidates[next(chosen)] if isinstance(layer, MixedLayer) else layer for layer in self.layers]
+
+    def forward(self, x: Tensor, arch: Sequence[int]) -> EncoderOutput:
+        """Single path ``arch`` (one op index per searchable layer)."""
+        return self.forward_paths(x, [PathChoice((i,)) for i in check_indices(self.space, arch)])
+
+    def forward_paths(self, x: Tensor, paths: Sequence[PathChoice]) -> EncoderOutput:
+        """Run the paths a strategy chose (one PathChoice per searchable layer)."""
+        if len(paths) != self.space.num_layers:
+            raise ValueError(f"space {self.space.name} needs {self.space.num_layers} path choices, got {len(paths)}")
+        check_input(x, self.in_channels, self.image_size)
+        choices: Iterator[PathChoice] = iter(paths)
+        for layer in self.layers:
+            x = layer(x, next(choices)) if isinstance(layer, MixedLayer) else layer(x)
+        return EncoderOutput(x, self.projection(x.flatten(1)))
+
+    # -- deriving the result ---------------------------------------------------------------------------
+    def derive(self) -> tuple[int, ...]:
+        """Eq. 14: the op with the largest β in every layer."""
+        return tuple(int(torch.argmax(b.detach()).item()) for b in self.arch_logits)
+
+    def architecture(
+        self, arch: Sequence[int] | None = None, provenance: Mapping[str, Any] | None = None
+    ) -> Architecture:
+        """An :class:`Architecture` for path ``arch`` (default: Eq. 14), carrying the current β."""
+        indices = self.derive() if arch is None else check_indices(self.space, arch)
+        return Architecture(
+            space=self.space.name,
+            ops=self.space.ops_of(indices),
+            in_channels=self.in_channels,
+            image_size=self.image_size,
+            beta=tuple(tuple(float(v) for v in b.detach().cpu()) for b in self.arch_logits),
+            provenance=dict(provenance or {}),
+        )
+
+
+def build_supernet(
+    space: str, in_channels: int, feature_dim: int, image_size: int | tuple[int, int] = 64
+) -> Supernet:
+    """The supernet of ``space`` for ``in_channels``-channel images of ``image_size`` (int or (h, w))."""
+    return Supernet(space, in_channels, feature_dim, image_size)
