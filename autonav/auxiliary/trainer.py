@@ -1,0 +1,319 @@
+"""Stage 1 training loop (Eq. 10): auxiliary pretraining of a supernet (SPOS) or of one fixed encoder.
+
+Each iteration:
+
+1. take the next batch of frame pairs from the shard stream and augment it (flip / colour jitter);
+2. supernet: sample one path uniformly, a_i ~ U (Eq. 10); standalone encoder: its only path;
+3. encode both frames of every pair, compute the enabled losses (Eq. 4-8) and their weighted sum (Eq. 9);
+4. ``zero_grad(set_to_none=True)``, backward, Adam step. Ops off the sampled path keep ``grad = None``,
+   and Adam skips such parameters entirely, so momentum and weight decay do not drift them (SPOS).
+
+Everything random is either seeded from ``config.seed`` (data order, path sampling, augmentation, head
+initialisation) or saved in the checkpoint (torch / numpy / python global RNG states, the training
+generator, the stream position), so ``resume=True`` after an interruption ends at exactly the weights of an
+uninterrupted run with the same seed.
+
+Files under ``out_dir``: ``checkpoint.pt`` (latest, atomic), ``encoder.pt`` and ``heads.pt`` (final
+weights), ``tb/`` (TensorBoard scalars), ``eval/`` (metrics JSON and PNG grids).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
+
+from autonav.auxiliary.batch import augment, pairs_from_numpy
+from autonav.auxiliary.config import AuxiliaryConfig
+from autonav.auxiliary.evaluate import (
+    depth_far,
+    encode,
+    evaluate_auxiliary,
+    pair_stream,
+    training_mean_depth,
+)
+from autonav.auxiliary.heads import AuxiliaryHeads
+from autonav.auxiliary.losses import total_loss
+from autonav.config import to_dict
+from autonav.data.shards import FrameShards
+from autonav.errors import ArchitectureError, CheckpointError, ConfigError
+from autonav.search_space.strategies import UniformPath
+from autonav.utils.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
+
+CHECKPOINT = "checkpoint.pt"
+# Settings that change what a step computes: a resumed run must use the values it was started with.
+_RESUME_KEYS = ("batch_size", "lr", "weight_decay", "weights", "decoder_width", "head_hidden", "center_prediction", "hflip",
+                "color_jitter", "mask_collisions", "buffer_shards", "seed")
+
+StepCallback = Callable[[int, dict[str, float]], None]
+
+
+@dataclass
+class AuxiliaryResult:
+    """What Stage 1 produced; the models are the trained objects themselves (in train mode)."""
+
+    model: nn.Module
+    """The supernet or standalone encoder that was trained (same object that was passed in)."""
+    heads: AuxiliaryHeads
+    iterations: int
+    out_dir: Path
+    checkpoint: Path
+    encoder_path: Path
+    """``encoder.pt``: ``{"model": state_dict, "kind", "iterations", "config"}``."""
+    heads_path: Path
+    losses: dict[str, float]
+    """Mean of each loss (and ``total``) over the last ``log_every`` steps."""
+    history: list[dict[str, float]] = field(default_factory=list)
+    """One entry per logged step: ``iteration`` and the window means."""
+    evaluations: list[dict[str, Any]] = field(default_factory=list)
+    """One entry per evaluation: ``iteration``, ``model``/``arch`` and the metrics."""
+
+
+def is_supernet(model: nn.Module) -> bool:
+    """A supernet takes an explicit path: it exposes ``num_choices`` (one count per searchable layer)."""
+    return hasattr(model, "num_choices")
+
+
+def sample_path(supernet: nn.Module, generator: torch.Generator) -> list[int]:
+    """One architecture a_i ~ U (Eq. 10): the search space's SPOS strategy, drawing from ``generator``."""
+    return [choice.indices[0] for choice in UniformPath(generator=generator).sample(supernet)]  # type: ignore[arg-type]
+
+
+def distinct_paths(supernet: nn.Module, count: int, seed: int) -> list[list[int]]:
+    """``count`` uniformly drawn paths without repeats (fewer if the space is smaller), for evaluation."""
+    generator = torch.Generator().manual_seed(seed)
+    total = math.prod(int(n) for n in supernet.num_choices)
+    paths: list[list[int]] = []
+    while len(paths) < min(count, total):
+        path = sample_path(supernet, generator)
+        if path not in paths:
+            paths.append(path)
+    return paths
+
+
+def probe_encoder(model: nn.Module, in_channels: int, image_size: Sequence[int]) -> tuple[int, tuple[int, int], int]:
+    """(feature-map channels, feature-map size, feature dim) from one dummy forward in eval mode.
+
+    Eval mode, so the probe leaves BatchNorm statistics untouched; the RNG is forked so it consumes nothing.
+    """
+    arch = [0] * len(model.num_choices) if is_supernet(model) else None
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.no_grad(), torch.random.fork_rng():
+            out = encode(model, torch.zeros(2, in_channels, *image_size), arch)
+    except RuntimeError as err:
+        raise ArchitectureError(
+            f"encoder does not accept {in_channels}x{image_size[0]}x{image_size[1]} RGB-D input "
+            f"(build it with in_channels={in_channels}): {str(err).splitlines()[0]}") from None
+    finally:
+        model.train(was_training)
+    if not (hasattr(out, "feature_map") and hasattr(out, "feature")):
+        raise ArchitectureError(f"encoder returned {type(out).__name__}; expected an EncoderOutput(feature_map, feature)")
+    fmap, feat = out.feature_map, out.feature
+    return int(fmap.shape[1]), (int(fmap.shape[2]), int(fmap.shape[3])), int(feat.shape[1])
+
+
+def build_heads(model: nn.Module, config: AuxiliaryConfig, image_size: Sequence[int], in_channels: int = 4) -> AuxiliaryHeads:
+    """Decoders sized from the encoder's output, initialised from ``config.seed`` without touching global RNG."""
+    channels, fsize, dim = probe_encoder(model, in_channels, image_size)
+    with torch.random.fork_rng():
+        torch.manual_seed(config.seed)
+        return AuxiliaryHeads(config.tasks, channels, fsize, dim, image_size, config.decoder_width, config.head_hidden,
+                              config.center_prediction)
+
+
+def _rng_state(generator: torch.Generator) -> dict[str, Any]:
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                  "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
+        "python": random.getstate(),
+        "generator": generator.get_state(),
+    }
+
+
+def _set_rng_state(state: dict[str, Any], generator: torch.Generator) -> None:
+    torch.set_rng_state(state["torch"])
+    n = state["numpy"]
+    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
+                         n["cached_gaussian"]))
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))
+    generator.set_state(state["generator"])
+
+
+def _check_resume(state: dict[str, Any], config: AuxiliaryConfig, kind: str, data: FrameShards, path: Path) -> None:
+    saved = state.get("config", {})
+    now = to_dict(config)
+    for key in _RESUME_KEYS:
+        if saved.get(key) != now[key]:
+            raise CheckpointError(f"{path}: config.{key} was {saved.get(key)!r} when this run started, now "
+                                  f"{now[key]!r} (use the original value or a fresh out_dir)")
+    if state.get("kind") != kind:
+        raise CheckpointError(f"{path}: checkpoint holds a {state.get('kind')}, but a {kind} was passed")
+    if state.get("data_frames") != data.num_frames:
+        raise CheckpointError(f"{path}: trained on {state.get('data_frames')} frames, data now has "
+                              f"{data.num_frames} (use the same frame store)")
+
+
+def _load_into(module: nn.Module, weights: dict[str, Any], what: str, path: Path) -> None:
+    try:
+        module.load_state_dict(weights)
+    except (RuntimeError, KeyError) as err:
+        raise CheckpointError(f"{path}: {what} weights do not match ({str(err).splitlines()[0]})") from None
+
+
+def train_auxiliary(
+    encoder_or_supernet: nn.Module,
+    config: AuxiliaryConfig,
+    data: FrameShards | str | Path,
+    out_dir: str | Path,
+    resume: bool = False,
+    *,
+    eval_data: FrameShards | str | Path | None = None,
+    callback: StepCallback | None = None,
+) -> AuxiliaryResult:
+    """Train ``encoder_or_supernet`` and fresh decoders on the auxiliary tasks (module docstring).
+
+    ``data`` is the training frame store; ``eval_data`` (held-out ``val`` frames) enables evaluation every
+    ``config.eval_every`` steps and at the end, with a PNG grid each time. ``resume=True`` continues from
+    ``out_dir/checkpoint.pt`` when it exists (else starts fresh); without it a run starts from scratch and
+    overwrites the folder's outputs. ``callback(iteration, losses)`` runs after every step (loss values of
+    that step); it may raise to stop the run -- the last checkpoint stays valid.
+    """
+    model = encoder_or_supernet
+    data = data if isinstance(data, FrameShards) else FrameShards(data)
+    eval_shards = None if eval_data is None else (eval_data if isinstance(eval_data, FrameShards) else FrameShards(eval_data))
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    image_size = data.image_size
+    if image_size is None:
+        raise ConfigError(f"{data.root}: index has no image_size")
+    far = depth_far(data)
+    supernet = is_supernet(model)
+    kind = "supernet" if supernet else "encoder"
+
+    heads = build_heads(model, config, image_size)
+    model.train()
+    heads.train()
+    # The supernet's architecture logits (beta) belong to the search stage, not to Eq. 10.
+    encoder_params = model.weight_parameters() if hasattr(model, "weight_parameters") else list(model.parameters())
+    params = list(encoder_params) + list(heads.parameters())
+    optimizer = torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay)
+    generator = torch.Generator().manual_seed(config.seed)
+    stream = pair_stream(data, config.batch_size, config.seed, buffer_shards=config.buffer_shards)
+    history: list[dict[str, float]] = []
+    evaluations: list[dict[str, Any]] = []
+    start = 0
+    ckpt_path = out_dir / CHECKPOINT
+    if resume and ckpt_path.is_file():
+        state = load_checkpoint(ckpt_path)
+        _check_resume(state, config, kind, data, ckpt_path)
+        _load_into(model, state["model"], kind, ckpt_path)
+        _load_into(heads, state["heads"], "heads", ckpt_path)
+        try:
+            optimizer.load_state_dict(state["optimizer"])
+        except (ValueError, KeyError) as err:
+            raise CheckpointError(f"{ckpt_path}: optimiser state does not match ({err})") from None
+        stream.load_state_dict(state["stream"])
+        _set_rng_state(state["rng"], generator)
+        start = int(state["iteration"])
+        history = list(state.get("history", []))
+        evaluations = list(state.get("evaluations", []))
+    mean_depth = training_mean_depth(data) if eval_shards is not None else float("nan")
+
+    def save(iteration: int) -> None:
+        save_checkpoint(ckpt_path, {
+            "iteration": iteration, "kind": kind, "config": to_dict(config), "data_frames": data.num_frames,
+            "model": model.state_dict(), "heads": heads.state_dict(), "optimizer": optimizer.state_dict(),
+            "rng": _rng_state(generator), "stream": stream.state_dict(),
+            "history": history, "evaluations": evaluations,
+        })
+
+    def evaluate(iteration: int) -> None:
+        if eval_shards is None:
+            return
+        archs: list[list[int] | None] = [None]
+        if supernet:
+            # the same paths at every evaluation, drawn from their own seed, not from the training RNG
+            archs = list(distinct_paths(model, max(1, config.eval_paths), config.seed + 1_000_003))
+        for j, arch in enumerate(archs):
+            metrics = evaluate_auxiliary(
+                model, heads, eval_shards, mean_depth=mean_depth, arch=arch, max_frames=config.eval_frames,
+                calibration=data if supernet else None, calibration_batches=config.bn_calibration_batches,
+                calibration_batch_size=config.batch_size,
+                grid_path=out_dir / "eval" / f"grid_{iteration:07d}_{j}.png", grid_frames=config.grid_frames,
+                mask_collisions=config.mask_collisions, seed=config.seed)
+            entry = {"iteration": iteration, "model": kind, "arch": arch, **metrics}
+            evaluations.append(entry)
+            for name, value in metrics.items():
+                writer.add_scalar(f"eval{j}/{name}", value, iteration)
+        atomic_write_json(out_dir / "eval" / "metrics.json", evaluations)
+
+    writer = SummaryWriter(str(out_dir / "tb"), purge_step=start if start > 0 else None)
+    window: dict[str, list[float]] = {}
+    bar = tqdm(total=config.iterations, initial=start, desc=f"aux {kind}", disable=not config.progress,
+               dynamic_ncols=True, leave=False)
+    try:
+        for it in range(start, config.iterations):
+            np_batch = stream.next_batch()
+            batch = pairs_from_numpy(np_batch, far, config.mask_collisions)
+            batch = augment(batch, generator, flip=config.hflip, jitter=config.color_jitter)
+            arch = sample_path(model, generator) if supernet else None  # a_i ~ U (Eq. 10)
+            optimizer.zero_grad(set_to_none=True)  # unsampled ops keep grad None: no Adam step for them
+            out = encode(model, batch.encoder_input(), arch)
+            losses = heads.losses(out.feature_map, out.feature, batch)  # Eq. 4-8
+            loss = total_loss(losses, config.weights)  # Eq. 9
+            loss.backward()
+            optimizer.step()
+
+            step_values = {k: float(v.detach()) for k, v in losses.items()} | {"total": float(loss.detach())}
+            for k, v in step_values.items():
+                window.setdefault(k, []).append(v)
+            iteration = it + 1
+            if iteration % config.log_every == 0 or iteration == config.iterations:
+                means = {k: float(np.mean(v)) for k, v in window.items()}
+                for k, v in means.items():
+                    writer.add_scalar(f"loss/{k}", v, iteration)
+                history.append({"iteration": iteration, **means})
+                bar.set_postfix(total=f"{means['total']:.3f}")
+                window = {}
+            if config.eval_every and iteration % config.eval_every == 0 and iteration != config.iterations:
+                evaluate(iteration)
+            if iteration % config.checkpoint_every == 0 and iteration != config.iterations:
+                save(iteration)
+            bar.update(1)
+            if callback is not None:
+                callback(iteration, step_values)
+        finished_before = start >= config.iterations
+        if eval_shards is not None and not (evaluations and evaluations[-1]["iteration"] == config.iterations):
+            evaluate(config.iterations)
+            finished_before = False
+        if not finished_before:
+            save(config.iterations)
+    finally:
+        bar.close()
+        writer.close()
+
+    encoder_path = out_dir / "encoder.pt"
+    heads_path = out_dir / "heads.pt"
+    meta = {"kind": kind, "iterations": config.iterations, "config": to_dict(config)}
+    save_checkpoint(encoder_path, {"model": model.state_dict(), **meta})
+    save_checkpoint(heads_path, {"heads": heads.state_dict(), "tasks": heads.tasks, **meta})
+    last = history[-1] if history else {}
+    return AuxiliaryResult(
+        model=model, heads=heads, iterations=config.iterations, out_dir=out_dir, checkpoint=ckpt_path,
+        encoder_path=encoder_path, heads_path=heads_path,
+        losses={k: v for k, v in last.items() if k != "iteration"}, history=history, evaluations=evaluations,
+    )

@@ -1,0 +1,224 @@
+"""Rollout storage and collection from an SB3 vector env, for recurrent PPO with a frozen encoder.
+
+**Features, not frames.** The encoder is frozen in Stage 3, so its feature ``f(o_t)`` is computed once per
+step here and stored (``[T, N, D]``); the PPO update replays only the policy (GRU and heads) and never
+re-runs the CNN, and the buffer is ``D`` floats per step instead of a whole RGB-D frame.
+
+**Autoreset.** SB3's ``VecEnv.step`` resets a finished env *in the same step* (unlike gymnasium 1.x's
+vector envs, which reset on the next one): the returned observation is already the new episode's first,
+the last one of the old episode is ``infos[i]["terminal_observation"]``, and ``TimeLimit.truncated`` is
+set when the episode was cut off by its step limit (SB3 sets it from the env's ``truncated`` flag -
+``truncated and not terminated`` - so our envs' own step limit counts, no TimeLimit wrapper needed).
+
+**Hidden state.** ``masks[t, n] == 0`` marks the first step of an episode (:mod:`autonav.policy.recurrent`).
+After each step the carried state of every env that just finished is set to zero, so the state entering
+an episode's first step is exactly zero (the policy also multiplies by the mask; both agree). The rollout
+keeps ``hidden0``, the state before its first step, which is all the update needs to replay any subset
+of envs from the start (STYLE item 2).
+
+**Truncation.** For an env truncated at step ``t`` the value of its terminal observation is computed with
+the hidden state *after* step ``t`` (the episode's history, not a reset state), ``prev_action = a_t`` and
+``mask = 1``, and stored in ``bootstrap[t]``; :func:`autonav.rl.gae.compute_gae` adds ``gamma`` times it
+to ``r_t``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+from stable_baselines3.common.vec_env import VecEnv
+from torch import Tensor
+
+from autonav.policy import NO_ACTION, Agent
+
+Observations = Mapping[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """``T`` steps of ``N`` envs, time-major; row ``t`` is what the policy saw and did at step ``t``."""
+
+    features: Tensor  # [T, N, D] frozen-encoder features
+    goals: Tensor  # [T, N, G] goal vectors (agent.goal_fn)
+    prev_actions: Tensor  # [T, N] long, the previous action fed to the GRU (NO_ACTION at the very start)
+    masks: Tensor  # [T, N] float, 0 = first step of an episode
+    actions: Tensor  # [T, N] long, sampled action
+    log_probs: Tensor  # [T, N] log pi(a_t | history) at collection time
+    values: Tensor  # [T, N] V(history) at collection time
+    rewards: Tensor  # [T, N] env rewards as returned (no bootstrap added)
+    bootstrap: Tensor  # [T, N] V(terminal observation) where step t was truncated, else 0
+    hidden0: Tensor  # [1, N, H] GRU state before step 0
+    last_value: Tensor  # [N] V of the step after the rollout
+    last_mask: Tensor  # [N] mask of the step after the rollout
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.actions.shape[0])
+
+    @property
+    def num_envs(self) -> int:
+        return int(self.actions.shape[1])
+
+    def select_envs(self, env_index: Tensor | np.ndarray | Sequence[int]) -> Rollout:
+        """The same rollout restricted to some envs (whole sequences, in time order, with their start state)."""
+        idx = torch.as_tensor(np.asarray(env_index), dtype=torch.long, device=self.actions.device)
+        picked: dict[str, Tensor] = {}
+        for f in fields(self):
+            value: Tensor = getattr(self, f.name)
+            picked[f.name] = value[idx] if f.name in ("last_value", "last_mask") else value[:, idx]
+        return Rollout(**picked)
+
+
+class EpisodeRecord(NamedTuple):
+    """One episode that finished during a rollout; ``success`` / ``spl`` are None if the env's info lacks them."""
+
+    episode_return: float
+    length: int
+    success: float | None
+    spl: float | None
+    truncated: bool
+
+
+class RolloutCollector:
+    """Steps a vector env with an :class:`Agent` and fills :class:`Rollout` s, carrying state between them.
+
+    The collector owns the env's current observation, the GRU state, the previous action and the masks, so
+    consecutive :meth:`collect` calls continue the same episodes (as PPO requires). Call :meth:`reset` once
+    before the first :meth:`collect`.
+    """
+
+    def __init__(
+        self,
+        agent: Agent,
+        env: VecEnv,
+        num_steps: int,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        if num_steps < 1:
+            raise ValueError(f"num_steps: expected >= 1, got {num_steps}")
+        self.agent = agent
+        self.env = env
+        self.num_steps = num_steps
+        self.num_envs = env.num_envs
+        self.generator = generator
+        self.device = agent.policy.actor.weight.device
+        self._obs: Observations | None = None
+        self.hidden = agent.policy.initial_hidden(self.num_envs, self.device)
+        self.prev_action = torch.full((self.num_envs,), NO_ACTION, dtype=torch.long, device=self.device)
+        self.masks = torch.zeros(self.num_envs, device=self.device)
+        self._return = np.zeros(self.num_envs, dtype=np.float64)
+        self._length = np.zeros(self.num_envs, dtype=np.int64)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Reset every env (seeded if ``seed`` is given) and start from zero state: all envs begin an episode."""
+        if seed is not None:
+            self.env.seed(seed)
+        obs = self.env.reset()
+        if not isinstance(obs, Mapping):
+            raise TypeError(f"RolloutCollector needs a Dict observation space, got {type(obs).__name__}")
+        self._obs = obs
+        self.hidden = self.agent.policy.initial_hidden(self.num_envs, self.device)
+        self.prev_action.fill_(NO_ACTION)
+        self.masks.zero_()
+        self._return[:] = 0.0
+        self._length[:] = 0
+
+    def _encode(self, obs: Observations) -> tuple[Tensor, Tensor]:
+        """Frozen features and goal vectors of a batch of observations."""
+        return self.agent.features(obs), self.agent.goal_fn(obs, self.device)
+
+    @torch.no_grad()
+    def collect(self) -> tuple[Rollout, list[EpisodeRecord]]:
+        """Run ``num_steps`` steps in every env; return the rollout and the episodes that ended in it."""
+        if self._obs is None:
+            raise RuntimeError("RolloutCollector.collect: call reset() first")
+        t_len, n = self.num_steps, self.num_envs
+        policy = self.agent.policy
+        hidden0 = self.hidden.clone()
+        steps: dict[str, list[Tensor]] = {name: [] for name in (
+            "features", "goals", "prev_actions", "masks", "actions", "log_probs", "values", "rewards", "bootstrap"
+        )}
+        episodes: list[EpisodeRecord] = []
+        for _ in range(t_len):
+            features, goals = self._encode(self._obs)
+            act = policy.act(features, goals, self.prev_action, self.hidden, self.masks, generator=self.generator)
+            next_obs, rewards, dones, infos = self.env.step(act.action.cpu().numpy())
+
+            bootstrap = self._truncation_values(act.action, act.hidden, dones, infos)
+            episodes.extend(self._track_episodes(rewards, dones, infos))
+            for name, value in (
+                ("features", features), ("goals", goals), ("prev_actions", self.prev_action),
+                ("masks", self.masks), ("actions", act.action), ("log_probs", act.log_prob),
+                ("values", act.value), ("rewards", torch.as_tensor(rewards, dtype=torch.float32)),
+                ("bootstrap", bootstrap),
+            ):
+                steps[name].append(value.to(self.device))
+
+            # Episodes that ended restart from zero state with no previous action.
+            self.masks = torch.as_tensor(1.0 - dones.astype(np.float32), device=self.device)
+            self.hidden = act.hidden * self.masks.view(1, n, 1)
+            self.prev_action = torch.where(self.masks > 0, act.action, torch.full_like(act.action, NO_ACTION))
+            self._obs = next_obs
+
+        features, goals = self._encode(self._obs)
+        last = policy.forward_step(features, goals, self.prev_action, self.hidden, self.masks)
+        rollout = Rollout(
+            **{name: torch.stack(values) for name, values in steps.items()},
+            hidden0=hidden0,
+            last_value=last.value,
+            last_mask=self.masks.clone(),
+        )
+        return rollout, episodes
+
+    def _truncation_values(self, actions: Tensor, hidden: Tensor, dones: np.ndarray, infos: Sequence[dict]) -> Tensor:
+        """``V(terminal observation)`` for envs cut off by their time limit this step (0 elsewhere)."""
+        out = torch.zeros(self.num_envs, device=self.device)
+        cut = [i for i in range(self.num_envs) if dones[i] and infos[i].get("TimeLimit.truncated", False)]
+        if not cut:
+            return out
+        missing = [i for i in cut if "terminal_observation" not in infos[i]]
+        if missing:
+            raise KeyError(f"env {missing[0]}: truncated but infos has no 'terminal_observation' (not an SB3 VecEnv?)")
+        terminal = _stack([infos[i]["terminal_observation"] for i in cut])
+        idx = torch.as_tensor(cut, dtype=torch.long, device=self.device)
+        features, goals = self._encode(terminal)
+        ones = torch.ones(len(cut), device=self.device)
+        value = self.agent.policy.forward_step(features, goals, actions[idx], hidden[:, idx], ones).value
+        out[idx] = value
+        return out
+
+    def _track_episodes(self, rewards: np.ndarray, dones: np.ndarray, infos: Sequence[dict]) -> list[EpisodeRecord]:
+        """Accumulate returns and lengths; emit a record for each env whose episode ended this step."""
+        self._return += rewards
+        self._length += 1
+        finished = []
+        for i in np.flatnonzero(dones):
+            info = infos[i]
+            finished.append(
+                EpisodeRecord(
+                    episode_return=float(self._return[i]),
+                    length=int(self._length[i]),
+                    success=_optional_float(info.get("success")),
+                    spl=_optional_float(info.get("spl")),
+                    truncated=bool(info.get("TimeLimit.truncated", False)),
+                )
+            )
+            self._return[i] = 0.0
+            self._length[i] = 0
+        return finished
+
+
+def _stack(observations: Sequence[Mapping[str, Any]]) -> dict[str, np.ndarray]:
+    """List of single (unbatched) Dict observations -> one batched Dict observation."""
+    return {key: np.stack([np.asarray(o[key]) for o in observations]) for key in observations[0]}
+
+
+def _optional_float(value: Any) -> float | None:
+    return None if value is None else float(value)
+
+
+__all__ = ["EpisodeRecord", "Rollout", "RolloutCollector"]

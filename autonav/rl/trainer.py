@@ -1,0 +1,245 @@
+"""Stage 3: fine-tune the recurrent policy with PPO, encoder frozen - the loop, logging and checkpoints.
+
+Read top to bottom, one update is: collect a rollout (:class:`RolloutCollector`), GAE
+(:func:`compute_gae`), the PPO epochs (:func:`ppo_update`), log, and every ``checkpoint_interval`` updates
+write ``<out_dir>/checkpoints/ppo_last.pt`` atomically.
+
+**Resume** restores the policy, the optimiser (Adam moments, step counts), the update and step counters,
+the RNG states and the recent-episode window, then continues with the next update. Environments cannot be
+checkpointed, so a resumed run starts fresh episodes (reset with ``seed + update``) - the one difference
+from an uninterrupted run. A checkpoint records a digest of the frozen encoder's weights, and resuming with
+a different encoder is refused: the policy was trained on that encoder's features.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections import deque
+from collections.abc import Iterable
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+from stable_baselines3.common.vec_env import VecEnv
+from torch import nn
+
+from autonav.config import to_dict
+from autonav.errors import CheckpointError
+from autonav.policy import Agent
+from autonav.rl.config import PPOConfig
+from autonav.rl.gae import compute_gae
+from autonav.rl.ppo import make_optimizer, ppo_update
+from autonav.rl.rollout import EpisodeRecord, RolloutCollector
+from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
+
+if TYPE_CHECKING:
+    from torch.utils.tensorboard import SummaryWriter
+
+CHECKPOINT_NAME = "checkpoints/ppo_last.pt"
+"""Where :func:`train_ppo` keeps its resumable checkpoint, relative to ``out_dir``."""
+
+EPISODE_WINDOW = 100
+"""Finished episodes averaged for the reported return / Success / SPL (as SB3's ``ep_info_buffer``)."""
+
+
+def train_ppo(
+    agent: Agent,
+    env: VecEnv,
+    config: PPOConfig,
+    total_steps: int,
+    out_dir: str | Path,
+    resume: bool = False,
+    writer: SummaryWriter | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Fine-tune ``agent.policy`` with recurrent PPO on ``env`` for at least ``total_steps`` env steps.
+
+    ``agent.encoder`` must be frozen (``Agent(freeze_encoder=True)``): it runs in eval mode under no-grad,
+    is not given to the optimiser, and its weights are bitwise unchanged afterwards. With ``resume`` the run
+    continues from ``<out_dir>/checkpoints/ppo_last.pt`` if it exists (and starts fresh if not); without it
+    an existing checkpoint is an error rather than silently overwritten. Returns a summary: ``updates``,
+    ``global_step``, ``checkpoint`` (path), ``episodes`` (count finished in this call), ``episode_return`` /
+    ``success`` / ``spl`` (means over the last :data:`EPISODE_WINDOW` episodes, NaN if none) and ``stats``
+    (the last update's losses and diagnostics).
+    """
+    if not agent.freeze_encoder:
+        raise ValueError("train_ppo: Stage 3 fine-tunes the policy only; build the Agent with freeze_encoder=True")
+    if total_steps < 1:
+        raise ValueError(f"total_steps: expected >= 1, got {total_steps}")
+    num_envs = env.num_envs
+    if config.num_minibatches > num_envs:
+        raise ValueError(
+            f"num_minibatches={config.num_minibatches} > num_envs={num_envs}: minibatches hold whole envs"
+        )
+    batch_size = num_envs * config.num_steps
+    num_updates = math.ceil(total_steps / batch_size)
+    device = agent.policy.actor.weight.device
+    ckpt_path = Path(out_dir) / CHECKPOINT_NAME
+
+    optimizer = make_optimizer(agent.policy, config)
+    generator = torch.Generator(device=device).manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    window: deque[EpisodeRecord] = deque(maxlen=EPISODE_WINDOW)
+    start_update, global_step = 0, 0
+    if ckpt_path.exists() and not resume:
+        raise CheckpointError(f"{ckpt_path}: a PPO checkpoint exists; pass resume=True or use another out_dir")
+    if resume and ckpt_path.exists():
+        start_update, global_step = _restore(ckpt_path, agent, optimizer, generator, rng, window)
+
+    encoder_was_training = agent.encoder.training
+    agent.encoder.eval()  # frozen also means no BatchNorm statistics updates
+    collector = RolloutCollector(agent, env, config.num_steps, generator)
+    collector.reset(seed=config.seed + start_update)
+    stats: dict[str, float] = {}
+    finished = 0
+    bar = _progress_bar(progress, num_updates, start_update)
+    try:
+        for update in range(start_update, num_updates):
+            if config.anneal_lr:
+                for group in optimizer.param_groups:
+                    group["lr"] = config.lr * (1.0 - update / num_updates)
+
+            rollout, episodes = collector.collect()
+            global_step += batch_size
+            window.extend(episodes)
+            finished += len(episodes)
+
+            gae = compute_gae(
+                rollout.rewards, rollout.values, rollout.masks, rollout.last_value, rollout.last_mask,
+                config.gamma, config.gae_lambda, bootstrap=rollout.bootstrap,
+            )
+            stats = ppo_update(agent.policy, optimizer, rollout, gae.advantages, gae.returns, config, rng)
+
+            episode_means = _episode_means(window)
+            if writer is not None:
+                _log(writer, stats, episodes, episode_means, global_step)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(ret=f"{episode_means['episode_return']:.2f}", kl=f"{stats['approx_kl']:.4f}")
+            if (update + 1) % config.checkpoint_interval == 0 or update + 1 == num_updates:
+                _save(ckpt_path, agent, optimizer, generator, rng, window, config, update + 1, global_step)
+    finally:
+        agent.encoder.train(encoder_was_training)
+        if bar is not None:
+            bar.close()
+    return {
+        "updates": num_updates,
+        "global_step": global_step,
+        "checkpoint": str(ckpt_path),
+        "episodes": finished,
+        **_episode_means(window),
+        "stats": stats,
+    }
+
+
+def _episode_means(episodes: Iterable[EpisodeRecord]) -> dict[str, float]:
+    """Mean return, Success and SPL of the given episodes (NaN where none reports the metric)."""
+    rows = list(episodes)
+
+    def mean(values: list[float]) -> float:
+        return float(np.mean(values)) if values else float("nan")
+
+    return {
+        "episode_return": mean([e.episode_return for e in rows]),
+        "episode_length": mean([float(e.length) for e in rows]),
+        "success": mean([e.success for e in rows if e.success is not None]),
+        "spl": mean([e.spl for e in rows if e.spl is not None]),
+    }
+
+
+def _log(
+    writer: SummaryWriter,
+    stats: dict[str, float],
+    episodes: list[EpisodeRecord],
+    window_means: dict[str, float],
+    global_step: int,
+) -> None:
+    """TensorBoard scalars: losses / diagnostics of the update, and the episodes finished in this rollout."""
+    for key in ("policy_loss", "value_loss", "entropy"):
+        writer.add_scalar(f"losses/{key}", stats[key], global_step)
+    for key in ("approx_kl", "clip_fraction", "explained_variance", "grad_norm", "lr", "epochs"):
+        writer.add_scalar(f"ppo/{key}", stats[key], global_step)
+    if episodes:
+        for key, value in _episode_means(episodes).items():
+            if not math.isnan(value):
+                writer.add_scalar(f"episode/{key}", value, global_step)
+    for key in ("success", "spl"):
+        if not math.isnan(window_means[key]):
+            writer.add_scalar(f"episode/{key}_window", window_means[key], global_step)
+
+
+def _encoder_digest(encoder: nn.Module) -> str:
+    """SHA-256 of the encoder's state (names, shapes, bytes): identifies the features the policy learned on."""
+    digest = hashlib.sha256()
+    for name, tensor in encoder.state_dict().items():
+        digest.update(name.encode())
+        digest.update(str(tuple(tensor.shape)).encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()
+
+
+def _save(
+    path: Path,
+    agent: Agent,
+    optimizer: torch.optim.Optimizer,
+    generator: torch.Generator,
+    rng: np.random.Generator,
+    window: deque[EpisodeRecord],
+    config: PPOConfig,
+    update: int,
+    global_step: int,
+) -> None:
+    save_checkpoint(
+        path,
+        {
+            "kind": "ppo",
+            "update": update,
+            "global_step": global_step,
+            "policy": agent.policy.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "torch_rng": generator.get_state(),
+            "numpy_rng": rng.bit_generator.state,
+            "episodes": [list(e) for e in window],
+            "encoder_digest": _encoder_digest(agent.encoder),
+            "config": to_dict(config),
+        },
+    )
+
+
+def _restore(
+    path: Path,
+    agent: Agent,
+    optimizer: torch.optim.Optimizer,
+    generator: torch.Generator,
+    rng: np.random.Generator,
+    window: deque[EpisodeRecord],
+) -> tuple[int, int]:
+    """Load a :func:`_save` checkpoint into the given objects; returns ``(update, global_step)``."""
+    state = load_checkpoint(path)
+    if state.get("kind") != "ppo":
+        raise CheckpointError(f"{path}: not a PPO checkpoint (kind={state.get('kind')!r})")
+    if state["encoder_digest"] != _encoder_digest(agent.encoder):
+        raise CheckpointError(f"{path}: saved with a different frozen encoder; resume with the same encoder weights")
+    try:
+        agent.policy.load_state_dict(state["policy"])
+        optimizer.load_state_dict(state["optimizer"])
+    except (RuntimeError, ValueError, KeyError) as err:
+        first = str(err).strip().splitlines()[0]
+        raise CheckpointError(f"{path}: does not match this policy ({first})") from None
+    generator.set_state(state["torch_rng"])
+    rng.bit_generator.state = state["numpy_rng"]
+    window.extend(EpisodeRecord(*row) for row in state["episodes"])
+    return int(state["update"]), int(state["global_step"])
+
+
+def _progress_bar(enabled: bool, total: int, initial: int) -> Any:
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, desc="ppo", unit="update")
+
+
+__all__ = ["CHECKPOINT_NAME", "EPISODE_WINDOW", "train_ppo"]
