@@ -1,0 +1,112 @@
+"""`autonav eval`: score a trained agent (``agent.pt``) on unseen episodes.
+
+    autonav eval --checkpoint runs/quick-retrain/agent.pt --split test --episodes 100 --out results.json
+    autonav eval --checkpoint agent.pt --episodes-file episodes/test.json.gz --sampled --workers 2 --out r.json
+
+Writes ``results.json`` (Success, SPL, SoftSPL, distance to goal, path length, collisions: mean and 95%
+CI overall and per difficulty band, and every episode's record), ``<stem>_spl_vs_distance.png`` (seed
+Figure 4, bottom) and top-down trajectory maps of the first few episodes in ``<stem>_maps/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("eval", help="evaluate agent.pt on unseen episodes; write results.json and plots",
+                                   description=__doc__.splitlines()[0],
+                                   formatter_class=argparse.RawDescriptionHelpFormatter,
+                                   epilog="\n".join(__doc__.splitlines()[2:5]))
+    parser.add_argument("--checkpoint", required=True, help="agent.pt written by `autonav retrain`")
+    parser.add_argument("--split", default="test", choices=("train", "val", "test"),
+                        help="scene split to evaluate on (default: test, never trained on)")
+    parser.add_argument("--episodes", type=int, default=None,
+                        help="number of episodes (default 100; with --episodes-file: the first N, default all)")
+    parser.add_argument("--episodes-file", default=None, help="Habitat-format .json.gz episodes instead of generated ones")
+    parser.add_argument("--episode-seed", type=int, default=0, help="seed of the generated episodes (default 0)")
+    parser.add_argument("--out", required=True, help="results JSON file")
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--deterministic", dest="deterministic", action="store_true", default=True,
+                      help="argmax actions (default)")
+    mode.add_argument("--sampled", dest="deterministic", action="store_false", help="sample actions from the policy")
+    parser.add_argument("--seed", type=int, default=0, help="seed of sampled actions (default 0)")
+    parser.add_argument("--workers", type=int, default=2, help="worker processes (0: this process; default 2)")
+    parser.add_argument("--maps", type=int, default=4, help="trajectory maps to draw (default 4)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from autonav.episodes import load_episodes
+    from autonav.errors import ConfigError
+    from autonav.retrain.agent import load_agent
+    from autonav.retrain.evaluate import (
+        agent_search_config,
+        check_split,
+        evaluate_agent,
+        format_table,
+        json_safe,
+        make_episodes,
+        summarize,
+        task_config,
+    )
+    from autonav.retrain.plots import plot_spl_vs_distance, save_trajectory_maps
+    from autonav.utils.checkpoint import atomic_write_json
+
+    if args.episodes is not None and args.episodes < 1:
+        raise ConfigError(f"--episodes: expected >= 1, got {args.episodes}")
+    if args.workers < 0 or args.maps < 0:
+        raise ConfigError("--workers and --maps: expected >= 0")
+    out = Path(args.out)
+    if out.suffix != ".json":
+        raise ConfigError(f"--out {out}: expected a .json file name")
+    agent = load_agent(args.checkpoint)
+    config = agent_search_config(agent, args.checkpoint)
+    task = task_config(config)
+    if args.episodes_file is not None:
+        episodes = load_episodes(args.episodes_file, sim_config=config.sim)
+        episodes = episodes[: args.episodes] if args.episodes is not None else episodes
+        check_split(episodes, args.split, args.episodes_file)
+    else:
+        episodes = make_episodes(args.split, args.episodes or 100, args.episode_seed, config)
+
+    start, load = time.perf_counter(), _load_average()
+    with tqdm(total=len(episodes), desc=f"eval {args.split}", unit="ep", disable=args.no_progress) as bar:
+        result = evaluate_agent(agent, episodes, task, deterministic=args.deterministic, workers=args.workers,
+                                seed=args.seed, split=args.split, record_trajectories=args.maps > 0,
+                                progress=bar.update)
+    seconds = time.perf_counter() - start
+
+    report = summarize(result.records)
+    plot = plot_spl_vs_distance({f"{agent.arch.to_string()} ({agent.stage})": result.records},
+                                out.with_name(f"{out.stem}_spl_vs_distance.png"))
+    maps = save_trajectory_maps(episodes, result.records, result.trajectories or {}, config.sim,
+                                out.with_name(f"{out.stem}_maps"), args.maps, task.success_distance)
+    document = {
+        "checkpoint": str(args.checkpoint), "arch_string": agent.arch.to_string(), "stage": agent.stage,
+        "blind": agent.blind, "split": args.split, "mode": "deterministic" if args.deterministic else "sampled",
+        "seed": args.seed, "episodes_file": args.episodes_file, "episode_seed": args.episode_seed,
+        "num_episodes": len(episodes), "workers": args.workers, "seconds": round(seconds, 2),
+        "load_average": load, **report, "files": {"spl_vs_distance": str(plot), "maps": [str(p) for p in maps]},
+    }
+    atomic_write_json(out, json_safe(document))
+    print(f"{agent.arch.to_string()} after {agent.stage}{' (blind)' if agent.blind else ''}: {len(episodes)} "
+          f"{args.split} episodes, {document['mode']} actions, {seconds:.1f} s with {args.workers} workers "
+          f"(load average {load})")
+    print(format_table(report))
+    print(f"results {out}\nplot    {plot}\nmaps    {out.with_name(f'{out.stem}_maps')}")
+    return 0
+
+
+def _load_average() -> list[float] | None:
+    import os
+
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        return None

@@ -1,0 +1,82 @@
+"""`autonav retrain`: train one architecture with the three-stage protocol (auxiliary -> BC -> PPO).
+
+    autonav retrain --arch runs/quick/architecture.json --config searches/quick.yaml --out runs/quick-retrain
+    autonav retrain --arch baseline.json --config searches/quick.yaml --out runs/blind --blind
+    autonav retrain ... --stages aux,bc            # then later: --stages ppo (reads aux/ and bc/ from --out)
+    autonav retrain ... --inherit-supernet runs/quick  # encoder weights from the search's supernet, no Stage 1
+
+Writes ``agent.pt`` (what `autonav eval` loads), per-stage folders with checkpoints and TensorBoard logs,
+and ``retrain_summary.json``; ``--resume`` skips complete stages and continues an interrupted one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from autonav.retrain.stages import RetrainOutcome
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("retrain", help="retrain an architecture: auxiliary -> BC -> PPO; writes agent.pt",
+                                   description=__doc__.splitlines()[0],
+                                   formatter_class=argparse.RawDescriptionHelpFormatter,
+                                   epilog="\n".join(__doc__.splitlines()[2:7]))
+    parser.add_argument("--arch", required=True, help="architecture JSON (from `autonav search` or `autonav export`)")
+    parser.add_argument("--config", required=True, help="search YAML with an optional retrain: section")
+    parser.add_argument("--out", required=True, help="output folder, e.g. runs/quick-retrain")
+    parser.add_argument("--stages", default=None,
+                        help="comma-separated subset of aux,bc,ppo (default: all that apply)")
+    parser.add_argument("--blind", action="store_true", help="control agent: the encoder sees only zeros")
+    parser.add_argument("--inherit-supernet", metavar="RUN_DIR", default=None,
+                        help="take the encoder's weights from RUN_DIR/stage1/encoder.pt instead of Stage 1")
+    parser.add_argument("--data-dir", default=None,
+                        help="where frames and demonstrations are collected / reused (default: OUT/data)")
+    parser.add_argument("--seed", type=int, default=None, help="override the config's seed")
+    parser.add_argument("--resume", action="store_true", help="skip complete stages, continue an interrupted one")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from autonav.retrain.stages import parse_stages, run_retrain
+    from autonav.search.config import load_search_config
+    from autonav.search_space import load_architecture
+
+    arch = load_architecture(args.arch)
+    config = load_search_config(args.config)
+    if args.seed is not None:
+        config = dataclasses.replace(config, seed=args.seed)
+    stages = parse_stages(args.stages, args.blind, args.inherit_supernet is not None)
+    outcome = run_retrain(arch, config, args.out, stages=stages, blind=args.blind,
+                          inherit_supernet=args.inherit_supernet, data_dir=args.data_dir, resume=args.resume,
+                          progress=not args.no_progress)
+    print(format_summary(outcome))
+    return 0
+
+
+def format_summary(outcome: RetrainOutcome) -> str:
+    """The console summary: what ran, the validation numbers after each stage, where the files are."""
+
+    def fmt(v: float | None) -> str:
+        return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"
+
+    lines = [
+        "",
+        f"architecture  {outcome.arch_string}   params {outcome.params / 1e6:.3f}M   MACs {outcome.macs / 1e6:.2f}M",
+        f"stages run    {','.join(outcome.stages_run) or '-'}"
+        + (f"   (skipped, complete: {','.join(outcome.stages_skipped)})" if outcome.stages_skipped else ""),
+        f"reached       {outcome.stage_reached or '-'}",
+    ]
+    for stage, means in outcome.validation.items():
+        lines.append(f"val after {stage:<4} success {fmt(means.get('success'))}   spl {fmt(means.get('spl'))}   "
+                     f"soft_spl {fmt(means.get('soft_spl'))}")
+    out = outcome.out_dir
+    if outcome.agent_path is not None:
+        lines.append(f"agent         {outcome.agent_path}   (autonav eval --checkpoint {outcome.agent_path} ...)")
+    lines += [f"summary       {out / 'retrain_summary.json'}", f"tensorboard   tensorboard --logdir {out}"]
+    return "\n".join(lines)

@@ -1,0 +1,246 @@
+"""A trained agent on disk (``agent.pt``) and as an evaluation policy.
+
+``agent.pt`` is what `autonav retrain` writes after each stage and what `autonav eval` loads. It is one
+atomic ``torch.save`` of plain data and tensors, so ``torch.load(..., weights_only=True)`` reads it::
+
+    format, format_version      "autonav-agent", 1
+    architecture                the architecture JSON document (space, ops, in/out sizes, params, MACs)
+    feature_dim                 width of the encoder's flat feature
+    encoder                     state dict of the standalone encoder (``build_encoder(arch, feature_dim)``)
+    policy                      state dict of the RecurrentPolicy
+    hidden_size, num_actions, goal_dim   the policy's shape
+    channels                    observation keys stacked into the encoder input, e.g. ["rgb", "depth"]
+    blind                       the control agent: its encoder sees only zeros
+    stage                       the last stage the agent went through: "bc" or "ppo"
+    config                      the resolved search config (with its ``retrain`` section)
+    provenance                  free-form plain data (seed, stages, encoder source, validation)
+
+Loading rebuilds the encoder from the architecture and checks the weights against it tensor by tensor,
+so a checkpoint whose weights belong to another architecture is a one-line
+:class:`~autonav.errors.CheckpointError` naming the first tensor that differs, never a traceback.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import zlib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from autonav.errors import AutonavError, CheckpointError
+from autonav.evaluation import EvalState
+from autonav.policy import (
+    NO_ACTION,
+    RecurrentPolicy,
+    observations_to_image,
+    pointgoal_from_observations,
+)
+from autonav.policy.recurrent import POINTGOAL_DIM
+from autonav.search_space import (
+    Architecture,
+    architecture_from_dict,
+    architecture_to_dict,
+    build_encoder,
+)
+from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
+
+AGENT_FORMAT = "autonav-agent"
+AGENT_FORMAT_VERSION = 1
+NUM_ACTIONS = 3  # PointNav without STOP (the seed's setting)
+RGBD: tuple[str, ...] = ("rgb", "depth")
+
+
+class BlindEncoder(nn.Module):
+    """The ``--blind`` control: the wrapped encoder gets an all-zero image, so its feature is a constant.
+
+    If a blind agent navigates as well as a sighted one, the encoder did not matter; the gap between the
+    two is what the visual encoder buys.
+    """
+
+    def __init__(self, encoder: nn.Module) -> None:
+        super().__init__()
+        self.encoder = encoder
+
+    def forward(self, x: Tensor) -> Any:
+        return self.encoder(torch.zeros_like(x))
+
+
+def frozen_view(encoder: nn.Module, blind: bool) -> nn.Module:
+    """What the policy actually looks through: the encoder, or the encoder fed zeros (blind)."""
+    return BlindEncoder(encoder) if blind else encoder
+
+
+def state_digest(module: nn.Module) -> str:
+    """SHA-256 of a module's state (names, shapes, bytes): identifies the features a policy learned on."""
+    digest = hashlib.sha256()
+    for name, tensor in module.state_dict().items():
+        digest.update(name.encode())
+        digest.update(str(tuple(tensor.shape)).encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()
+
+
+@dataclass
+class TrainedAgent:
+    """An agent in memory: the architecture, the frozen encoder, the policy and how to feed them."""
+
+    arch: Architecture
+    feature_dim: int
+    encoder: nn.Module
+    policy: RecurrentPolicy
+    channels: tuple[str, ...] = RGBD
+    blind: bool = False
+    stage: str = "bc"
+    config: dict[str, Any] = field(default_factory=dict)
+    provenance: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def view(self) -> nn.Module:
+        """The encoder as the policy sees it (zero input when blind)."""
+        return frozen_view(self.encoder, self.blind)
+
+
+def save_agent(path: str | Path, agent: TrainedAgent) -> None:
+    """Write ``agent`` as ``agent.pt`` (atomic; format in the module docstring)."""
+    record = architecture_to_dict(agent.arch, feature_dim=agent.feature_dim)
+    save_checkpoint(Path(path), {
+        "format": AGENT_FORMAT,
+        "format_version": AGENT_FORMAT_VERSION,
+        "architecture": record,
+        "feature_dim": agent.feature_dim,
+        "encoder": agent.encoder.state_dict(),
+        "policy": agent.policy.state_dict(),
+        "hidden_size": agent.policy.hidden_size,
+        "num_actions": agent.policy.num_actions,
+        "goal_dim": agent.policy.goal_dim,
+        "channels": list(agent.channels),
+        "blind": agent.blind,
+        "stage": agent.stage,
+        "config": agent.config,
+        "provenance": agent.provenance,
+    })
+
+
+def check_weights(module: nn.Module, state: Mapping[str, Any], what: str, where: str) -> None:
+    """Load ``state`` into ``module`` strictly; any mismatch is one CheckpointError naming the first tensor."""
+    if not isinstance(state, Mapping):
+        raise CheckpointError(f"{where}: {what} weights are not a state dict")
+    expected = module.state_dict()
+    missing = [k for k in expected if k not in state]
+    unexpected = [k for k in state if k not in expected]
+    if missing:
+        raise CheckpointError(f"{where}: {what} weights do not match: {missing[0]!r} is missing "
+                              f"({len(missing)} missing, {len(unexpected)} unexpected)")
+    if unexpected:
+        raise CheckpointError(f"{where}: {what} weights do not match: unexpected tensor {unexpected[0]!r}")
+    for key, tensor in expected.items():
+        got = state[key]
+        if not isinstance(got, Tensor) or tuple(got.shape) != tuple(tensor.shape):
+            shape = list(got.shape) if isinstance(got, Tensor) else type(got).__name__
+            raise CheckpointError(f"{where}: {what} weights do not match: {key} is {shape} in the checkpoint "
+                                  f"but {list(tensor.shape)} in the model")
+    module.load_state_dict(state)
+
+
+def load_agent(path: str | Path) -> TrainedAgent:
+    """Read ``agent.pt``, rebuild encoder and policy, and check every weight against the architecture."""
+    path = Path(path)
+    state = load_checkpoint(path)
+    if state.get("format") != AGENT_FORMAT:
+        raise CheckpointError(f"{path}: not an agent checkpoint (format={state.get('format')!r}; "
+                              "expected the agent.pt that `autonav retrain` writes)")
+    if state.get("format_version") != AGENT_FORMAT_VERSION:
+        raise CheckpointError(f"{path}: format_version {state.get('format_version')!r} is not supported "
+                              f"(expected {AGENT_FORMAT_VERSION})")
+    for key in ("architecture", "feature_dim", "encoder", "policy", "hidden_size", "num_actions", "goal_dim",
+                "channels", "blind", "stage"):
+        if key not in state:
+            raise CheckpointError(f"{path}: {key}: required field is missing")
+    try:
+        arch = architecture_from_dict(state["architecture"], f"{path}: architecture")
+        encoder = build_encoder(arch, int(state["feature_dim"]))
+        policy = RecurrentPolicy(int(state["feature_dim"]), int(state["goal_dim"]), int(state["num_actions"]),
+                                 int(state["hidden_size"]))
+    except (ValueError, TypeError) as err:
+        raise CheckpointError(f"{path}: cannot rebuild the agent ({err})") from None
+    except AutonavError as err:
+        raise CheckpointError(str(err)) from None
+    check_weights(encoder, state["encoder"], f"encoder ({arch.to_string()})", str(path))
+    check_weights(policy, state["policy"], "policy", str(path))
+    encoder.eval()
+    policy.eval()
+    return TrainedAgent(arch=arch, feature_dim=int(state["feature_dim"]), encoder=encoder, policy=policy,
+                        channels=tuple(state["channels"]), blind=bool(state["blind"]), stage=str(state["stage"]),
+                        config=dict(state.get("config") or {}), provenance=dict(state.get("provenance") or {}))
+
+
+class AgentPolicy:
+    """A trained agent as an :func:`autonav.evaluation.evaluate` policy (picklable for worker processes).
+
+    The GRU state, the episode's action generator and the previous action live in ``state.memory``, so
+    one object serves every episode. ``deterministic`` takes the argmax action; otherwise actions are
+    sampled from a generator seeded by ``(seed, episode_id)``, so a sampled evaluation gives the same
+    result whatever the number of workers. Unpickled in a worker it runs one torch thread: the workers
+    are the parallelism.
+    """
+
+    def __init__(self, encoder: nn.Module, policy: RecurrentPolicy, channels: Sequence[str] = RGBD,
+                 blind: bool = False, deterministic: bool = True, seed: int = 0) -> None:
+        self.view = frozen_view(encoder, blind)
+        self.policy = policy
+        self.channels = tuple(channels)
+        self.deterministic = deterministic
+        self.seed = seed
+
+    @classmethod
+    def from_agent(cls, agent: TrainedAgent, deterministic: bool = True, seed: int = 0) -> AgentPolicy:
+        return cls(agent.encoder, agent.policy, agent.channels, agent.blind, deterministic, seed)
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        torch.set_num_threads(1)
+
+    @torch.no_grad()
+    def __call__(self, obs: dict[str, Any], state: EvalState) -> int:
+        memory = state.memory
+        if "hidden" not in memory:
+            self.view.eval()
+            self.policy.eval()
+            memory["hidden"] = self.policy.initial_hidden(1)
+            key = zlib.crc32(state.episode.episode_id.encode()) ^ (self.seed * 0x9E3779B1 & 0xFFFFFFFF)
+            memory["generator"] = torch.Generator().manual_seed(int(key))
+        feature = self.view(observations_to_image(obs, self.channels)).feature
+        goal = pointgoal_from_observations(obs)
+        prev = torch.tensor([NO_ACTION if state.prev_action is None else int(state.prev_action)])
+        mask = torch.tensor([0.0 if state.step == 0 else 1.0])
+        out = self.policy.act(feature, goal, prev, memory["hidden"], mask, deterministic=self.deterministic,
+                              generator=memory["generator"])
+        memory["hidden"] = out.hidden
+        return int(out.action.item())
+
+
+def new_policy(feature_dim: int, hidden_size: int, seed: int) -> RecurrentPolicy:
+    """A freshly initialised PointNav policy, its weights fixed by ``seed`` alone (global RNG untouched)."""
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        return RecurrentPolicy(feature_dim, POINTGOAL_DIM, NUM_ACTIONS, hidden_size)
+
+
+__all__ = [
+    "AGENT_FORMAT",
+    "AGENT_FORMAT_VERSION",
+    "AgentPolicy",
+    "BlindEncoder",
+    "TrainedAgent",
+    "check_weights",
+    "frozen_view",
+    "load_agent",
+    "new_policy",
+    "save_agent",
+    "state_digest",
+]

@@ -1,0 +1,203 @@
+"""Stage 2 of the retrain: behavioural cloning of the GRU policy on a fixed, frozen encoder.
+
+The encoder does not learn in this stage (seed §3.1: "pre-training the policy module π with fixed f"),
+so its feature of every demonstration frame is computed exactly once (:func:`encode_demonstrations`)
+and the policy trains on ``Demonstration(observation=features, ...)``: an update costs a GRU pass, not
+a CNN pass, and the frames can be dropped from memory. Training walks the demonstrations in truncated-
+BPTT chunks with the hidden state carried from chunk to chunk of the same lanes
+(:class:`autonav.search.bc_search.ChunkStream`, the same walk the search's policy step uses), with the
+expert's soft labels as targets (:func:`autonav.policy.bc_loss`).
+
+The whole loop state (iteration, policy, Adam, the stream position and carried state, the validation
+history) is one atomic checkpoint, so a resumed run ends at exactly the weights of an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from autonav.errors import CheckpointError
+from autonav.policy import (
+    Demonstration,
+    RecurrentPolicy,
+    bc_accuracy,
+    bc_loss,
+    encode_pointgoal,
+)
+from autonav.retrain.agent import check_weights
+from autonav.retrain.config import RetrainBCConfig
+from autonav.search.bc_search import ChunkStream
+from autonav.search.demos import DemoSet
+from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
+
+CHECKPOINT = "checkpoint.pt"
+_STREAM_SALT = 17
+Validator = Callable[[int], dict[str, Any]]
+"""``validate(iteration) -> summary``: called every ``validation.every`` updates and at the end."""
+
+
+@torch.no_grad()
+def encode_demonstrations(encoder: nn.Module, demos: DemoSet, batch_size: int = 256) -> DemoSet:
+    """The same demonstrations with each frame replaced by the frozen encoder's feature ``[L, D]`` float32.
+
+    ``encoder`` is what the policy will look through (e.g. a :class:`~autonav.retrain.agent.BlindEncoder`);
+    it runs in eval mode and its mode is restored afterwards. Frames are ``[L, H, W, C]`` in the
+    :func:`autonav.policy.observations_to_image` convention (``load_demonstrations`` stores them so).
+    """
+    was_training = encoder.training
+    encoder.eval()
+    out: list[Demonstration] = []
+    try:
+        for demo in demos.demos:
+            frames = np.asarray(demo.observation)
+            parts = []
+            for lo in range(0, len(frames), batch_size):
+                x = torch.from_numpy(np.ascontiguousarray(frames[lo : lo + batch_size])).float()
+                parts.append(encoder(x.permute(0, 3, 1, 2).contiguous()).feature.float())
+            features = torch.cat(parts).numpy()
+            out.append(Demonstration(observation=features, goal=demo.goal, action=demo.action, label=demo.label))
+    finally:
+        encoder.train(was_training)
+    return DemoSet(out, demos.scenes)
+
+
+@dataclass
+class BCResult:
+    """What the BC stage produced."""
+
+    policy: RecurrentPolicy
+    iterations: int
+    loss: float
+    """Mean BC loss over the last ``log_every`` updates."""
+    accuracy: float
+    validations: list[dict[str, Any]] = field(default_factory=list)
+    """One entry per validation: ``iteration`` and the summary means."""
+
+
+class BCTrainer:
+    """Behavioural cloning of ``policy`` on precomputed features (module docstring).
+
+    ``writer`` (a TensorBoard ``SummaryWriter``) gets ``bc/loss``, ``bc/accuracy`` and the validation's
+    ``val/<metric>``; ``validate`` runs every ``validate_every`` updates and after the last one.
+    """
+
+    def __init__(
+        self, policy: RecurrentPolicy, demos: DemoSet, config: RetrainBCConfig, seed: int, out_dir: str | Path,
+        writer: Any | None = None, validate: Validator | None = None, validate_every: int = 0,
+        progress: bool = True,
+    ) -> None:
+        first = np.asarray(demos.demos[0].observation)
+        if first.ndim != 2 or first.shape[1] != policy.feature_dim:
+            raise ValueError(f"BCTrainer: expected precomputed features [L, {policy.feature_dim}], got {first.shape}"
+                             " (run encode_demonstrations first)")
+        self.policy, self.config, self.seed = policy, config, seed
+        self.out_dir = Path(out_dir)
+        self.writer, self.validate, self.validate_every, self.progress = writer, validate, validate_every, progress
+        self.optimizer = torch.optim.Adam(policy.parameters(), lr=config.lr, betas=config.betas,
+                                          weight_decay=config.weight_decay)
+        self.stream = ChunkStream(demos, config.chunk_len, config.lanes, policy.hidden_size, seed, _STREAM_SALT)
+        self.iteration = 0
+        self.validations: list[dict[str, Any]] = []
+        self._window: list[tuple[float, float]] = []
+        self._last = (float("nan"), float("nan"))
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.out_dir / CHECKPOINT
+
+    def step(self) -> tuple[float, float]:
+        """One update on the next (T, N) chunk batch; the carried hidden state is detached."""
+        batch, hidden = self.stream.next()
+        t, n = batch.action.shape
+        out = self.policy.forward_sequence(batch.observation.float().reshape(t, n, -1),
+                                           encode_pointgoal(batch.goal.float()), batch.prev_action, hidden,
+                                           batch.masks)
+        loss = bc_loss(out.logits, batch.label, batch.valid)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.policy.parameters(), self.config.grad_clip)
+        self.optimizer.step()
+        self.stream.hidden = out.hidden.detach()
+        return float(loss.detach()), float(bc_accuracy(out.logits.detach(), batch.label, batch.valid))
+
+    def run(self, resume: bool = True) -> BCResult:
+        """Train up to ``config.iterations`` updates, checkpointing and validating on the way."""
+        cfg = self.config
+        if resume and self.checkpoint_path.is_file():
+            self.load_state_dict(load_checkpoint(self.checkpoint_path))
+        self.policy.train()
+        bar = tqdm(total=cfg.iterations, initial=self.iteration, desc="retrain bc", unit="it",
+                   disable=not self.progress, leave=False)
+        try:
+            while self.iteration < cfg.iterations:
+                loss, acc = self.step()
+                self.iteration += 1
+                self._window.append((loss, acc))
+                if self.iteration % cfg.log_every == 0:
+                    self._log()
+                    bar.set_postfix(loss=f"{loss:.3f}", acc=f"{acc:.2f}")
+                last = self.iteration == cfg.iterations
+                if self.validate is not None and (last or (self.validate_every and
+                                                            self.iteration % self.validate_every == 0)):
+                    self._validate()
+                if self.iteration % cfg.checkpoint_every == 0 or last:
+                    self.save()
+                bar.update(1)
+        finally:
+            bar.close()
+        if self._window:  # updates since the last log line
+            self._log()
+        loss, acc = self._last
+        return BCResult(policy=self.policy, iterations=self.iteration, loss=loss, accuracy=acc,
+                        validations=list(self.validations))
+
+    def _log(self) -> None:
+        self._last = (float(np.mean([w[0] for w in self._window])), float(np.mean([w[1] for w in self._window])))
+        if self.writer is not None:
+            self.writer.add_scalar("bc/loss", self._last[0], self.iteration)
+            self.writer.add_scalar("bc/accuracy", self._last[1], self.iteration)
+        self._window = []
+
+    def _validate(self) -> None:
+        assert self.validate is not None
+        summary = self.validate(self.iteration)
+        self.validations.append({"iteration": self.iteration, **summary})
+        if self.writer is not None:
+            for name, value in summary.items():
+                self.writer.add_scalar(f"val/{name}", value, self.iteration)
+        self.policy.train()
+
+    # -- checkpointing ---------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {"kind": "retrain-bc", "iteration": self.iteration, "policy": self.policy.state_dict(),
+                "optimizer": self.optimizer.state_dict(), "stream": self.stream.state_dict(),
+                "validations": self.validations, "seed": self.seed}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        where = str(self.checkpoint_path)
+        if state.get("kind") != "retrain-bc":
+            raise CheckpointError(f"{where}: not a BC checkpoint (kind={state.get('kind')!r})")
+        if state.get("seed") != self.seed:
+            raise CheckpointError(f"{where}: written with seed {state.get('seed')}, this run has seed {self.seed}")
+        check_weights(self.policy, state["policy"], "policy", where)
+        try:
+            self.optimizer.load_state_dict(state["optimizer"])
+        except (ValueError, KeyError) as err:
+            raise CheckpointError(f"{where}: optimiser state does not match ({err})") from None
+        self.stream.load_state_dict(state["stream"])
+        self.iteration = int(state["iteration"])
+        self.validations = list(state["validations"])
+
+    def save(self) -> None:
+        save_checkpoint(self.checkpoint_path, self.state_dict())
+
+
+__all__ = ["BCResult", "BCTrainer", "Validator", "encode_demonstrations"]

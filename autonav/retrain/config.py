@@ -1,0 +1,153 @@
+"""Settings of Stage 3 retraining (`autonav retrain`): the ``retrain:`` section of a search YAML.
+
+The same ``searches/<name>.yaml`` that ran the search carries these, so a retrain reuses the search's
+``sim`` (image size), ``encoder.feature_dim``, ``frames`` and ``auxiliary`` (Stage 1 of the standalone
+encoder) and ``demos`` (the shortest-path demonstrations for behavioural cloning); this section adds the
+policy, BC, PPO and validation knobs. Every field has a default sized so that ``searches/quick.yaml``
+retrains in a few minutes on 2 CPU cores; the seed's values (§4.1) are the defaults where it gives them:
+Adam 2.5e-4 with betas (0.5, 0.999) and weight decay 1e-3 in both stages, gamma 0.99, GAE tau 0.95,
+clip 0.2, 128-step rollouts, 4 epochs.
+
+The top-level ``seed`` of the search config (or ``--seed``) fixes every random choice of the retrain;
+``ppo.seed`` is overwritten with it, as ``auxiliary.seed`` is in :class:`~autonav.search.config.SearchConfig`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Literal
+
+from autonav.envs.config import RewardConfig
+from autonav.episodes import BANDS
+from autonav.rl.config import PPOConfig
+
+STAGES: tuple[str, ...] = ("aux", "bc", "ppo")
+"""The three stages of §3.1 in order: auxiliary pretraining, behavioural cloning, PPO fine-tuning."""
+
+
+@dataclass
+class RetrainBCConfig:
+    """Stage 2 of the retrain: behavioural cloning of the GRU policy on frozen-encoder features."""
+
+    iterations: int = 400
+    """Policy updates in total (one truncated-BPTT batch each); a resumed run continues up to this count."""
+    chunk_len: int = 16
+    """Steps per truncated-BPTT chunk (the hidden state is carried, detached, from chunk to chunk)."""
+    lanes: int = 8
+    """Sequences per batch (the N of a (T, N) batch)."""
+    lr: float = 2.5e-4
+    """Adam learning rate (seed §4.1)."""
+    betas: tuple[float, float] = (0.5, 0.999)
+    """Adam betas (seed §4.1)."""
+    weight_decay: float = 1e-3
+    """Adam weight decay (seed §4.1: 0.001 in both stages)."""
+    grad_clip: float = 1.0
+    """Max gradient norm of a policy update."""
+    checkpoint_every: int = 100
+    """Write ``bc/checkpoint.pt`` every this many updates (and at the end)."""
+    log_every: int = 10
+    """TensorBoard scalars every this many updates."""
+    feature_batch: int = 256
+    """Frames per encoder forward when the frozen features are precomputed."""
+
+    def __post_init__(self) -> None:
+        for name in ("iterations", "chunk_len", "lanes", "checkpoint_every", "log_every", "feature_batch"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        if self.lr <= 0 or self.grad_clip <= 0:
+            raise ValueError(f"lr and grad_clip: expected > 0, got {self.lr} and {self.grad_clip}")
+        if self.weight_decay < 0:
+            raise ValueError(f"weight_decay: expected >= 0, got {self.weight_decay}")
+        if not all(0.0 <= b < 1.0 for b in self.betas):
+            raise ValueError(f"betas: expected two values in [0, 1), got {list(self.betas)}")
+
+
+@dataclass
+class RetrainPPOConfig(PPOConfig):
+    """Stage 3: recurrent PPO (every :class:`~autonav.rl.PPOConfig` field) plus the run's size and envs."""
+
+    total_steps: int = 16384
+    """Environment steps in total over all envs (rounded up to whole rollouts)."""
+    num_envs: int = 2
+    """Parallel PointNav environments (one ``SubprocVecEnv`` worker process each; the seed uses 16)."""
+    scenes: int = 0
+    """Self-sampled training episodes come from the first this many ``train`` scenes (0: all of them)."""
+    episodes_per_scene: int = 10
+    """Episodes an env draws in a scene before it builds another (scene builds cost ~0.2 s)."""
+    vec_env: Literal["subproc", "dummy"] = "subproc"
+    """``subproc``: SB3 ``SubprocVecEnv`` (one process per env); ``dummy``: all envs in this process."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("total_steps", "num_envs", "episodes_per_scene"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        if self.scenes < 0:
+            raise ValueError(f"scenes: expected >= 0, got {self.scenes}")
+        if self.num_minibatches > self.num_envs:
+            raise ValueError(f"num_minibatches: minibatches hold whole envs, so at most num_envs="
+                             f"{self.num_envs}, got {self.num_minibatches}")
+
+    def ppo_config(self, seed: int) -> PPOConfig:
+        """The plain :class:`PPOConfig` that :func:`autonav.rl.train_ppo` takes, with the run's seed."""
+        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(PPOConfig)}
+        return PPOConfig(**{**values, "seed": seed})
+
+
+@dataclass
+class ValidationConfig:
+    """Periodic validation during BC and PPO: Success / SPL on a small, fixed set of ``val`` episodes."""
+
+    episodes: int = 10
+    """Validation episodes (generated once from ``seed``, the same for every run and every seed)."""
+    every: int = 200
+    """BC: validate every this many policy updates (and at the end)."""
+    ppo_every: int = 32
+    """PPO: validate every this many PPO updates (and at the end)."""
+    bands: list[str] = field(default_factory=lambda: list(BANDS))
+    """Difficulty bands of the validation episodes."""
+    episodes_per_scene: int = 5
+    """Validation episodes per ``val`` scene."""
+    workers: int = 0
+    """Worker processes of the validation (0: in the training process)."""
+    seed: int = 0
+    """Seed of the validation episodes (deliberately not the run's seed, so runs compare on one set)."""
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "every", "ppo_every", "episodes_per_scene"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        if self.workers < 0:
+            raise ValueError(f"workers: expected >= 0, got {self.workers}")
+        unknown = [b for b in self.bands if b not in BANDS]
+        if unknown or not self.bands:
+            raise ValueError(f"bands: expected a non-empty subset of {list(BANDS)}, got {self.bands}")
+
+
+@dataclass
+class RetrainConfig:
+    """Retraining a fixed architecture with the three-stage protocol of §3.1 (auxiliary -> BC -> PPO)."""
+
+    hidden_size: int = 256
+    """GRU state size of the policy (SplitNet uses 256)."""
+    max_steps: int = 500
+    """Episode step limit in PPO, validation and ``autonav eval`` (seed §4.1: 500)."""
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    """Eq. 1: ``d_{t-1} - d_t + slack``, plus ``success_bonus`` on success."""
+    aux_iterations: int | None = None
+    """Stage 1 steps of the standalone encoder; None: the search's ``auxiliary.iterations``."""
+    bc: RetrainBCConfig = field(default_factory=RetrainBCConfig)
+    ppo: RetrainPPOConfig = field(default_factory=RetrainPPOConfig)
+    validation: ValidationConfig = field(default_factory=ValidationConfig)
+
+    def __post_init__(self) -> None:
+        if self.hidden_size < 1:
+            raise ValueError(f"hidden_size: expected >= 1, got {self.hidden_size}")
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps: expected >= 1, got {self.max_steps}")
+        if self.aux_iterations is not None and self.aux_iterations < 1:
+            raise ValueError(f"aux_iterations: expected >= 1 or null, got {self.aux_iterations}")
+
+
+__all__ = ["STAGES", "RetrainBCConfig", "RetrainConfig", "RetrainPPOConfig", "ValidationConfig"]

@@ -1,0 +1,123 @@
+"""Scoring a trained agent: episodes, the evaluation run, and the report `autonav eval` writes.
+
+Everything goes through :func:`autonav.evaluation.evaluate` (the one evaluation loop every command uses);
+this module adds the agent as a policy (:class:`~autonav.retrain.agent.AgentPolicy`), the task settings
+the agent was trained with, and the aggregation of the records: means with 95% CIs overall, per difficulty
+band and per episode (:func:`summarize`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+from autonav.config import from_dict
+from autonav.envs import PointNavConfig
+from autonav.episodes import BANDS, Episode, generate_episodes
+from autonav.errors import CheckpointError, ConfigError, EpisodeError
+from autonav.evaluation import EvalResult, evaluate
+from autonav.metrics import EpisodeMetrics, aggregate, aggregate_by
+from autonav.retrain.agent import AgentPolicy, TrainedAgent
+from autonav.search.config import SearchConfig
+from autonav.sim.splits import parse_scene_id, split_of
+
+HEADLINE: tuple[str, ...] = ("success", "spl", "soft_spl", "distance_to_goal", "path_length", "collisions")
+"""The metrics `autonav eval` reports (and validation logs), in this order."""
+
+
+def task_config(config: SearchConfig) -> PointNavConfig:
+    """PointNav settings of a retrain: the search's camera, the retrain's step limit and reward (Eq. 1)."""
+    return PointNavConfig(sim=config.sim, max_steps=config.retrain.max_steps, reward=config.retrain.reward)
+
+
+def agent_search_config(agent: TrainedAgent, where: str) -> SearchConfig:
+    """The search config stored in an agent checkpoint, validated again."""
+    try:
+        return from_dict(SearchConfig, agent.config)
+    except ConfigError as err:
+        raise CheckpointError(f"{where}: stored config is invalid ({err})") from None
+
+
+def make_episodes(split: str, num: int, seed: int, config: SearchConfig, bands: Sequence[str] = tuple(BANDS),
+                  episodes_per_scene: int = 10) -> list[Episode]:
+    """``num`` PointNav episodes on ``split``'s scenes, bands balanced, deterministic in ``seed``."""
+    return generate_episodes(split, num, seed=seed, bands=list(bands), episodes_per_scene=episodes_per_scene,
+                             sim_config=config.sim)
+
+
+def check_split(episodes: Sequence[Episode], split: str, source: str) -> None:
+    """Refuse episodes whose scenes are not in ``split`` (evaluating on training scenes by mistake)."""
+    for ep in episodes:
+        actual = split_of(parse_scene_id(ep.scene_id))
+        if actual != split:
+            raise EpisodeError(f"{source}: episode {ep.episode_id} is in scene {ep.scene_id} of split {actual!r}, "
+                               f"not {split!r} (pass --split {actual} to evaluate there)")
+
+
+def evaluate_agent(
+    agent: TrainedAgent,
+    episodes: Sequence[Episode],
+    task: PointNavConfig,
+    *,
+    deterministic: bool = True,
+    workers: int = 0,
+    seed: int = 0,
+    split: str = "test",
+    record_trajectories: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> EvalResult:
+    """Run ``agent`` on ``episodes`` (argmax or sampled actions), in ``workers`` processes."""
+    policy = AgentPolicy.from_agent(agent, deterministic=deterministic, seed=seed)
+    return evaluate(policy, episodes, "pointnav", task, split=split, num_workers=workers,
+                    record_trajectories=record_trajectories, progress=progress)
+
+
+def summarize(records: Sequence[EpisodeMetrics | Mapping[str, Any]]) -> dict[str, Any]:
+    """``{"summary", "by_difficulty", "episodes"}``: mean / 95% CI overall and per band, and the raw rows.
+
+    Per-band entries follow :data:`autonav.episodes.BANDS` order; bands with no episode are left out.
+    """
+    rows = [r.as_dict() if isinstance(r, EpisodeMetrics) else dict(r) for r in records]
+    by_band = aggregate_by(rows, "difficulty")
+    order = [b for b in BANDS if b in by_band] + sorted(b for b in by_band if b not in BANDS)
+    return {"summary": aggregate(rows), "by_difficulty": {b: by_band[b] for b in order}, "episodes": rows}
+
+
+def headline(summary: Mapping[str, Mapping[str, float]]) -> dict[str, float]:
+    """Just the means of the :data:`HEADLINE` metrics (for TensorBoard and validation histories)."""
+    return {name: float(summary[name]["mean"]) for name in HEADLINE if name in summary}
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` with every NaN / inf float replaced by None, so the file is strict JSON (e.g. a CI of n = 1)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
+
+
+def format_table(report: Mapping[str, Any]) -> str:
+    """The console table: one row per band and one for all episodes, mean ± 95% CI of each metric."""
+    head = f"{'episodes':<10}{'n':>5}" + "".join(f"{name:>22}" for name in HEADLINE)
+    lines = [head]
+    groups = [*report["by_difficulty"].items(), ("all", report["summary"])]
+    for name, summary in groups:
+        n = int(next(iter(summary.values()))["n"]) if summary else 0
+        cells = []
+        for metric in HEADLINE:
+            m = summary.get(metric)
+            if m is None or m["mean"] is None:
+                cells.append(f"{'-':>22}")
+                continue
+            ci = "" if m["ci95"] is None or math.isnan(m["ci95"]) else f" ± {m['ci95']:.3f}"
+            cells.append(f"{m['mean']:.3f}{ci}".rjust(22))
+        lines.append(f"{name:<10}{n:>5}" + "".join(cells))
+    return "\n".join(lines)
+
+
+__all__ = ["HEADLINE", "agent_search_config", "check_split", "evaluate_agent", "format_table", "headline",
+           "json_safe", "make_episodes", "summarize", "task_config"]

@@ -1,0 +1,474 @@
+"""`autonav retrain` end to end: the three-stage protocol of seed §3.1 for one fixed architecture.
+
+1. ``aux``: the standalone encoder on the auxiliary tasks (Eq. 4-10) over frames from ``collect_frames``;
+2. ``bc``: the GRU policy by behavioural cloning of shortest paths, encoder frozen (features precomputed);
+3. ``ppo``: the policy fine-tuned with recurrent PPO on Eq. 1's reward, encoder still frozen.
+
+Each stage writes its files under ``out_dir``, and a later stage reads an earlier one's output from
+there, so ``--stages`` can run a subset (``aux,bc`` today, ``ppo`` tomorrow)::
+
+    out_dir/
+      config.yaml, run.json       the resolved search config and the run's flags (architecture, blind, ...)
+      architecture.json           the architecture being retrained
+      val_episodes.json.gz        the fixed validation episodes
+      data/frames_train, frames_val, demos   Stage data (or under --data-dir, shareable between runs)
+      aux/                        train_auxiliary's checkpoint.pt, encoder.pt, heads.pt, tb/, eval/
+      bc/                         checkpoint.pt, features.pt (frozen features), validation.json, tb/, agent.pt
+      ppo/                        checkpoints/ppo_last.pt, validation.json, tb/, agent.pt
+      agent.pt                    the agent after the last stage reached (what `autonav eval` loads)
+      retrain_summary.json        headline numbers and where everything is
+
+A stage whose output exists is complete; one with only a checkpoint was interrupted. Without ``resume`` both
+are errors (nothing is silently redone or overwritten); with it, complete stages are skipped and an
+interrupted one continues from its checkpoint (BC resumes exactly; PPO as :func:`autonav.rl.train_ppo`
+documents: same weights and optimiser, fresh episodes).
+
+Options: ``blind`` feeds the encoder zeros (the control agent; no Stage 1), and ``inherit_supernet`` takes
+the encoder's weights from a search run's supernet (``RUN/stage1/encoder.pt``) instead of Stage 1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import shutil
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from torch import nn
+
+from autonav.config import to_dict
+from autonav.errors import ArchitectureError, ConfigError
+from autonav.retrain.agent import (
+    RGBD,
+    TrainedAgent,
+    check_weights,
+    frozen_view,
+    load_agent,
+    new_policy,
+    save_agent,
+    state_digest,
+)
+from autonav.retrain.bc import BCTrainer, encode_demonstrations
+from autonav.retrain.config import STAGES
+from autonav.retrain.evaluate import (
+    evaluate_agent,
+    headline,
+    json_safe,
+    make_episodes,
+    task_config,
+)
+from autonav.search.config import SearchConfig
+from autonav.search.demos import DemoSet
+from autonav.search_space import (
+    Architecture,
+    build_encoder,
+    build_supernet,
+    save_architecture,
+)
+from autonav.utils.checkpoint import (
+    atomic_write_bytes,
+    atomic_write_json,
+    load_checkpoint,
+    save_checkpoint,
+)
+
+IN_CHANNELS = 4  # RGB-D, the seed's input and what the frame and demonstration stores hold
+
+
+@dataclass
+class RetrainOutcome:
+    """Where a retrain put its results, and the headline numbers."""
+
+    out_dir: Path
+    arch_string: str
+    params: int
+    macs: int
+    stages_run: list[str]
+    stages_skipped: list[str]
+    stage_reached: str | None
+    """Last stage whose output exists (``aux``, ``bc`` or ``ppo``), or None."""
+    agent_path: Path | None
+    """``agent.pt`` if a policy exists yet."""
+    validation: dict[str, dict[str, float]] = field(default_factory=dict)
+    """Final validation means per stage (``bc``, ``ppo``)."""
+
+
+def parse_stages(text: str | None, blind: bool = False, inherit: bool = False) -> list[str]:
+    """``"aux,bc,ppo"`` -> the stages in protocol order; None: all that apply (no aux if blind / inheriting)."""
+    if text is None:
+        return [s for s in STAGES if not (s == "aux" and (blind or inherit))]
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    unknown = [s for s in names if s not in STAGES]
+    if unknown or not names:
+        raise ConfigError(f"--stages: unknown stage {unknown[0] if unknown else text!r} (known: {','.join(STAGES)})")
+    if "aux" in names and blind:
+        raise ConfigError("--stages: a --blind agent has no Stage 1 (its encoder sees zeros); leave out aux")
+    if "aux" in names and inherit:
+        raise ConfigError("--stages: --inherit-supernet replaces Stage 1; leave out aux")
+    return [s for s in STAGES if s in names]
+
+
+def check_architecture(arch: Architecture, config: SearchConfig) -> None:
+    """The architecture must take the frames the config renders: RGB-D at ``sim.height x sim.width``."""
+    if arch.in_channels != IN_CHANNELS:
+        raise ArchitectureError(f"in_channels: retraining uses RGB-D input ({IN_CHANNELS} channels), "
+                                f"the architecture has {arch.in_channels}")
+    size = (config.sim.height, config.sim.width)
+    if tuple(arch.image_size) != size:
+        raise ArchitectureError(f"image_size: the architecture is built for {list(arch.image_size)} but the config "
+                                f"renders {list(size)} (sim.height, sim.width); export it at that size")
+
+
+def _plain(obj: Any) -> Any:
+    return json.loads(json.dumps(obj))
+
+
+class _Layout:
+    """Paths of one retrain folder (module docstring)."""
+
+    def __init__(self, out: Path, data_dir: Path | None) -> None:
+        self.out = out
+        self.data = data_dir if data_dir is not None else out / "data"
+        self.aux, self.bc, self.ppo = out / "aux", out / "bc", out / "ppo"
+        self.agent = out / "agent.pt"
+
+    def status(self, stage: str) -> str:
+        """``done``, ``partial`` (interrupted) or ``new``."""
+        done = {"aux": self.aux / "encoder.pt", "bc": self.bc / "agent.pt", "ppo": self.ppo / "agent.pt"}[stage]
+        started = {"aux": [self.aux / "checkpoint.pt"], "bc": [self.bc / "checkpoint.pt", self.bc / "features.pt"],
+                   "ppo": [self.ppo / "checkpoints" / "ppo_last.pt"]}[stage]
+        if done.is_file():
+            return "done"
+        return "partial" if any(p.is_file() for p in started) else "new"
+
+
+def _check_out_dir(layout: _Layout, config: SearchConfig, run_info: dict[str, Any]) -> bool:
+    """Later calls on a folder must use the config and flags it was started with; True for a new folder."""
+    out = layout.out
+    saved_cfg, saved_run = out / "config.yaml", out / "run.json"
+    if saved_cfg.is_file():
+        if yaml.safe_load(saved_cfg.read_text()) != _plain(to_dict(config)):
+            raise ConfigError(f"{saved_cfg}: this retrain folder was started with another config; use another --out")
+        before = json.loads(saved_run.read_text()) if saved_run.is_file() else {}
+        for key, value in run_info.items():
+            if before.get(key) != value:
+                raise ConfigError(f"{saved_run}: this retrain folder was started with {key}={before.get(key)!r}, "
+                                  f"not {value!r}; use another --out")
+        return False
+    if out.exists() and any(out.iterdir()):
+        raise ConfigError(f"{out}: folder is not empty and holds no retrain; choose another --out")
+    return True
+
+
+def _init_out_dir(layout: _Layout, config: SearchConfig, run_info: dict[str, Any]) -> None:
+    layout.out.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(layout.out / "config.yaml", yaml.safe_dump(_plain(to_dict(config)), sort_keys=False).encode())
+    atomic_write_json(layout.out / "run.json", run_info)
+
+
+def _fresh_encoder(arch: Architecture, feature_dim: int, seed: int) -> nn.Module:
+    """A standalone encoder initialised from ``seed`` alone (the global RNG is left as it was)."""
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        return build_encoder(arch, feature_dim)
+
+
+def _freeze(encoder: nn.Module) -> nn.Module:
+    encoder.requires_grad_(False)
+    return encoder.eval()
+
+
+class Retrain:
+    """One retrain folder and the three stages (see the module docstring); :func:`run_retrain` drives it."""
+
+    def __init__(self, arch: Architecture, config: SearchConfig, out_dir: str | Path, *, blind: bool = False,
+                 inherit_supernet: str | Path | None = None, data_dir: str | Path | None = None,
+                 progress: bool = True) -> None:
+        check_architecture(arch, config)
+        if blind and inherit_supernet is not None:
+            raise ConfigError("--blind and --inherit-supernet exclude each other (a blind agent ignores its encoder)")
+        self.arch, self.config, self.seed = arch, config, config.seed
+        self.blind = blind
+        self.inherit = Path(inherit_supernet) if inherit_supernet is not None else None
+        self.layout = _Layout(Path(out_dir), Path(data_dir) if data_dir is not None else None)
+        self.progress = progress
+        self.feature_dim = config.encoder.feature_dim
+        self.task = task_config(config)
+        self._val_episodes: list | None = None
+
+    @property
+    def run_info(self) -> dict[str, Any]:
+        return {"arch_string": self.arch.to_string(), "image_size": list(self.arch.image_size), "blind": self.blind,
+                "inherit_supernet": str(self.inherit) if self.inherit else None, "seed": self.seed}
+
+    # -- stage 1 ---------------------------------------------------------------------------------------
+    def _frames(self) -> tuple[Path, Path]:
+        from autonav.auxiliary.collect import collect_frames
+
+        frames, sim = self.config.frames, self.config.sim
+        size = (sim.height, sim.width)
+        train = collect_frames(self.layout.data / "frames_train", "train", frames.train_scenes, frames.train_frames,
+                               size, frames.workers, self.seed, sim_config=sim, progress=self.progress)
+        val = collect_frames(self.layout.data / "frames_val", "val", frames.val_scenes, frames.val_frames, size,
+                             frames.workers, self.seed + 1, sim_config=sim, progress=self.progress)
+        return train, val
+
+    def stage_aux(self) -> dict[str, Any]:
+        """Stage 1 on the standalone encoder: ``train_auxiliary`` over this run's frames."""
+        from autonav.auxiliary.trainer import train_auxiliary
+
+        train_frames, val_frames = self._frames()
+        aux = self.config.auxiliary
+        iterations = self.config.retrain.aux_iterations or aux.iterations
+        aux = dataclasses.replace(aux, seed=self.seed, iterations=iterations, progress=aux.progress and self.progress)
+        encoder = _fresh_encoder(self.arch, self.feature_dim, self.seed)
+        result = train_auxiliary(encoder, aux, train_frames, self.layout.aux, resume=True, eval_data=val_frames)
+        last_eval = result.evaluations[-1] if result.evaluations else {}
+        return {"iterations": result.iterations, "losses": result.losses,
+                "eval": {k: v for k, v in last_eval.items() if isinstance(v, (int, float))}}
+
+    # -- the frozen encoder -----------------------------------------------------------------------------
+    def frozen_encoder(self) -> tuple[nn.Module, str]:
+        """The encoder Stages 2-3 look through, and where its weights came from."""
+        if self.blind:
+            return _freeze(_fresh_encoder(self.arch, self.feature_dim, self.seed)), "blind (random init, zero input)"
+        if self.inherit is not None:
+            path = self.inherit / "stage1" / "encoder.pt"
+            state = load_checkpoint(path)
+            supernet = build_supernet(self.arch.space, self.arch.in_channels, self.feature_dim, self.arch.image_size)
+            check_weights(supernet, state.get("model", {}), "supernet", str(path))
+            return _freeze(build_encoder(self.arch, self.feature_dim, supernet=supernet)), f"supernet {path}"
+        path = self.layout.aux / "encoder.pt"
+        if not path.is_file():
+            raise ConfigError(f"{path}: stage bc needs Stage 1's encoder; run --stages aux first "
+                              "(or pass --inherit-supernet RUN_DIR)")
+        encoder = build_encoder(self.arch, self.feature_dim)
+        check_weights(encoder, load_checkpoint(path).get("model", {}), f"encoder ({self.arch.to_string()})", str(path))
+        return _freeze(encoder), f"stage 1 {path}"
+
+    # -- validation -------------------------------------------------------------------------------------
+    def validation_episodes(self) -> list:
+        """The fixed ``val`` episodes (generated once, kept in ``val_episodes.json.gz``)."""
+        if self._val_episodes is None:
+            from autonav.episodes import load_episodes, save_episodes
+
+            path = self.layout.out / "val_episodes.json.gz"
+            val = self.config.retrain.validation
+            if path.is_file():
+                self._val_episodes = load_episodes(path, sim_config=self.config.sim)
+            else:
+                self._val_episodes = make_episodes("val", val.episodes, val.seed, self.config, val.bands,
+                                                   val.episodes_per_scene)
+                save_episodes(path, self._val_episodes)
+        return self._val_episodes
+
+    def validate(self, agent: TrainedAgent) -> dict[str, float]:
+        """Success / SPL / ... means of ``agent`` (argmax actions) on the validation episodes."""
+        workers = self.config.retrain.validation.workers
+        result = evaluate_agent(agent, self.validation_episodes(), self.task, deterministic=True, workers=workers,
+                                split="val")
+        return headline(result.summary)
+
+    def _agent(self, encoder: nn.Module, policy: Any, stage: str, provenance: dict[str, Any]) -> TrainedAgent:
+        return TrainedAgent(arch=self.arch, feature_dim=self.feature_dim, encoder=encoder, policy=policy,
+                            channels=RGBD, blind=self.blind, stage=stage, config=_plain(to_dict(self.config)),
+                            provenance={"seed": self.seed, **provenance})
+
+    # -- stage 2 ---------------------------------------------------------------------------------------
+    def _features(self, view: nn.Module) -> DemoSet:
+        """Frozen features of every demonstration, computed once and cached in ``bc/features.pt``."""
+        from autonav.policy import Demonstration
+        from autonav.search.demos import collect_demonstrations, load_demonstrations
+
+        path = self.layout.bc / "features.pt"
+        digest = state_digest(view)
+        if path.is_file():
+            cached = load_checkpoint(path)
+            if cached.get("digest") == digest:
+                demos = [Demonstration(**{k: v.numpy() for k, v in d.items()}) for d in cached["demos"]]
+                return DemoSet(demos, cached["scenes"].numpy())
+        d = self.config.demos
+        store = collect_demonstrations(self.layout.data / "demos", num_episodes=d.episodes, num_scenes=d.scenes,
+                                       sim=self.config.sim, seed=self.seed, bands=d.bands,
+                                       action_noise=d.action_noise, max_steps=d.max_steps, workers=d.workers,
+                                       progress=self.progress)
+        features = encode_demonstrations(view, load_demonstrations(store), self.config.retrain.bc.feature_batch)
+        save_checkpoint(path, {"digest": digest, "scenes": torch.from_numpy(features.scenes), "demos": [
+            {k: torch.from_numpy(np.asarray(getattr(demo, k))) for k in ("observation", "goal", "action", "label")}
+            for demo in features.demos]})
+        return features
+
+    def stage_bc(self) -> dict[str, Any]:
+        """Stage 2: behavioural cloning of a fresh GRU policy on the frozen encoder's features."""
+        from torch.utils.tensorboard import SummaryWriter
+
+        encoder, source = self.frozen_encoder()
+        view = frozen_view(encoder, self.blind)
+        demos = self._features(view)
+        retrain = self.config.retrain
+        policy = new_policy(self.feature_dim, retrain.hidden_size, self.seed)
+        draft = self._agent(encoder, policy, "bc", {})
+
+        def validate(iteration: int) -> dict[str, float]:
+            summary = self.validate(draft)
+            atomic_write_json(self.layout.bc / "validation.json",
+                              json_safe([*trainer.validations, {"iteration": iteration, **summary}]))
+            return summary
+
+        writer = SummaryWriter(str(self.layout.bc / "tb"))
+        try:
+            trainer = BCTrainer(policy, demos, retrain.bc, self.seed, self.layout.bc, writer, validate,
+                                retrain.validation.every, self.progress)
+            result = trainer.run(resume=True)
+        finally:
+            writer.close()
+        steps = int(sum(len(d) for d in demos.demos))
+        agent = self._agent(encoder, policy, "bc", {
+            "encoder_source": source, "encoder_digest": state_digest(encoder), "bc_iterations": result.iterations,
+            "demonstrations": len(demos), "demonstration_steps": steps, "bc_loss": result.loss,
+            "bc_accuracy": result.accuracy, "validation": result.validations[-1] if result.validations else None})
+        save_agent(self.layout.bc / "agent.pt", agent)
+        shutil.copyfile(self.layout.bc / "agent.pt", self.layout.agent)
+        return {"iterations": result.iterations, "loss": result.loss, "accuracy": result.accuracy,
+                "demonstrations": len(demos), "steps": steps, "encoder_source": source,
+                "validation": result.validations[-1] if result.validations else None}
+
+    # -- stage 3 ---------------------------------------------------------------------------------------
+    def _vec_env(self) -> Any:
+        from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+        from autonav.envs import PointNavEnv
+
+        ppo = self.config.retrain.ppo
+        cfg = dataclasses.replace(self.task, num_scenes=ppo.scenes, episodes_per_scene=ppo.episodes_per_scene)
+        fns = [partial(PointNavEnv, cfg, "train") for _ in range(ppo.num_envs)]
+        if ppo.vec_env == "dummy":
+            return DummyVecEnv(fns)
+        return SubprocVecEnv(fns, start_method="spawn")
+
+    def stage_ppo(self) -> dict[str, Any]:
+        """Stage 3: PPO fine-tuning of the BC policy, encoder frozen, validating every ``ppo_every`` updates."""
+        from torch.utils.tensorboard import SummaryWriter
+
+        from autonav.policy import Agent
+        from autonav.rl import train_ppo
+
+        bc_path = self.layout.bc / "agent.pt"
+        if not bc_path.is_file():
+            raise ConfigError(f"{bc_path}: stage ppo starts from the BC agent; run --stages bc first")
+        agent = load_agent(bc_path)
+        if agent.arch.ops != self.arch.ops or agent.blind != self.blind:
+            raise ConfigError(f"{bc_path}: holds another architecture or blind flag than this run; use another --out")
+        _freeze(agent.encoder)
+        agent.stage = "ppo"
+        retrain = self.config.retrain
+        ppo, val = retrain.ppo, retrain.validation
+        config = ppo.ppo_config(self.seed)
+        batch = ppo.num_envs * config.num_steps
+        num_updates = math.ceil(ppo.total_steps / batch)
+        # train_ppo has no callback, so validation happens between calls that each continue the same run from
+        # its checkpoint. An annealed learning rate depends on the call's own length: one call then.
+        every = num_updates if config.anneal_lr else val.ppo_every
+        boundaries = sorted({*range(every, num_updates, every), num_updates})
+        history_path = self.layout.ppo / "validation.json"
+        validations: list[dict[str, Any]] = json.loads(history_path.read_text()) if history_path.is_file() else []
+        done = {int(v["update"]) for v in validations}
+        rl_agent = Agent(frozen_view(agent.encoder, self.blind), agent.policy, agent.channels, freeze_encoder=True)
+        writer = SummaryWriter(str(self.layout.ppo / "tb"))
+        env = self._vec_env()
+        summary: dict[str, Any] = {}
+        try:
+            for update in boundaries:
+                if update in done:
+                    continue
+                summary = train_ppo(rl_agent, env, config, update * batch, self.layout.ppo, resume=True,
+                                    writer=writer, progress=self.progress)
+                means = self.validate(agent)
+                validations.append({"update": update, "global_step": update * batch, **means})
+                for name, value in means.items():
+                    writer.add_scalar(f"val/{name}", value, update * batch)
+                atomic_write_json(history_path, json_safe(validations))
+        finally:
+            env.close()
+            writer.close()
+        agent.provenance.update({"ppo_updates": num_updates, "ppo_steps": num_updates * batch,
+                                 "encoder_digest_after_ppo": state_digest(agent.encoder),
+                                 "validation": validations[-1] if validations else None})
+        save_agent(self.layout.ppo / "agent.pt", agent)
+        shutil.copyfile(self.layout.ppo / "agent.pt", self.layout.agent)
+        stats = summary.get("stats", {})
+        return {"updates": num_updates, "steps": num_updates * batch, "validation": validations[-1] if validations
+                else None, "train_window": {k: summary.get(k) for k in ("episode_return", "success", "spl")},
+                "last_update": {k: stats.get(k) for k in ("approx_kl", "clip_fraction", "explained_variance")}}
+
+
+def run_retrain(
+    arch: Architecture,
+    config: SearchConfig,
+    out_dir: str | Path,
+    *,
+    stages: Sequence[str] | None = None,
+    blind: bool = False,
+    inherit_supernet: str | Path | None = None,
+    data_dir: str | Path | None = None,
+    resume: bool = False,
+    progress: bool = True,
+) -> RetrainOutcome:
+    """Run (or continue) the requested stages of a retrain and return where its results are."""
+    stages = list(stages) if stages is not None else parse_stages(None, blind, inherit_supernet is not None)
+    run = Retrain(arch, config, out_dir, blind=blind, inherit_supernet=inherit_supernet, data_dir=data_dir,
+                  progress=progress)
+    layout = run.layout
+    # Decide everything before touching the folder, so a refused call leaves it as it was.
+    new_folder = _check_out_dir(layout, config, run.run_info)
+    statuses = {s: layout.status(s) for s in STAGES}
+    for stage in stages:
+        if statuses[stage] == "done" and not resume:
+            raise ConfigError(f"{layout.out}: stage {stage} is already complete; pass --resume to skip it, "
+                              "or choose another --out")
+        if statuses[stage] == "partial" and not resume:
+            raise ConfigError(f"{layout.out}: stage {stage} was interrupted; pass --resume to continue it")
+    if "bc" in stages and "aux" not in stages and not (blind or inherit_supernet) and statuses["aux"] != "done":
+        raise ConfigError(f"{layout.aux / 'encoder.pt'}: stage bc needs Stage 1's encoder; run --stages aux first "
+                          "(or pass --inherit-supernet RUN_DIR)")
+    if "ppo" in stages and "bc" not in stages and statuses["bc"] != "done":
+        raise ConfigError(f"{layout.bc / 'agent.pt'}: stage ppo starts from the BC agent; run --stages bc first")
+    if new_folder:
+        _init_out_dir(layout, config, run.run_info)
+        save_architecture(arch, layout.out / "architecture.json", feature_dim=config.encoder.feature_dim)
+    record = json.loads((layout.out / "architecture.json").read_text())
+    torch.manual_seed(run.seed)
+
+    summary_path = layout.out / "retrain_summary.json"
+    summary: dict[str, Any] = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    summary.update({"arch_string": arch.to_string(), "params": record["params"], "macs": record["macs"],
+                    "blind": blind, "seed": run.seed})
+    ran, skipped = [], []
+    for stage in stages:
+        if statuses[stage] == "done":
+            skipped.append(stage)
+            continue
+        summary[stage] = getattr(run, f"stage_{stage}")()
+        ran.append(stage)
+        atomic_write_json(summary_path, json_safe(summary))
+    reached = next((s for s in reversed(STAGES) if layout.status(s) == "done"), None)
+    summary["stage_reached"] = reached
+    summary["files"] = {"agent": str(layout.agent) if layout.agent.is_file() else None,
+                        "tensorboard": [str(layout.out / s / "tb") for s in STAGES if (layout.out / s / "tb").is_dir()]}
+    atomic_write_json(summary_path, json_safe(summary))
+    validation = {s: summary[s]["validation"] for s in ("bc", "ppo")
+                  if isinstance(summary.get(s), dict) and summary[s].get("validation")}
+    return RetrainOutcome(out_dir=layout.out, arch_string=arch.to_string(), params=int(record["params"]),
+                          macs=int(record["macs"]), stages_run=ran, stages_skipped=skipped, stage_reached=reached,
+                          agent_path=layout.agent if layout.agent.is_file() else None, validation=validation)
+
+
+__all__ = ["IN_CHANNELS", "Retrain", "RetrainOutcome", "check_architecture", "parse_stages", "run_retrain"]

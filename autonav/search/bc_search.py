@@ -1,0 +1,340 @@
+"""Stage 2 of Auto-Navigator (Algorithm 1): search the encoder by behavioural cloning, encoder frozen.
+
+Read top to bottom:
+
+1. the supernet's weights ω_f come from Stage 1 and are frozen throughout (no grad, no optimiser);
+2. until the budget is spent, alternate
+   (a) a β update on a D_V batch: two paths per layer drawn from softmax(β), their outputs mixed by the
+       softmax of the two drawn logits (Eq. 11 with N = 2), BC loss back-propagated to β (Eq. 12);
+   (b) a policy update on a D_T batch: one path drawn uniformly (SPOS, Eq. 13), features computed
+       without grad, BC loss back-propagated to the GRU policy ω_π only;
+3. derive α* = argmax β per layer (Eq. 14).
+
+Step (a) runs only after ``warmup_iterations`` policy updates and then once every ``arch_every`` policy
+updates. Both splits are walked in truncated-BPTT chunks (:func:`autonav.policy.bc.plan_chunks`); each
+split carries its own detached GRU state from chunk to chunk of the same lanes, so long episodes keep
+their context. The carried state was computed under the previous update's path: that is inherent to
+re-sampling the path at every update (Eq. 13), and the hidden state is detached anyway.
+
+The whole loop state (iteration, policy, β, both optimisers, the path generator, each split's position
+and carried state, the β history) goes into one atomic checkpoint, so a killed search resumes to exactly
+the result an uninterrupted one gets.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from tqdm import tqdm
+
+from autonav.policy.bc import SequenceBatch, bc_accuracy, bc_loss, gather_batch, plan_chunks
+from autonav.policy.recurrent import POINTGOAL_DIM, RecurrentPolicy, encode_pointgoal
+from autonav.search.config import BCSearchConfig
+from autonav.search.demos import DemoSet
+from autonav.search_space.spaces import sample_architectures
+from autonav.search_space.strategies import FixedPath, SamplingStrategy, TwoPath, UniformPath
+from autonav.search_space.supernet import Supernet
+from autonav.utils.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
+
+NUM_ACTIONS = 3  # PointNav without STOP (the seed's setting)
+_SPLIT_SALT = {"train": 11, "val": 13}
+
+
+class ChunkStream:
+    """Endless, seeded walk over one demonstration split in (T, N) chunks, with its carried GRU state.
+
+    Epoch ``e`` lays the episodes into lanes with ``rng = default_rng([seed, salt, e])``; the position is
+    ``(epoch, batch)``, so the stream's state is two integers and a hidden tensor.
+    """
+
+    def __init__(self, demos: DemoSet, chunk_len: int, lanes: int, hidden_size: int, seed: int, salt: int) -> None:
+        self.demos = demos.demos
+        self.chunk_len, self.lanes, self.seed, self.salt = chunk_len, lanes, seed, salt
+        self.epoch, self.batch = 0, 0
+        self.hidden = torch.zeros(1, lanes, hidden_size)
+        self._plan_epoch = -1
+        self._plan = None
+
+    def _current_plan(self):  # noqa: ANN202 - ChunkPlan
+        if self._plan_epoch != self.epoch:
+            rng = np.random.default_rng([self.seed, self.salt, self.epoch])
+            self._plan = plan_chunks([len(d) for d in self.demos], self.chunk_len, self.lanes, rng)
+            self._plan_epoch = self.epoch
+        return self._plan
+
+    def next(self) -> tuple[SequenceBatch, Tensor]:
+        """The next batch and the GRU state to start it from."""
+        plan = self._current_plan()
+        if self.batch >= plan.num_batches:
+            self.epoch, self.batch = self.epoch + 1, 0
+            self.hidden = torch.zeros_like(self.hidden)
+            plan = self._current_plan()
+        batch = gather_batch(self.demos, plan, self.batch)
+        self.batch += 1
+        return batch, self.hidden
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"epoch": self.epoch, "batch": self.batch, "hidden": self.hidden.clone()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.epoch, self.batch = int(state["epoch"]), int(state["batch"])
+        self.hidden = state["hidden"].clone()
+
+
+def batch_images(batch: SequenceBatch) -> Tensor:
+    """``[T, N, H, W, C]`` stored observations -> encoder input ``[T*N, C, H, W]`` float32."""
+    obs = batch.observation
+    t, n = obs.shape[:2]
+    return obs.reshape(t * n, *obs.shape[2:]).permute(0, 3, 1, 2).float().contiguous()
+
+
+def policy_loss(
+    supernet: Supernet, policy: RecurrentPolicy, strategy: SamplingStrategy, batch: SequenceBatch,
+    hidden: Tensor, grad_to_encoder: bool,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """BC loss of one chunk batch through ``strategy``'s path(s); returns (loss, accuracy, last hidden)."""
+    t, n = batch.action.shape
+    context = contextlib.nullcontext() if grad_to_encoder else torch.no_grad()
+    with context:
+        feature = strategy(supernet, batch_images(batch)).feature
+    out = policy.forward_sequence(
+        feature.reshape(t, n, -1), encode_pointgoal(batch.goal.float()), batch.prev_action, hidden, batch.masks
+    )
+    loss = bc_loss(out.logits, batch.label, batch.valid)
+    return loss, bc_accuracy(out.logits.detach(), batch.label, batch.valid), out.hidden.detach()
+
+
+@dataclass
+class SearchResult:
+    """What Stage 2 produced."""
+
+    arch: tuple[int, ...]
+    """α*, one op index per searchable layer (Eq. 14)."""
+    probabilities: list[list[float]]
+    """softmax(β) per layer at the end."""
+    history: list[dict[str, Any]]
+    """softmax(β) per layer over the search (``{"iteration": k, "probs": [...]}``)."""
+    policy: RecurrentPolicy
+
+
+class BCSearch:
+    """Algorithm 1's search loop over a frozen supernet (see the module docstring)."""
+
+    def __init__(
+        self, supernet: Supernet, train: DemoSet, val: DemoSet, config: BCSearchConfig, seed: int,
+        out_dir: str | Path, writer: Any | None = None, progress: bool = True,
+    ) -> None:
+        self.supernet, self.config, self.seed = supernet, config, seed
+        self.out_dir = Path(out_dir)
+        self.writer, self.progress = writer, progress
+        # ω_f frozen throughout (Algorithm 1); β is the only supernet tensor that learns.
+        supernet.set_weights_trainable(False)
+        supernet.set_arch_trainable(True)
+        supernet.eval()
+        torch.manual_seed(seed)
+        self.policy = RecurrentPolicy(supernet.feature_dim, POINTGOAL_DIM, NUM_ACTIONS, config.hidden_size)
+        self.policy_optimizer = torch.optim.Adam(
+            self.policy.parameters(), lr=config.policy_lr, betas=config.policy_betas
+        )
+        self.arch_optimizer = torch.optim.Adam(
+            supernet.arch_parameters(), lr=config.arch_lr, betas=config.arch_betas,
+            weight_decay=config.arch_weight_decay,
+        )
+        self.path_generator = torch.Generator().manual_seed(seed)
+        self.uniform = UniformPath(generator=self.path_generator)
+        self.two_path = TwoPath(generator=self.path_generator)
+        h = config.hidden_size
+        self.train_stream = ChunkStream(train, config.chunk_len, config.lanes, h, seed, _SPLIT_SALT["train"])
+        self.val_stream = ChunkStream(val, config.chunk_len, config.lanes, h, seed, _SPLIT_SALT["val"])
+        self.iteration = 0
+        self.history: list[dict[str, Any]] = []
+
+    # -- the two alternating steps -------------------------------------------------------------------
+    def arch_step(self) -> float:
+        """Step (a): update β on a D_V batch with two sampled paths per layer (Eq. 11-12)."""
+        batch, hidden = self.val_stream.next()
+        with _frozen(self.policy):
+            loss, _, self.val_stream.hidden = policy_loss(
+                self.supernet, self.policy, self.two_path, batch, hidden, grad_to_encoder=True
+            )
+            self.arch_optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.arch_optimizer.step()
+        return float(loss.detach())
+
+    def policy_step(self) -> tuple[float, float]:
+        """Step (b): update ω_π on a D_T batch through one uniformly sampled path (Eq. 13)."""
+        batch, hidden = self.train_stream.next()
+        loss, acc, self.train_stream.hidden = policy_loss(
+            self.supernet, self.policy, self.uniform, batch, hidden, grad_to_encoder=False
+        )
+        self.policy_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.policy.parameters(), self.config.grad_clip)
+        self.policy_optimizer.step()
+        return float(loss.detach()), float(acc)
+
+    # -- the loop --------------------------------------------------------------------------------------
+    def run(self, resume: bool = True) -> SearchResult:
+        """Alternate (a) and (b) up to ``config.iterations`` policy updates, checkpointing as it goes."""
+        cfg = self.config
+        if resume and self.checkpoint_path.is_file():
+            self.load_state_dict(load_checkpoint(self.checkpoint_path))
+        bar = tqdm(total=cfg.iterations, initial=self.iteration, desc="stage 2: BC search", unit="it",
+                   disable=not self.progress)
+        if self.iteration == 0:
+            self._record_history()
+        while self.iteration < cfg.iterations:
+            loss, acc = self.policy_step()
+            self.iteration += 1
+            arch_loss = None
+            if self.iteration > cfg.warmup_iterations and self.iteration % cfg.arch_every == 0:
+                arch_loss = self.arch_step()
+            if self.iteration % cfg.log_every == 0:
+                self._record_history()
+                self._log(loss, acc, arch_loss)
+                bar.set_postfix(loss=f"{loss:.3f}", acc=f"{acc:.2f}")
+            if self.iteration % cfg.checkpoint_every == 0 or self.iteration == cfg.iterations:
+                self.save()
+            bar.update(1)
+        bar.close()
+        history = list(self.history)
+        if history[-1]["iteration"] != self.iteration:  # the plot ends at the final beta
+            history.append(self._history_entry())
+        return SearchResult(
+            arch=self.supernet.derive(),
+            probabilities=[p.tolist() for p in self.supernet.arch_probabilities()],
+            history=history,
+            policy=self.policy,
+        )
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.out_dir / "checkpoint.pt"
+
+    def _history_entry(self) -> dict[str, Any]:
+        return {"iteration": self.iteration,
+                "probs": [[round(v, 6) for v in p.tolist()] for p in self.supernet.arch_probabilities()]}
+
+    def _record_history(self) -> None:
+        self.history.append(self._history_entry())
+
+    def _log(self, loss: float, acc: float, arch_loss: float | None) -> None:
+        if self.writer is None:
+            return
+        self.writer.add_scalar("stage2/policy_bc_loss", loss, self.iteration)
+        self.writer.add_scalar("stage2/policy_bc_accuracy", acc, self.iteration)
+        if arch_loss is not None:
+            self.writer.add_scalar("stage2/arch_bc_loss", arch_loss, self.iteration)
+        for layer, probs in enumerate(self.supernet.arch_probabilities()):
+            self.writer.add_scalar(f"stage2/max_prob/layer{layer}", float(probs.max()), self.iteration)
+
+    # -- checkpointing ---------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "iteration": self.iteration,
+            "policy": self.policy.state_dict(),
+            "beta": [b.detach().clone() for b in self.supernet.arch_parameters()],
+            "policy_optimizer": self.policy_optimizer.state_dict(),
+            "arch_optimizer": self.arch_optimizer.state_dict(),
+            "path_generator": self.path_generator.get_state(),
+            "train_stream": self.train_stream.state_dict(),
+            "val_stream": self.val_stream.state_dict(),
+            "history": self.history,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.iteration = int(state["iteration"])
+        self.policy.load_state_dict(state["policy"])
+        with torch.no_grad():
+            for b, saved in zip(self.supernet.arch_parameters(), state["beta"]):
+                b.copy_(saved)
+        self.policy_optimizer.load_state_dict(state["policy_optimizer"])
+        self.arch_optimizer.load_state_dict(state["arch_optimizer"])
+        self.path_generator.set_state(state["path_generator"])
+        self.train_stream.load_state_dict(state["train_stream"])
+        self.val_stream.load_state_dict(state["val_stream"])
+        self.history = list(state["history"])
+
+    def save(self) -> None:
+        save_checkpoint(self.checkpoint_path, self.state_dict())
+        atomic_write_json(self.out_dir / "beta_history.json", {"space": self.supernet.space.name,
+                                                               "candidates": _candidates(self.supernet),
+                                                               "history": self.history})
+
+
+@contextlib.contextmanager
+def _frozen(module: nn.Module) -> Iterator[None]:
+    """Temporarily stop gradients into ``module``'s parameters (the β step must not touch ω_π)."""
+    flags = [p.requires_grad for p in module.parameters()]
+    module.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p, flag in zip(module.parameters(), flags):
+            p.requires_grad_(flag)
+
+
+def _candidates(supernet: Supernet) -> list[list[str]]:
+    return [list(supernet.space.candidates(i)) for i in range(supernet.space.num_layers)]
+
+
+@torch.no_grad()
+def bc_validation_loss(
+    supernet: Supernet, policy: RecurrentPolicy, arch: tuple[int, ...], demos: DemoSet, chunk_len: int, lanes: int
+) -> tuple[float, float]:
+    """Mean BC loss and accuracy of the single path ``arch`` over every step of ``demos`` (fixed order).
+
+    The evidence that the search beats chance: the derived α* should have a lower D_V loss than most
+    uniformly random architectures evaluated the same way.
+    """
+    plan = plan_chunks([len(d) for d in demos.demos], chunk_len, lanes, rng=None)
+    strategy = FixedPath(arch)
+    hidden = policy.initial_hidden(lanes)
+    total_loss = total_acc = total_steps = 0.0
+    for index in range(plan.num_batches):
+        batch = gather_batch(demos.demos, plan, index)
+        loss, acc, hidden = policy_loss(supernet, policy, strategy, batch, hidden, grad_to_encoder=False)
+        steps = float(batch.valid.sum())
+        total_loss += float(loss) * steps
+        total_acc += float(acc) * steps
+        total_steps += steps
+    return total_loss / total_steps, total_acc / total_steps
+
+
+@dataclass
+class RandomComparison:
+    """D_V BC loss of α* against uniformly random architectures, all evaluated the same way."""
+
+    derived_loss: float
+    random_archs: list[tuple[int, ...]]
+    random_losses: list[float]
+
+    @property
+    def rank(self) -> int:
+        """1 = α* has the lowest loss of all."""
+        return 1 + sum(loss < self.derived_loss for loss in self.random_losses)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"derived_val_bc_loss": self.derived_loss, "random_archs": [list(a) for a in self.random_archs],
+                "random_val_bc_losses": self.random_losses, "rank": self.rank, "of": len(self.random_losses) + 1,
+                "random_median_val_bc_loss": float(np.median(self.random_losses)) if self.random_losses else None}
+
+
+def compare_with_random(
+    supernet: Supernet, policy: RecurrentPolicy, arch: tuple[int, ...], demos: DemoSet, num_random: int, seed: int,
+    chunk_len: int, lanes: int,
+) -> RandomComparison:
+    """The search-beats-chance check: α* and ``num_random`` distinct random architectures (never α*)."""
+    derived, _ = bc_validation_loss(supernet, policy, arch, demos, chunk_len, lanes)
+    drawn = sample_architectures(supernet.space, num_random + 1, seed) if num_random else []
+    archs = [a for a in drawn if a != tuple(arch)][:num_random]
+    losses = [bc_validation_loss(supernet, policy, a, demos, chunk_len, lanes)[0] for a in archs]
+    return RandomComparison(derived, archs, losses)

@@ -1,0 +1,156 @@
+"""Settings of a whole search (`autonav search`): one dataclass per stage, composed in :class:`SearchConfig`.
+
+A named search is a YAML file in ``searches/`` whose keys mirror these dataclasses; every field has a
+default, so a config lists only what it changes. :func:`load_search_config` validates it (unknown key,
+wrong type, out of range -> one-line ``ConfigError`` naming the dotted key) and hands the top-level
+``seed`` to every stage that draws random numbers, so one number fixes the whole search.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from autonav.auxiliary.config import AuxiliaryConfig
+from autonav.config import load_config
+from autonav.retrain.config import RetrainConfig
+from autonav.sim.simulator import SimConfig
+
+
+@dataclass
+class EncoderConfig:
+    """Which search space, and the shape of the encoder's input and output."""
+
+    space: Literal["S", "L"] = "S"
+    """Auto-Navigator-S (4 cells x 5 ops) or -L (7 layers x 9 ops), seed §3.3."""
+    feature_dim: int = 256
+    """Size of the flat feature handed to the policy (and to the egomotion/prediction heads)."""
+
+    def __post_init__(self) -> None:
+        if self.feature_dim < 1:
+            raise ValueError(f"feature_dim: expected >= 1, got {self.feature_dim}")
+
+
+@dataclass
+class FramesConfig:
+    """Stage 1 data: frames from expert and random-walk trajectories (train scenes) plus a val hold-out."""
+
+    train_scenes: int = 8
+    """Scenes of the ``train`` split to collect from."""
+    train_frames: int = 4000
+    """Frames collected from the train scenes in total."""
+    val_scenes: int = 2
+    """Scenes of the ``val`` split for the held-out frames."""
+    val_frames: int = 512
+    """Held-out frames in total."""
+    workers: int = 2
+    """Collection worker processes (one simulator each)."""
+
+    def __post_init__(self) -> None:
+        for name in ("train_scenes", "train_frames", "val_scenes", "val_frames", "workers"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+
+
+@dataclass
+class DemoConfig:
+    """Stage 2 data: shortest-path demonstrations on train scenes, split into D_T and D_V."""
+
+    episodes: int = 160
+    """PointNav episodes demonstrated in total (mixed difficulty bands)."""
+    scenes: int = 16
+    """Train scenes the episodes are spread over."""
+    bands: list[str] = field(default_factory=lambda: ["easy", "medium", "hard"])
+    """Difficulty bands by geodesic distance (easy 1.5-3 m, medium 3-5 m, hard 5-10 m)."""
+    val_fraction: float = 0.3
+    """Share of episodes (or of scenes, with ``split_by_scene``) that go to D_V."""
+    split_by_scene: bool = False
+    """Make D_T and D_V disjoint by scene, not only by episode."""
+    action_noise: float = 0.1
+    """Probability of taking a random action instead of the expert's; the label stays the expert's
+    (DART-style noise, so the policy sees how to recover from off-path states)."""
+    max_steps: int = 500
+    """Episode step limit while demonstrating."""
+    workers: int = 2
+    """Collection worker processes."""
+
+    def __post_init__(self) -> None:
+        if self.episodes < 2 or self.scenes < 1 or self.workers < 1 or self.max_steps < 1:
+            raise ValueError("episodes >= 2, scenes >= 1, workers >= 1 and max_steps >= 1 are required")
+        if not 0.0 < self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction: expected in (0, 1), got {self.val_fraction}")
+        if not 0.0 <= self.action_noise < 1.0:
+            raise ValueError(f"action_noise: expected in [0, 1), got {self.action_noise}")
+
+
+@dataclass
+class BCSearchConfig:
+    """Stage 2, Algorithm 1: alternate beta updates on D_V (Eq. 12) and policy updates on D_T (Eq. 13)."""
+
+    iterations: int = 400
+    """Policy updates in total; a resumed search continues up to this count."""
+    warmup_iterations: int = 100
+    """Policy-only updates before beta starts to move (beta needs a policy that can tell paths apart)."""
+    arch_every: int = 1
+    """One beta update after every this many policy updates (the ratio of the two steps)."""
+    chunk_len: int = 16
+    """Steps per truncated-BPTT chunk."""
+    lanes: int = 8
+    """Sequences per batch (the N of a (T, N) batch)."""
+    hidden_size: int = 256
+    """GRU state size (SplitNet uses 256)."""
+    policy_lr: float = 2.5e-4
+    """Adam learning rate of the policy (seed §4.1)."""
+    policy_betas: tuple[float, float] = (0.5, 0.999)
+    """Adam betas of the policy (seed §4.1)."""
+    arch_lr: float = 0.03
+    """Adam learning rate of the architecture logits beta (larger than DARTS's 3e-4: a CPU search has few
+    beta updates, and 0.03 beat 0.01 and 0.003 at separating paths on the quick budget)."""
+    arch_betas: tuple[float, float] = (0.5, 0.999)
+    """Adam betas of beta (as DARTS)."""
+    arch_weight_decay: float = 1e-3
+    """L2 on beta (as DARTS), keeps the logits from running away on a small D_V."""
+    grad_clip: float = 1.0
+    """Max gradient norm of the policy update."""
+    checkpoint_every: int = 100
+    """Write ``stage2/checkpoint.pt`` every this many policy updates (and at the end)."""
+    log_every: int = 10
+    """TensorBoard scalars and the beta history every this many policy updates."""
+    eval_random_archs: int = 8
+    """At the end, D_V loss of this many uniformly random architectures, for the summary's rank."""
+
+    def __post_init__(self) -> None:
+        for name in ("iterations", "arch_every", "chunk_len", "lanes", "hidden_size", "checkpoint_every", "log_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        if self.warmup_iterations < 0 or self.eval_random_archs < 0:
+            raise ValueError("warmup_iterations and eval_random_archs must be >= 0")
+        for name in ("policy_lr", "arch_lr"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
+
+
+@dataclass
+class SearchConfig:
+    """A whole search: data collection, Stage 1 (auxiliary) and Stage 2 (BC search)."""
+
+    seed: int = 0
+    """Fixes every random choice of every stage (copied into the stages' own seeds)."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    """Camera and agent (image size, FOV, step sizes) for every stage."""
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    frames: FramesConfig = field(default_factory=FramesConfig)
+    auxiliary: AuxiliaryConfig = field(default_factory=AuxiliaryConfig)
+    demos: DemoConfig = field(default_factory=DemoConfig)
+    search: BCSearchConfig = field(default_factory=BCSearchConfig)
+    retrain: RetrainConfig = field(default_factory=RetrainConfig)
+
+    def __post_init__(self) -> None:
+        self.auxiliary = dataclasses.replace(self.auxiliary, seed=self.seed)
+
+
+def load_search_config(path: str | Path) -> SearchConfig:
+    """Read and validate a search YAML (errors name the file and the dotted key)."""
+    return load_config(path, SearchConfig)

@@ -1,0 +1,203 @@
+"""Shortest-path demonstrations for Stage 2 (seed §3.1: behavioural cloning views the shortest path as
+ground truth), stored as a shard store and split into D_T and D_V.
+
+Collection walks PointNav episodes of the ``train`` split with the shortest-path expert. With
+``action_noise`` the walker sometimes takes a random action while the label stays the expert's soft label
+from the state actually reached (DART-style noise), so the data also shows how to recover. One shard
+holds whole episodes; its arrays are per step:
+
+``rgb`` uint8 HxWx3, ``depth`` float16 HxWx1 (in [0, 1]), ``pointgoal`` float32 [2], ``action`` int64
+(taken), ``label`` float32 [3] (expert soft label), ``episode`` int64 (index in the episode list),
+``step`` int64, ``scene`` int64 (scene seed).
+
+Shards are written atomically and collection skips shards that already exist, so an interrupted
+collection resumes where it stopped and yields the same data.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from autonav.data.shards import FrameShards, field_specs, read_index, write_index, write_shard
+from autonav.episodes import Episode, episode_from_dict, generate_episodes
+from autonav.config import to_dict
+from autonav.errors import ConfigError, EpisodeError
+from autonav.policy.bc import Demonstration
+from autonav.sim.simulator import SimConfig
+from autonav.sim.splits import parse_scene_id
+
+NUM_MOTION_ACTIONS = 3
+EPISODES_PER_SHARD = 8
+
+
+@dataclass(frozen=True)
+class DemoSet:
+    """Demonstrations in memory, with the scene of each (for by-scene splitting)."""
+
+    demos: list[Demonstration]
+    scenes: np.ndarray  # [E] int64 scene seed per demonstration
+
+    def subset(self, indices: Sequence[int]) -> DemoSet:
+        return DemoSet([self.demos[i] for i in indices], self.scenes[np.asarray(indices, dtype=np.int64)])
+
+    def __len__(self) -> int:
+        return len(self.demos)
+
+
+def _demonstrate_shard(job: tuple[str, list[dict], int, dict, float, int, int]) -> int:
+    """Worker: walk the episodes of one shard with the expert and write the shard; returns its step count."""
+    path, records, first_index, sim_fields, noise, max_steps, seed = job
+    from autonav.envs import PointNavEnv
+    from autonav.envs.config import PointNavConfig
+    from autonav.sim.expert import ShortestPathExpert
+
+    episodes = [episode_from_dict(r) for r in records]
+    env = PointNavEnv(PointNavConfig(sim=SimConfig(**sim_fields), max_steps=max_steps), split="train", episodes=episodes)
+    columns: dict[str, list[np.ndarray]] = {k: [] for k in ("rgb", "depth", "pointgoal", "action", "label", "episode", "step", "scene")}
+    try:
+        for k, episode in enumerate(episodes):
+            index = first_index + k
+            rng = np.random.default_rng([seed, index])
+            obs, _ = env.reset(options={"episode_index": k})
+            assert env.sim is not None
+            expert = ShortestPathExpert(env.sim, episode.goal_xy, env.config.success_distance)
+            scene_seed = parse_scene_id(episode.scene_id)
+            t, done = 0, False
+            while not done:
+                label = np.asarray(expert.action_probs(env.sim.state), dtype=np.float32)[:NUM_MOTION_ACTIONS]
+                label = label / max(float(label.sum()), 1e-8)
+                action = int(np.argmax(label))
+                if noise > 0 and rng.random() < noise:
+                    action = int(rng.integers(NUM_MOTION_ACTIONS))
+                columns["rgb"].append(obs["rgb"])
+                columns["depth"].append(obs["depth"].astype(np.float16))
+                columns["pointgoal"].append(obs["pointgoal_with_gps_compass"].astype(np.float32))
+                columns["action"].append(np.int64(action))
+                columns["label"].append(label)
+                columns["episode"].append(np.int64(index))
+                columns["step"].append(np.int64(t))
+                columns["scene"].append(np.int64(scene_seed))
+                obs, _, terminated, truncated, _ = env.step(action)
+                done = terminated or truncated
+                t += 1
+    finally:
+        env.close()
+    return write_shard(path, {k: np.stack(v) for k, v in columns.items()})
+
+
+def collect_demonstrations(
+    out_dir: str | Path,
+    *,
+    num_episodes: int,
+    num_scenes: int,
+    sim: SimConfig,
+    seed: int,
+    bands: Sequence[str] = ("easy", "medium", "hard"),
+    action_noise: float = 0.1,
+    max_steps: int = 500,
+    workers: int = 2,
+    progress: bool = True,
+) -> Path:
+    """Demonstrate ``num_episodes`` train episodes into the shard store ``out_dir`` (resumable, seeded)."""
+    out = Path(out_dir)
+    provenance = {"kind": "demonstrations", "seed": seed, "num_episodes": num_episodes, "num_scenes": num_scenes,
+                  "split": "train", "action_noise": action_noise, "bands": list(bands), "max_steps": max_steps,
+                  "sim": to_dict(sim)}
+    if (out / "index.json").is_file():
+        index = read_index(out)
+        old = index.get("provenance", {})
+        changed = sorted(k for k in provenance if old.get(k) != provenance[k])
+        if changed:
+            raise ConfigError(f"{out}: holds demonstrations made with other settings ({changed[0]} differs); "
+                              "use another folder")
+        if index.get("complete"):
+            return out
+    out.mkdir(parents=True, exist_ok=True)
+    per_scene = max(1, -(-num_episodes // num_scenes))
+    episodes: list[Episode] = generate_episodes(
+        "train", num_episodes, seed=seed, bands=list(bands), episodes_per_scene=per_scene, sim_config=sim
+    )
+    sim_fields = to_dict(sim)
+    jobs = []
+    for shard, first in enumerate(range(0, len(episodes), EPISODES_PER_SHARD)):
+        records = [ep.to_dict() for ep in episodes[first : first + EPISODES_PER_SHARD]]
+        jobs.append((str(out / f"shard_{shard:05d}.npz"), records, first, sim_fields, action_noise, max_steps, seed))
+    todo = [j for j in jobs if not Path(j[0]).is_file()]
+    # An incomplete index first, so that a resumed (or mistaken) collection can be checked against it.
+    write_index(out, shards=[], fields={}, image_size=[sim.height, sim.width], provenance=provenance, complete=False)
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="demonstrations", unit="shard", disable=not progress)
+    if todo:
+        if workers > 1 and len(todo) > 1:
+            with mp.get_context("spawn").Pool(min(workers, len(todo))) as pool:
+                for _ in pool.imap_unordered(_demonstrate_shard, todo):
+                    bar.update(1)
+        else:
+            for job in todo:
+                _demonstrate_shard(job)
+                bar.update(1)
+    bar.close()
+    shards = []
+    fields = None
+    for job in jobs:
+        with np.load(job[0]) as data:
+            shards.append({"file": Path(job[0]).name, "frames": int(data["action"].shape[0])})
+            if fields is None:
+                fields = field_specs({k: data[k] for k in data.files})
+    write_index(
+        out, shards=shards, fields=fields or {}, image_size=[sim.height, sim.width],
+        provenance=provenance,
+        complete=True,
+    )
+    return out
+
+
+def load_demonstrations(path: str | Path) -> DemoSet:
+    """Read a demonstration store into memory as :class:`~autonav.policy.bc.Demonstration` objects.
+
+    The observation of a step is the encoder input, HxWx4 float16: RGB / 255 and the normalised depth
+    (the convention of :func:`autonav.policy.agent.observations_to_image`).
+    """
+    store = FrameShards(path)
+    demos: list[Demonstration] = []
+    scenes: list[int] = []
+    for i in range(store.num_shards):
+        data = store.load_shard(i)
+        episode = data["episode"]
+        cuts = np.flatnonzero(np.diff(episode) != 0) + 1
+        for lo, hi in zip([0, *cuts.tolist()], [*cuts.tolist(), len(episode)]):
+            if data["step"][lo] != 0:
+                raise EpisodeError(f"{path}: shard {i} holds a partial episode {int(episode[lo])}")
+            rgb = data["rgb"][lo:hi].astype(np.float16) / np.float16(255.0)
+            obs = np.concatenate([rgb, data["depth"][lo:hi].astype(np.float16)], axis=-1)
+            demos.append(Demonstration(observation=obs, goal=data["pointgoal"][lo:hi],
+                                       action=data["action"][lo:hi], label=data["label"][lo:hi]))
+            scenes.append(int(data["scene"][lo]))
+    if len(demos) < 2:
+        raise EpisodeError(f"{path}: need at least 2 demonstrations, found {len(demos)}")
+    return DemoSet(demos, np.asarray(scenes, dtype=np.int64))
+
+
+def split_demonstrations(
+    demos: DemoSet, val_fraction: float, by_scene: bool, seed: int
+) -> tuple[DemoSet, DemoSet]:
+    """Split into (D_T, D_V), disjoint by episode, and by scene if ``by_scene`` (Algorithm 1)."""
+    rng = np.random.default_rng([seed, 7])
+    if by_scene:
+        unique = np.unique(demos.scenes)
+        if len(unique) < 2:
+            raise EpisodeError("demos.split_by_scene: needs demonstrations from at least 2 scenes")
+        n_val = min(len(unique) - 1, max(1, round(val_fraction * len(unique))))
+        val_scenes = set(rng.permutation(unique)[:n_val].tolist())
+        val = [i for i, s in enumerate(demos.scenes) if int(s) in val_scenes]
+    else:
+        n_val = min(len(demos) - 1, max(1, round(val_fraction * len(demos))))
+        val = sorted(rng.permutation(len(demos))[:n_val].tolist())
+    val_set = set(val)
+    train = [i for i in range(len(demos)) if i not in val_set]
+    return demos.subset(train), demos.subset(val)

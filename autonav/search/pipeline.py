@@ -1,0 +1,139 @@
+"""`autonav search` end to end: data, Stage 1, demonstrations, Stage 2, the exported architecture.
+
+Every stage writes files under ``out_dir`` that the next one reads, so each can be inspected, and a
+re-run with ``resume=True`` skips what is complete and continues what was interrupted::
+
+    out_dir/
+      config.yaml                  the resolved config the search ran with
+      data/frames_train, frames_val   Stage 1 frame shards (index.json + shard_*.npz)
+      stage1/                      checkpoint.pt, encoder.pt (supernet ω_f), heads.pt, tb/, eval/
+      data/demos                   Stage 2 demonstration shards
+      stage2/                      checkpoint.pt, beta_history.json, tb/
+      architecture.json            α* (Eq. 14) with β, probabilities, params/MACs/FLOPs, provenance
+      beta_history.png             softmax(β) per layer over the search
+      search_summary.json          D_V loss of α* and of random architectures, where everything is
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+from torch.utils.tensorboard import SummaryWriter
+
+from autonav.auxiliary.collect import collect_frames
+from autonav.auxiliary.trainer import train_auxiliary
+from autonav.config import to_dict
+from autonav.errors import ConfigError
+from autonav.search.bc_search import BCSearch, RandomComparison, compare_with_random
+from autonav.search.config import SearchConfig
+from autonav.search.demos import collect_demonstrations, load_demonstrations, split_demonstrations
+from autonav.search.plots import plot_beta_history
+from autonav.search_space import build_supernet, save_architecture
+from autonav.utils.checkpoint import atomic_write_bytes, atomic_write_json, load_checkpoint
+
+IN_CHANNELS = 4  # RGB-D, the seed's input
+
+
+@dataclass
+class SearchOutcome:
+    """Where the search put its results, and the headline numbers."""
+
+    out_dir: Path
+    architecture_path: Path
+    arch_string: str
+    params: int
+    macs: int
+    probabilities: list[list[float]]
+    candidates: list[list[str]]
+    comparison: RandomComparison
+
+
+def _check_out_dir(out_dir: Path, config: SearchConfig, resume: bool) -> None:
+    """A fresh search needs an empty folder; a resumed one needs the same config it started with."""
+    saved = out_dir / "config.yaml"
+    resolved = to_dict(config)
+    if saved.is_file():
+        if not resume:
+            raise ConfigError(f"{out_dir}: holds an earlier search; pass --resume to continue it or choose another --out")
+        before = yaml.safe_load(saved.read_text())
+        if before != json.loads(json.dumps(resolved)):
+            raise ConfigError(f"{saved}: the search in this folder was started with another config; use another --out")
+    elif out_dir.exists() and any(out_dir.iterdir()) and not resume:
+        raise ConfigError(f"{out_dir}: folder is not empty; choose another --out")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(saved, yaml.safe_dump(json.loads(json.dumps(resolved)), sort_keys=False).encode())
+
+
+def run_search(config: SearchConfig, out_dir: str | Path, resume: bool = False, progress: bool = True) -> SearchOutcome:
+    """Run (or continue) a whole search and return where its results are."""
+    out = Path(out_dir)
+    _check_out_dir(out, config, resume)
+    sim, seed = config.sim, config.seed
+    torch.manual_seed(seed)
+
+    # Data for Stage 1: expert and random-walk frames from train scenes, held-out frames from val scenes.
+    frames = config.frames
+    image_size = (sim.height, sim.width)
+    train_frames = collect_frames(out / "data" / "frames_train", "train", frames.train_scenes, frames.train_frames,
+                                  image_size, frames.workers, seed, sim_config=sim, progress=progress)
+    val_frames = collect_frames(out / "data" / "frames_val", "val", frames.val_scenes, frames.val_frames,
+                                image_size, frames.workers, seed + 1, sim_config=sim, progress=progress)
+
+    # Stage 1 (Eq. 10): the supernet's shared weights on the auxiliary tasks, one uniform path per step.
+    supernet = build_supernet(config.encoder.space, IN_CHANNELS, config.encoder.feature_dim, image_size)
+    aux_config = dataclasses.replace(config.auxiliary, progress=config.auxiliary.progress and progress)
+    stage1 = train_auxiliary(supernet, aux_config, train_frames, out / "stage1", resume=True, eval_data=val_frames)
+
+    # Demonstrations, split into D_T (policy) and D_V (architecture), Algorithm 1.
+    demo_cfg = config.demos
+    demo_path = collect_demonstrations(
+        out / "data" / "demos", num_episodes=demo_cfg.episodes, num_scenes=demo_cfg.scenes, sim=sim, seed=seed,
+        bands=demo_cfg.bands, action_noise=demo_cfg.action_noise, max_steps=demo_cfg.max_steps,
+        workers=demo_cfg.workers, progress=progress,
+    )
+    train_demos, val_demos = split_demonstrations(load_demonstrations(demo_path), demo_cfg.val_fraction,
+                                                  demo_cfg.split_by_scene, seed)
+
+    # Stage 2: alternate β (two paths, D_V) and ω_π (one uniform path, D_T) with ω_f frozen.
+    encoder_state = load_checkpoint(stage1.encoder_path)["model"]
+    supernet.load_state_dict(encoder_state)
+    writer = SummaryWriter(str(out / "stage2" / "tb"))
+    search = BCSearch(supernet, train_demos, val_demos, config.search, seed, out / "stage2", writer, progress)
+    result = search.run(resume=True)
+    writer.close()
+
+    # Evidence that the search beats chance: D_V loss of α* against uniformly random architectures.
+    cfg = config.search
+    comparison = compare_with_random(supernet, result.policy, result.arch, val_demos, cfg.eval_random_archs,
+                                     seed + 100, cfg.chunk_len, cfg.lanes)
+
+    provenance: dict[str, Any] = {"config": to_dict(config), "seed": seed, "stage1_iterations": stage1.iterations,
+                                  "stage2_iterations": search.iteration}
+    arch = supernet.architecture(result.arch, provenance=provenance)
+    arch_path = out / "architecture.json"
+    record = save_architecture(arch, arch_path, feature_dim=config.encoder.feature_dim)
+    plot_beta_history(result.history, [list(supernet.space.candidates(i)) for i in range(supernet.space.num_layers)],
+                      out / "beta_history.png")
+    summary = {
+        "architecture": str(arch_path), "arch_string": arch.to_string(), "arch": list(result.arch),
+        "probabilities": result.probabilities,
+        "against_random": comparison.to_dict(),
+        "stage1_losses": stage1.losses,
+        "files": {"stage1": str(out / "stage1"), "stage2": str(out / "stage2"),
+                  "beta_history": str(out / "beta_history.png"), "tensorboard": [str(out / "stage1" / "tb"),
+                                                                                 str(out / "stage2" / "tb")]},
+    }
+    atomic_write_json(out / "search_summary.json", summary)
+    return SearchOutcome(
+        out_dir=out, architecture_path=arch_path, arch_string=arch.to_string(),
+        params=int(record["params"]), macs=int(record["macs"]),
+        probabilities=result.probabilities,
+        candidates=[list(supernet.space.candidates(i)) for i in range(supernet.space.num_layers)],
+        comparison=comparison,
+    )

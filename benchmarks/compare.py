@@ -1,0 +1,279 @@
+"""The seed's Table 1 on our world in one command: encoders retrained alike, scored on unseen test scenes.
+
+    python benchmarks/compare.py --config searches/quick.yaml --arch-s runs/quick/architecture.json \\
+        [--arch-l runs/quick-l/architecture.json] [--seeds 3] [--episodes 100] [--workers 2] [--out runs/compare]
+
+At one training budget (the config's ``auxiliary``, ``demos`` and ``retrain`` sections), for each of N seeds,
+every agent goes through `autonav retrain`'s three stages and is evaluated after BC and after PPO on the
+same ``test`` episodes (argmax actions):
+
+* SplitNet's baseline encoder (``S:c7-c3-c3-c3``);
+* the searched S and L encoders (``--arch-s`` / ``--arch-l``, architecture JSONs from `autonav search`);
+* one uniformly random architecture of each space (drawn with ``--random-seed``, the same for every seed);
+* the blind agent (baseline architecture fed zeros: what navigation without vision achieves);
+* random actions, untrained (the floor, Table 1's "Random").
+
+Writes ``table.md`` (Method | BC | PPO | MACs | Params | SPL | Success | SoftSPL, mean ± 95% CI over seeds),
+``bars.png`` (SPL and Success after BC and after PPO), ``spl_vs_distance.png`` (after PPO, seeds pooled)
+and ``results.json``. Every run lives in ``OUT/runs/<agent>/seed<k>`` and is resumed, and every evaluation
+is cached, so an interrupted comparison continues where it stopped. Frames and demonstrations are shared
+by all agents of a seed (``OUT/data/seed<k>``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from autonav.errors import AutonavError
+from autonav.evaluation import EvalState, evaluate
+from autonav.metrics import aggregate, mean_ci95
+from autonav.retrain.agent import load_agent
+from autonav.retrain.evaluate import (
+    evaluate_agent,
+    json_safe,
+    make_episodes,
+    task_config,
+)
+from autonav.retrain.plots import plot_spl_vs_distance
+from autonav.retrain.stages import run_retrain
+from autonav.search.config import SearchConfig, load_search_config
+from autonav.search_space import (
+    Architecture,
+    architecture_to_dict,
+    baseline_architecture,
+    load_architecture,
+    sample_architectures,
+)
+from autonav.utils.checkpoint import atomic_write_bytes, atomic_write_json
+
+METRICS = ("spl", "success", "soft_spl")
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One row group of the table: an architecture, trained (or not) one way."""
+
+    slug: str
+    label: str
+    arch: Architecture | None
+    blind: bool = False
+    trained: bool = True
+
+
+class RandomActions:
+    """Uniformly random motion actions, seeded per episode: the untrained floor of Table 1."""
+
+    def __init__(self, seed: int) -> None:
+        self.seed = seed
+
+    def __call__(self, obs: dict[str, Any], state: EvalState) -> int:
+        if "rng" not in state.memory:
+            state.memory["rng"] = np.random.default_rng([self.seed, zlib.crc32(state.episode.episode_id.encode())])
+        return int(state.memory["rng"].integers(state.num_actions))
+
+
+def entries(args: argparse.Namespace, size: tuple[int, int]) -> list[Entry]:
+    """The agents of the table, in its row order."""
+    out = [Entry("baseline", "SplitNet baseline", baseline_architecture(4, size))]
+    for space, path in (("S", args.arch_s), ("L", args.arch_l)):
+        if path is not None:
+            arch = load_architecture(path)
+            out.append(Entry(f"searched-{space}", f"Auto-Navigator-{space} ({arch.to_string()})", arch))
+    if not args.no_random:
+        for space in ("S", "L"):
+            indices = sample_architectures(space, 1, args.random_seed)[0]
+            arch = Architecture.from_indices(space, indices, 4, size)
+            out.append(Entry(f"random-{space}", f"random {space} ({arch.to_string()})", arch))
+    if not args.no_blind:
+        out.append(Entry("blind", "blind (baseline, zero input)", baseline_architecture(4, size), blind=True))
+    out.append(Entry("random-actions", "random actions", None, trained=False))
+    return out
+
+
+def _evaluate_cached(path: Path, run: Any, key: dict[str, Any]) -> list[dict[str, Any]]:
+    """Records of one evaluation, from ``path`` if it was made with the same ``key``."""
+    if path.is_file():
+        cached = json.loads(path.read_text())
+        if cached.get("key") == key:
+            return cached["episodes"]
+    records = [r.as_dict() for r in run().records]
+    atomic_write_json(path, json_safe({"key": key, "episodes": records}))
+    return records
+
+
+def run_entry(entry: Entry, config: SearchConfig, seeds: list[int], episodes: list, args: argparse.Namespace
+              ) -> dict[str, Any]:
+    """Retrain ``entry`` once per seed and evaluate after BC and after PPO; per-seed records per stage."""
+    task = task_config(config)
+    key = {"episodes": len(episodes), "episode_seed": args.episode_seed, "split": "test"}
+    stages: dict[str, dict[int, list[dict[str, Any]]]] = {}
+    if not entry.trained:
+        for seed in seeds:
+            path = args.out / "runs" / entry.slug / f"seed{seed}" / "eval.json"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            records = _evaluate_cached(path, lambda s=seed: evaluate(RandomActions(s), episodes, "pointnav", task,
+                                                                     split="test", num_workers=args.workers), key)
+            stages.setdefault("none", {})[seed] = records
+        return stages
+    for seed in seeds:
+        run_dir = args.out / "runs" / entry.slug / f"seed{seed}"
+        cfg = dataclasses.replace(config, seed=seed)
+        started = time.perf_counter()
+        run_retrain(entry.arch, cfg, run_dir, blind=entry.blind, data_dir=args.out / "data" / f"seed{seed}",
+                    resume=True, progress=not args.no_progress)
+        print(f"  {entry.slug} seed {seed}: trained in {time.perf_counter() - started:.0f} s", flush=True)
+        for stage in ("bc", "ppo"):
+            agent = load_agent(run_dir / stage / "agent.pt")
+            records = _evaluate_cached(run_dir / f"eval_{stage}.json", lambda a=agent: evaluate_agent(
+                a, episodes, task, deterministic=True, workers=args.workers, split="test"), key)
+            stages.setdefault(stage, {})[seed] = records
+    return stages
+
+
+def summarize_entry(entry: Entry, stages: dict[str, dict[int, list[dict[str, Any]]]]) -> list[dict[str, Any]]:
+    """Table rows of one entry: per stage, mean ± CI over seeds of each seed's mean, plus pooled episodes."""
+    record = architecture_to_dict(entry.arch) if entry.arch is not None else None
+    rows = []
+    for stage, per_seed in stages.items():
+        seed_means = {m: [float(np.mean([r[m] for r in recs])) for recs in per_seed.values()] for m in METRICS}
+        pooled = aggregate([r for recs in per_seed.values() for r in recs])
+        rows.append({
+            "slug": entry.slug, "method": entry.label, "stage": stage,
+            "bc": stage in ("bc", "ppo"), "ppo": stage == "ppo",
+            "params": record["params"] if record else None, "macs": record["macs"] if record else None,
+            "seeds": len(per_seed), "over_seeds": {m: mean_ci95(v) for m, v in seed_means.items()},
+            "pooled": {m: pooled[m] for m in METRICS},
+        })
+    return rows
+
+
+def _cell(stats: dict[str, float]) -> str:
+    mean, ci = 100 * stats["mean"], stats["ci95"]
+    return f"{mean:.1f}" if ci is None or np.isnan(ci) else f"{mean:.1f} ± {100 * ci:.1f}"
+
+
+def markdown(rows: list[dict[str, Any]], header: str) -> str:
+    lines = [header, "", "| Method | BC | PPO | MACs | Params | SPL (%) | Success (%) | SoftSPL (%) |",
+             "| --- | :-: | :-: | --: | --: | --: | --: | --: |"]
+    for r in rows:
+        macs = f"{r['macs'] / 1e6:.2f}M" if r["macs"] is not None else "-"
+        params = f"{r['params'] / 1e6:.3f}M" if r["params"] is not None else "-"
+        s = r["over_seeds"] if r["seeds"] > 1 else r["pooled"]
+        lines.append(f"| {r['method']} | {'✓' if r['bc'] else ''} | {'✓' if r['ppo'] else ''} | {macs} | {params} | "
+                     f"{_cell(s['spl'])} | {_cell(s['success'])} | {_cell(s['soft_spl'])} |")
+    note = ("Mean ± 95% CI (Student t) over seeds of each seed's mean over the episodes (with one seed: over "
+            "the episodes). MACs and params of the conv encoder at the run's image size (as the seed's Table 1 "
+            "counts them).")
+    lines += ["", note]
+    return "\n".join(lines) + "\n"
+
+
+def plot_bars(rows: list[dict[str, Any]], path: Path) -> Path:
+    """SPL and Success per method, one bar after BC and one after PPO, with 95% CI over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    fig, axes = plt.subplots(1, 2, figsize=(max(7.0, 1.4 * len(methods) + 2), 4.2), dpi=110)
+    width = 0.38
+    for ax, metric in zip(axes, ("spl", "success")):
+        for k, (stage, colour) in enumerate((("bc", "#7aa6d8"), ("ppo", "#1f5f9e"), ("none", "#999999"))):
+            xs, ys, errs = [], [], []
+            for i, method in enumerate(methods):
+                row = next((r for r in rows if r["method"] == method and r["stage"] == stage), None)
+                if row is None:
+                    continue
+                stats = (row["over_seeds"] if row["seeds"] > 1 else row["pooled"])[metric]
+                xs.append(i + (k - 0.5) * width if stage != "none" else i)
+                ys.append(100 * stats["mean"])
+                errs.append(0.0 if stats["ci95"] is None or np.isnan(stats["ci95"]) else 100 * stats["ci95"])
+            if xs:
+                ax.bar(xs, ys, width, yerr=errs, capsize=3, color=colour,
+                       label={"bc": "after BC", "ppo": "after PPO", "none": "untrained"}[stage])
+        ax.set_xticks(range(len(methods)))
+        ax.set_xticklabels([m.split(" (")[0] for m in methods], rotation=30, ha="right", fontsize=8)
+        ax.set_ylabel(f"{metric.upper() if metric == 'spl' else 'Success'} (%) on test scenes")
+        ax.set_ylim(0, 100)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", type=Path, default=Path("searches/quick.yaml"), help="search YAML (budget)")
+    parser.add_argument("--arch-s", type=Path, default=None, help="searched architecture of space S")
+    parser.add_argument("--arch-l", type=Path, default=None, help="searched architecture of space L")
+    parser.add_argument("--seeds", type=int, default=3, help="training seeds per agent (default 3)")
+    parser.add_argument("--first-seed", type=int, default=0, help="seeds are first-seed .. first-seed+N-1")
+    parser.add_argument("--episodes", type=int, default=100, help="test episodes (default 100)")
+    parser.add_argument("--episode-seed", type=int, default=0, help="seed of the test episodes")
+    parser.add_argument("--random-seed", type=int, default=0, help="seed of the random architectures")
+    parser.add_argument("--workers", type=int, default=2, help="evaluation worker processes")
+    parser.add_argument("--no-random", action="store_true", help="leave out the random architectures")
+    parser.add_argument("--no-blind", action="store_true", help="leave out the blind agent")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--out", type=Path, default=Path("runs/compare"))
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    try:
+        return _run(args)
+    except AutonavError as err:
+        print(f"compare: error: {err}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    started = time.perf_counter()
+    config = load_search_config(args.config)
+    size = (config.sim.height, config.sim.width)
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    args.out.mkdir(parents=True, exist_ok=True)
+    episodes = make_episodes("test", args.episodes, args.episode_seed, config)
+    rows, records_after = [], {}
+    for entry in entries(args, size):
+        print(f"{entry.label}", flush=True)
+        stages = run_entry(entry, config, seeds, episodes, args)
+        rows.extend(summarize_entry(entry, stages))
+        final = stages.get("ppo") or stages.get("none") or {}
+        records_after[entry.label.split(" (")[0]] = [r for recs in final.values() for r in recs]
+    load = [round(v, 2) for v in os.getloadavg()]
+    retrain = config.retrain
+    aux_iters = retrain.aux_iterations or config.auxiliary.iterations
+    header = (f"# Table 1 on the embedded world ({args.config})\n\n"
+              f"{len(episodes)} `test` episodes (unseen scenes), argmax actions; {len(seeds)} seed(s) {seeds}; "
+              f"{size[0]}x{size[1]} RGB-D; budget: {aux_iters} auxiliary steps, {config.demos.episodes} demonstrations, "
+              f"{retrain.bc.iterations} BC updates, {retrain.ppo.total_steps} PPO env steps. "
+              f"Wall time {time.perf_counter() - started:.0f} s, load average {load}.")
+    table = markdown(rows, header)
+    atomic_write_bytes(args.out / "table.md", table.encode())
+    bars = plot_bars(rows, args.out / "bars.png")
+    curve = plot_spl_vs_distance(records_after, args.out / "spl_vs_distance.png",
+                                 title="SPL vs. geodesic distance on test scenes (after PPO)")
+    atomic_write_json(args.out / "results.json", json_safe({"config": str(args.config), "seeds": seeds,
+                                                            "episodes": len(episodes), "rows": rows,
+                                                            "load_average": load}))
+    print(table)
+    print(f"wrote {args.out / 'table.md'}, {bars}, {curve}, {args.out / 'results.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

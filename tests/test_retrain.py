@@ -1,0 +1,240 @@
+"""`autonav retrain` on a tiny config: the three stages through the CLI, --stages subsets and --resume, the
+encoder staying bitwise frozen through BC and PPO, the blind control, exact BC resume, and the CLI errors."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from autonav.cli import main
+from autonav.policy import Demonstration
+from autonav.retrain import BCTrainer, RetrainBCConfig, load_agent, parse_stages
+from autonav.search.demos import DemoSet
+from autonav.search_space import (
+    Architecture,
+    baseline_architecture,
+    build_encoder,
+    build_supernet,
+    save_architecture,
+)
+from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
+
+TINY = {
+    "seed": 3,
+    "sim": {"width": 32, "height": 32},
+    "encoder": {"space": "S", "feature_dim": 32},
+    "frames": {"train_scenes": 1, "train_frames": 96, "val_scenes": 1, "val_frames": 32, "workers": 1},
+    "auxiliary": {"iterations": 6, "batch_size": 4, "checkpoint_every": 3, "log_every": 3, "eval_frames": 16,
+                  "decoder_width": 8, "head_hidden": 16, "progress": False},
+    "demos": {"episodes": 6, "scenes": 2, "workers": 1, "max_steps": 60, "bands": ["easy"]},
+    "retrain": {
+        "hidden_size": 16,
+        "max_steps": 40,
+        "bc": {"iterations": 8, "chunk_len": 8, "lanes": 2, "checkpoint_every": 4, "log_every": 2},
+        "ppo": {"total_steps": 64, "num_envs": 2, "num_steps": 16, "num_epochs": 2, "scenes": 2},
+        "validation": {"episodes": 2, "every": 4, "ppo_every": 1, "bands": ["easy"]},
+    },
+}
+
+
+def retrain(config: Path, arch: Path, out: Path, *extra: str) -> int:
+    return main(["retrain", "--arch", str(arch), "--config", str(config), "--out", str(out), "--no-progress", *extra])
+
+
+def one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    return err
+
+
+def same_state(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("retrain")
+    config = root / "tiny.yaml"
+    config.write_text(yaml.safe_dump(TINY))
+    arch = root / "baseline.json"
+    save_architecture(baseline_architecture(4, 32), arch, feature_dim=32)
+    return {"root": root, "config": config, "arch": arch, "out": root / "run"}
+
+
+@pytest.fixture(scope="module")
+def trained(files: dict[str, Path]) -> dict[str, Path]:
+    """`--stages aux,bc`, then `--stages ppo` on the same folder: all three stages through the CLI."""
+    out = files["out"]
+    assert retrain(files["config"], files["arch"], out, "--stages", "aux,bc") == 0
+    assert (out / "bc" / "agent.pt").is_file() and not (out / "ppo").exists()
+    assert load_agent(out / "agent.pt").stage == "bc"
+    shutil.copyfile(out / "bc" / "agent.pt", files["root"] / "bc_agent_copy.pt")
+    assert retrain(files["config"], files["arch"], out, "--stages", "ppo") == 0
+    return files
+
+
+def test_three_stages_write_the_documented_files(trained: dict[str, Path]) -> None:
+    out = trained["out"]
+    for name in ("config.yaml", "run.json", "architecture.json", "val_episodes.json.gz", "aux/encoder.pt",
+                 "bc/checkpoint.pt", "bc/features.pt", "bc/validation.json", "ppo/validation.json",
+                 "ppo/checkpoints/ppo_last.pt", "ppo/agent.pt", "agent.pt", "retrain_summary.json"):
+        assert (out / name).is_file(), name
+    for stage in ("aux", "bc", "ppo"):
+        assert any((out / stage / "tb").iterdir()), f"{stage} has no TensorBoard log"
+    raw = torch.load(out / "agent.pt", map_location="cpu", weights_only=True)  # plain data and tensors only
+    assert raw["format"] == "autonav-agent" and raw["stage"] == "ppo" and raw["channels"] == ["rgb", "depth"]
+    assert raw["architecture"]["arch_string"] == "S:c7-c3-c3-c3" and raw["feature_dim"] == 32
+    assert raw["hidden_size"] == 16 and raw["config"]["retrain"]["ppo"]["total_steps"] == 64
+    agent = load_agent(out / "agent.pt")
+    assert agent.provenance["ppo_steps"] == 64 and not agent.blind
+
+
+def test_encoder_stays_bitwise_frozen_through_bc_and_ppo(trained: dict[str, Path]) -> None:
+    out = trained["out"]
+    stage1 = load_checkpoint(out / "aux" / "encoder.pt")["model"]
+    after_bc = load_checkpoint(out / "bc" / "agent.pt")
+    after_ppo = load_checkpoint(out / "ppo" / "agent.pt")
+    assert same_state(stage1, after_bc["encoder"])
+    assert same_state(stage1, after_ppo["encoder"])
+    assert not same_state(after_bc["policy"], after_ppo["policy"]), "PPO did not update the policy"
+
+
+def test_complete_stages_need_resume_and_are_then_skipped(trained: dict[str, Path], capsys) -> None:
+    files = trained
+    assert retrain(files["config"], files["arch"], files["out"]) == 2
+    assert "already complete; pass --resume" in one_line_error(capsys)
+    before = (files["out"] / "agent.pt").read_bytes()
+    assert retrain(files["config"], files["arch"], files["out"], "--resume") == 0
+    assert "skipped, complete: aux,bc,ppo" in capsys.readouterr().out
+    assert (files["out"] / "agent.pt").read_bytes() == before
+
+    # The folder remembers its config and flags.
+    other = files["root"] / "other.yaml"
+    other.write_text(yaml.safe_dump({**TINY, "seed": 4}))
+    assert retrain(other, files["arch"], files["out"], "--resume") == 2
+    assert "started with another config" in one_line_error(capsys)
+    assert retrain(files["config"], files["arch"], files["out"], "--resume", "--stages", "bc,ppo", "--blind") == 2
+    assert "started with blind=False" in one_line_error(capsys)
+
+
+def test_interrupted_bc_needs_resume_and_resumes_to_the_same_agent(trained: dict[str, Path], capsys) -> None:
+    files = trained
+    out = files["root"] / "interrupted"
+    shutil.copytree(files["out"], out, ignore=shutil.ignore_patterns("ppo"))
+    for name in ("agent.pt", "bc/agent.pt"):  # killed after the last checkpoint, before the agent was written
+        (out / name).unlink()
+    assert retrain(files["config"], files["arch"], out, "--stages", "bc") == 2
+    assert "stage bc was interrupted; pass --resume" in one_line_error(capsys)
+    assert retrain(files["config"], files["arch"], out, "--stages", "bc", "--resume") == 0
+    reference = load_checkpoint(files["root"] / "bc_agent_copy.pt")
+    resumed = load_checkpoint(out / "bc" / "agent.pt")
+    assert same_state(reference["policy"], resumed["policy"])
+
+
+def test_blind_agent_sees_a_constant_feature(trained: dict[str, Path]) -> None:
+    files = trained
+    out = files["root"] / "blind"
+    # Reuses the first run's frames and demonstrations; the default stages of a blind agent are bc,ppo.
+    assert retrain(files["config"], files["arch"], out, "--blind", "--data-dir", str(files["out"] / "data")) == 0
+    assert not (out / "aux").exists()
+    features = load_checkpoint(out / "bc" / "features.pt")["demos"]
+    rows = torch.cat([d["observation"] for d in features])
+    assert torch.equal(rows, rows[:1].expand_as(rows))
+    agent = load_agent(out / "agent.pt")
+    assert agent.blind and agent.stage == "ppo"
+
+
+def test_later_stages_without_earlier_outputs_are_refused(files: dict[str, Path], capsys) -> None:
+    fresh = files["root"] / "fresh"
+    assert retrain(files["config"], files["arch"], fresh, "--stages", "ppo") == 2
+    assert "run --stages bc first" in one_line_error(capsys)
+    assert retrain(files["config"], files["arch"], fresh, "--stages", "bc,ppo") == 2
+    assert "run --stages aux first" in one_line_error(capsys)
+    assert not fresh.exists()  # a refused call leaves nothing behind
+
+
+def test_inherit_supernet_copies_the_chosen_paths(trained: dict[str, Path]) -> None:
+    files = trained
+    search_run = files["root"] / "search"
+    torch.manual_seed(5)
+    supernet = build_supernet("S", 4, 32, 32)
+    save_checkpoint(search_run / "stage1" / "encoder.pt", {"model": supernet.state_dict()})
+    out = files["root"] / "inherit"
+    assert retrain(files["config"], files["arch"], out, "--inherit-supernet", str(search_run), "--stages", "bc",
+                   "--data-dir", str(files["out"] / "data")) == 0
+    expected = build_encoder(baseline_architecture(4, 32), 32, supernet=supernet).state_dict()
+    agent = load_checkpoint(out / "bc" / "agent.pt")
+    assert same_state(expected, agent["encoder"]) and "supernet" in agent["provenance"]["encoder_source"]
+
+
+def test_bc_resume_is_exact(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    demos = []
+    for length in (7, 12, 5, 9):
+        label = rng.random((length, 3)).astype(np.float32)
+        demos.append(Demonstration(observation=rng.normal(size=(length, 6)).astype(np.float32),
+                                   goal=rng.normal(size=(length, 2)).astype(np.float32),
+                                   action=rng.integers(0, 3, length), label=label / label.sum(1, keepdims=True)))
+    demo_set = DemoSet(demos, np.zeros(len(demos), dtype=np.int64))
+
+    def run(iterations: int, out: Path) -> dict:
+        from autonav.retrain.agent import new_policy
+
+        cfg = RetrainBCConfig(iterations=iterations, chunk_len=4, lanes=2, checkpoint_every=3, log_every=1)
+        trainer = BCTrainer(new_policy(6, 8, seed=1), demo_set, cfg, 1, out, progress=False)
+        return trainer.run(resume=True).policy.state_dict()
+
+    straight = run(10, tmp_path / "a")
+    run(6, tmp_path / "b")  # "killed" after 6 updates (checkpoint at 6)
+    assert same_state(straight, run(10, tmp_path / "b"))
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"retrain": {"bc": {"iterationz": 3}}}, "retrain.bc.iterationz: unknown key"),
+        ({"retrain": {"ppo": {"num_envs": 0}}}, "num_envs: expected >= 1"),
+        ({"retrain": {"ppo": {"clip_coef": "wide"}}}, "retrain.ppo.clip_coef: expected float"),
+        ({"retrain": {"validation": {"bands": ["extreme"]}}}, "bands: expected a non-empty subset"),
+    ],
+)
+def test_config_errors_are_one_line(files: dict[str, Path], capsys, change: dict, message: str) -> None:
+    bad = files["root"] / "bad.yaml"
+    bad.write_text(yaml.safe_dump({**TINY, **change}))
+    assert retrain(bad, files["arch"], files["root"] / "never") == 2
+    assert message in one_line_error(capsys)
+    assert not (files["root"] / "never").exists()
+
+
+def test_architecture_errors_are_one_line(files: dict[str, Path], capsys) -> None:
+    root = files["root"]
+    assert retrain(files["config"], root / "missing.json", root / "never") == 2
+    assert "cannot read architecture file" in one_line_error(capsys)
+    garbage = root / "garbage.json"
+    garbage.write_bytes(b"\x80\x03not json")
+    assert retrain(files["config"], garbage, root / "never") == 2
+    assert "not valid JSON" in one_line_error(capsys)
+    wrong_ops = root / "wrong_ops.json"
+    wrong_ops.write_text('{"format_version": 1, "space": "S", "ops": ["conv3x3"], "in_channels": 4, "image_size": 32}')
+    assert retrain(files["config"], wrong_ops, root / "never") == 2
+    one_line_error(capsys)
+    big = root / "big.json"
+    save_architecture(Architecture("S", ("conv3x3",) * 4, 4, 64), big)
+    assert retrain(files["config"], big, root / "never") == 2
+    assert "image_size" in one_line_error(capsys)
+    assert not (root / "never").exists()
+
+
+def test_stage_flags_are_checked(capsys) -> None:
+    assert parse_stages(None) == ["aux", "bc", "ppo"]
+    assert parse_stages(None, blind=True) == ["bc", "ppo"]
+    assert parse_stages("ppo, bc") == ["bc", "ppo"]
+    for text, kwargs, message in (("aux,fly", {}, "unknown stage 'fly'"), ("aux", {"blind": True}, "leave out aux"),
+                                  ("aux,bc", {"inherit": True}, "replaces Stage 1")):
+        with pytest.raises(Exception, match=message):
+            parse_stages(text, **kwargs)
