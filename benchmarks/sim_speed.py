@@ -34,6 +34,7 @@ import pybullet as p
 
 from autonav.envs import PointNavConfig, PointNavEnv
 from autonav.episodes import Episode, generate_episodes
+from autonav.sim.agent import AgentState
 from autonav.sim.renderer import SceneRenderer, vertical_fov
 from autonav.sim.simulator import SimConfig, Simulator
 from autonav.sim.splits import parse_scene_id, scene_seeds
@@ -139,10 +140,28 @@ def _worker_rate(job: tuple[PointNavConfig, list[Episode], int, float]) -> tuple
     return t0, t1, steps
 
 
-def process_rate(pool: object, num_workers: int, cfg: PointNavConfig, episodes: list[Episode], steps: int) -> float:
-    """Env steps/s of ``num_workers`` independent worker processes started together (pool kept warm)."""
+def _render_worker_rate(job: tuple[PointNavConfig, list[Episode], int, float]) -> tuple[float, float, int]:
+    """One worker process doing nothing but ``getCameraImage`` (via the renderer): the scaling ceiling."""
+    cfg, episodes, steps, start_at = job
+    sim = Simulator(parse_scene_id(episodes[0].scene_id), cfg.sim)
+    sim.set_state(AgentState(*episodes[0].start_xy, episodes[0].start_yaw))
+    for _ in range(20):
+        sim.render()
+    while time.time() < start_at:
+        time.sleep(0.001)
+    t0 = time.time()
+    for _ in range(steps):
+        sim.render()
+    t1 = time.time()
+    sim.close()
+    return t0, t1, steps
+
+
+def process_rate(pool: object, num_workers: int, cfg: PointNavConfig, episodes: list[Episode], steps: int,
+                 worker: object = _worker_rate) -> float:
+    """Steps/s of ``num_workers`` independent worker processes started together (pool kept warm)."""
     start_at = time.time() + 1.5  # past the workers' env construction and warm-up
-    runs = pool.map(_worker_rate, [(cfg, episodes, steps, start_at)] * num_workers)  # type: ignore[attr-defined]
+    runs = pool.map(worker, [(cfg, episodes, steps, start_at)] * num_workers)  # type: ignore[attr-defined]
     return sum(r[2] for r in runs) / (max(r[1] for r in runs) - min(r[0] for r in runs))
 
 
@@ -195,11 +214,13 @@ def main() -> None:
     # (b) the simulator's own scaling: independent worker processes, 1 vs 2, alternating.
     import multiprocessing as mp
 
-    proc_ones, proc_twos = [], []
+    proc_ones, proc_twos, raw_ratios = [], [], []
     with mp.get_context("spawn").Pool(2) as pool:
         for _ in range(args.rounds):
             proc_ones.append(process_rate(pool, 1, cfg, episodes, args.steps * 2))
             proc_twos.append(process_rate(pool, 2, cfg, episodes, args.steps * 2))
+            raw_one = process_rate(pool, 1, cfg, episodes, args.steps * 2, _render_worker_rate)
+            raw_ratios.append(process_rate(pool, 2, cfg, episodes, args.steps * 2, _render_worker_rate) / raw_one)
     ratios_proc = [b / a for a, b in zip(proc_ones, proc_twos)]
 
     # (c) scene build + first geodesic field per scene (no renderer: that is built on the first render).
@@ -227,6 +248,7 @@ def main() -> None:
         "b_process_1_worker_steps_per_s": [round(v, 1) for v in proc_ones],
         "b_process_2_workers_steps_per_s": [round(v, 1) for v in proc_twos],
         "b_process_ratio_median": round(statistics.median(ratios_proc), 3),
+        "b_raw_render_process_ratio_median": round(statistics.median(raw_ratios), 3),
         "b_subproc_1_worker_steps_per_s": [round(v, 1) for v in ones],
         "b_subproc_2_workers_steps_per_s": [round(v, 1) for v in twos],
         "b_ratio_median": round(statistics.median(ratios_b), 3),
@@ -240,7 +262,8 @@ def main() -> None:
           f"at {args.size}x{args.size}: ratio {result['a_ratio_median']:.3f} wall-clock, "
           f"{result['a_ratio_cpu_time_median']:.3f} per CPU second (target >= 0.8)")
     print(f"(b) worker processes: 1 worker {statistics.median(proc_ones):.0f} steps/s, 2 workers "
-          f"{statistics.median(proc_twos):.0f} steps/s: ratio {result['b_process_ratio_median']:.3f} (target >= 1.7)")
+          f"{statistics.median(proc_twos):.0f} steps/s: ratio {result['b_process_ratio_median']:.3f} (target >= 1.7); "
+          f"raw rendering alone scales {result['b_raw_render_process_ratio_median']:.3f} on this machine")
     print(f"    SB3 SubprocVecEnv (lock-step) 1 worker {statistics.median(ones):.0f} steps/s, 2 workers {statistics.median(twos):.0f} steps/s: "
           f"ratio {result['b_ratio_median']:.3f} (cpus {os.cpu_count()}, "
           f"load avg {result['load_avg_1m_before_after'][0]} -> {result['load_avg_1m_before_after'][1]})")

@@ -23,15 +23,10 @@ from autonav.search_space import (
     save_architecture,
 )
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
+from stand_ins import TINY_SEARCH
 
 TINY = {
-    "seed": 3,
-    "sim": {"width": 32, "height": 32},
-    "encoder": {"space": "S", "feature_dim": 32},
-    "frames": {"train_scenes": 1, "train_frames": 96, "val_scenes": 1, "val_frames": 32, "workers": 1},
-    "auxiliary": {"iterations": 6, "batch_size": 4, "checkpoint_every": 3, "log_every": 3, "eval_frames": 16,
-                  "decoder_width": 8, "head_hidden": 16, "progress": False},
-    "demos": {"episodes": 6, "scenes": 2, "workers": 1, "max_steps": 60, "bands": ["easy"]},
+    **TINY_SEARCH,
     "retrain": {
         "hidden_size": 16,
         "max_steps": 40,

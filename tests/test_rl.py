@@ -4,7 +4,7 @@ a learning check on a toy corridor, and checkpoint + resume. Tiny sizes througho
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -12,7 +12,6 @@ import pytest
 import torch
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecEnvWrapper
-from torch import nn
 
 from autonav.config import from_dict
 from autonav.errors import CheckpointError, ConfigError
@@ -29,29 +28,12 @@ from autonav.rl import (
     train_ppo,
 )
 from autonav.utils.checkpoint import load_checkpoint
+from stand_ins import TinyEncoder
 
 SIZE = 8
 
 
 # ---------------------------------------------------------------------- toys
-class FakeOutput(NamedTuple):
-    feature_map: torch.Tensor
-    feature: torch.Tensor
-
-
-class TinyEncoder(nn.Module):
-    """Stands in for a search-space encoder; BatchNorm makes "frozen" also mean "no statistics drift"."""
-
-    def __init__(self, in_channels: int = 4, dim: int = 8) -> None:
-        super().__init__()
-        self.conv = nn.Conv2d(in_channels, dim, 3, stride=2, padding=1)
-        self.norm = nn.BatchNorm2d(dim)
-
-    def forward(self, x: torch.Tensor) -> FakeOutput:
-        fmap = torch.relu(self.norm(self.conv(x)))
-        return FakeOutput(fmap, fmap.mean(dim=(2, 3)))
-
-
 def _obs_space() -> spaces.Dict:
     return spaces.Dict(
         {

@@ -3,7 +3,7 @@ short SB3 PPO run with it; also with the real SplitNet baseline encoder of the s
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -16,24 +16,9 @@ from torch import nn
 
 from autonav.policy import POINTGOAL_KEY, encode_pointgoal, observations_to_image
 from autonav.rl import SearchedEncoderExtractor
+from stand_ins import TinyEncoder
 
 SIZE = 16
-
-
-class FakeOutput(NamedTuple):
-    feature_map: torch.Tensor
-    feature: torch.Tensor
-
-
-class TinyEncoder(nn.Module):
-    def __init__(self, in_channels: int = 4, dim: int = 6) -> None:
-        super().__init__()
-        self.conv = nn.Conv2d(in_channels, dim, 3, stride=2, padding=1)
-        self.norm = nn.BatchNorm2d(dim)
-
-    def forward(self, x: torch.Tensor) -> FakeOutput:
-        fmap = torch.relu(self.norm(self.conv(x)))
-        return FakeOutput(fmap, fmap.mean(dim=(2, 3)))
 
 
 def _space(channels_first: bool = False, size: int = SIZE) -> spaces.Dict:
@@ -91,7 +76,7 @@ def _reference(encoder: nn.Module, raw: dict[str, np.ndarray]) -> torch.Tensor:
 @pytest.mark.parametrize("channels_first", [False, True])
 def test_extractor_matches_our_observation_convention(channels_first: bool) -> None:
     torch.manual_seed(0)
-    encoder = TinyEncoder().eval()
+    encoder = TinyEncoder(dim=6).eval()
     space = _space(channels_first)
     extractor = SearchedEncoderExtractor(space, encoder)
     assert extractor.encoder_dim == 6 and extractor.features_dim == 6 + 3
@@ -109,7 +94,7 @@ def test_extractor_matches_our_observation_convention(channels_first: bool) -> N
 
 def test_extractor_projection_and_freeze() -> None:
     torch.manual_seed(0)
-    encoder = TinyEncoder()
+    encoder = TinyEncoder(dim=6)
     extractor = SearchedEncoderExtractor(_space(), encoder, features_dim=10).train()
     assert extractor.features_dim == 13 and not encoder.training  # frozen encoder kept in eval mode
     obs = preprocess_obs({k: torch.as_tensor(v) for k, v in _raw_batch(2).items()}, _space())
@@ -124,18 +109,18 @@ def test_extractor_projection_and_freeze() -> None:
     extractor.apply(ActorCriticPolicy.init_weights)  # what SB3 does to its features extractor
     assert all(torch.equal(before[k], v) for k, v in encoder.state_dict().items())
 
-    trainable = SearchedEncoderExtractor(_space(), TinyEncoder(), freeze=False).train()
+    trainable = SearchedEncoderExtractor(_space(), TinyEncoder(dim=6), freeze=False).train()
     trainable(obs).sum().backward()
     assert trainable.encoder.training and all(p.grad is not None for p in trainable.encoder.parameters())
 
     with pytest.raises(ValueError, match="rgb"):
         bad = spaces.Dict({"rgb": spaces.Box(0, 255, (SIZE, SIZE, 2), np.uint8), "depth": _space()["depth"]})
-        SearchedEncoderExtractor(bad, TinyEncoder())
+        SearchedEncoderExtractor(bad, TinyEncoder(dim=6))
 
 
 def test_sb3_ppo_runs_with_frozen_extractor() -> None:
     torch.manual_seed(0)
-    encoder = TinyEncoder()
+    encoder = TinyEncoder(dim=6)
     before = {k: v.clone() for k, v in encoder.state_dict().items()}
     model = PPO(
         "MultiInputPolicy",

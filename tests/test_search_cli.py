@@ -15,17 +15,12 @@ import yaml
 
 from autonav.cli import main
 from autonav.search.config import load_search_config
+from stand_ins import TINY_SEARCH
 
 ROOT = Path(__file__).resolve().parents[1]
 
 TINY = {
-    "seed": 3,
-    "sim": {"width": 32, "height": 32},
-    "encoder": {"space": "S", "feature_dim": 32},
-    "frames": {"train_scenes": 1, "train_frames": 96, "val_scenes": 1, "val_frames": 32, "workers": 1},
-    "auxiliary": {"iterations": 6, "batch_size": 4, "checkpoint_every": 3, "log_every": 3, "eval_frames": 16,
-                  "decoder_width": 8, "head_hidden": 16, "progress": False},
-    "demos": {"episodes": 6, "scenes": 2, "workers": 1, "max_steps": 60, "bands": ["easy"]},
+    **TINY_SEARCH,
     "search": {"iterations": 8, "warmup_iterations": 2, "chunk_len": 8, "lanes": 2, "hidden_size": 16,
                "checkpoint_every": 2, "log_every": 2, "eval_random_archs": 3},
 }
