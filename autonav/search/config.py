@@ -106,8 +106,8 @@ class BCSearchConfig:
     policy_betas: tuple[float, float] = (0.5, 0.999)
     """Adam betas of the policy (seed §4.1)."""
     arch_lr: float = 0.03
-    """Adam learning rate of the architecture logits beta (larger than DARTS's 3e-4: a CPU search has few
-    beta updates, and 0.03 beat 0.01 and 0.003 at separating paths on the quick budget)."""
+    """Adam learning rate of the architecture logits beta (larger than DARTS's 3e-4: a CPU search makes few
+    beta updates, and at 3e-3 beta barely left uniform on the quick budget)."""
     arch_betas: tuple[float, float] = (0.5, 0.999)
     """Adam betas of beta (as DARTS)."""
     arch_weight_decay: float = 1e-3

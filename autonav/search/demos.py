@@ -66,12 +66,12 @@ def _demonstrate_shard(job: tuple[str, list[dict], int, dict, float, int, int]) 
             rng = np.random.default_rng([seed, index])
             obs, _ = env.reset(options={"episode_index": k})
             assert env.sim is not None
-            expert = ShortestPathExpert(env.sim, episode.goal_xy, env.config.success_distance)
+            # PointNav without STOP: the expert's soft labels are over the 3 motion actions.
+            expert = ShortestPathExpert(env.sim, episode.goal_xy, env.config.success_distance, with_stop=False)
             scene_seed = parse_scene_id(episode.scene_id)
             t, done = 0, False
             while not done:
-                label = np.asarray(expert.action_probs(env.sim.state), dtype=np.float32)[:NUM_MOTION_ACTIONS]
-                label = label / max(float(label.sum()), 1e-8)
+                label = np.asarray(expert.action_probs(env.sim.state), dtype=np.float32)
                 action = int(np.argmax(label))
                 if noise > 0 and rng.random() < noise:
                     action = int(rng.integers(NUM_MOTION_ACTIONS))

@@ -57,17 +57,17 @@ class SearchOutcome:
 def _check_out_dir(out_dir: Path, config: SearchConfig, resume: bool) -> None:
     """A fresh search needs an empty folder; a resumed one needs the same config it started with."""
     saved = out_dir / "config.yaml"
-    resolved = to_dict(config)
+    resolved = json.loads(json.dumps(to_dict(config)))  # tuples -> lists, as YAML reads them back
     if saved.is_file():
         if not resume:
             raise ConfigError(f"{out_dir}: holds an earlier search; pass --resume to continue it or choose another --out")
         before = yaml.safe_load(saved.read_text())
-        if before != json.loads(json.dumps(resolved)):
+        if before != resolved:
             raise ConfigError(f"{saved}: the search in this folder was started with another config; use another --out")
     elif out_dir.exists() and any(out_dir.iterdir()) and not resume:
         raise ConfigError(f"{out_dir}: folder is not empty; choose another --out")
     out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(saved, yaml.safe_dump(json.loads(json.dumps(resolved)), sort_keys=False).encode())
+    atomic_write_bytes(saved, yaml.safe_dump(resolved, sort_keys=False).encode())
 
 
 def run_search(config: SearchConfig, out_dir: str | Path, resume: bool = False, progress: bool = True) -> SearchOutcome:
