@@ -14,6 +14,7 @@ environment settings must then be picklable. Records come back in the order of t
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing as mp
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -48,6 +49,8 @@ class EvalState:
 
 
 Policy = Callable[[dict[str, Any], EvalState], int]
+"""``policy(obs, state) -> action``. A policy may also define ``episode_extras(state) -> dict[str, float]``,
+called once when an episode ends; its entries become extra columns of that episode's record."""
 
 
 @dataclass
@@ -90,7 +93,11 @@ def run_episode(
         done = terminated or truncated
         if on_step is not None:
             on_step(env, obs)
-    return env.metrics
+    metrics = env.metrics
+    report = getattr(policy, "episode_extras", None)
+    if callable(report):  # a policy's own per-episode figures, e.g. the memory agent's node count
+        metrics = dataclasses.replace(metrics, extra={k: float(v) for k, v in report(state).items()})
+    return metrics
 
 
 def evaluate(

@@ -72,14 +72,16 @@ class EpisodeMetrics:
     steps: int
     difficulty: str = ""
     """Difficulty band of the episode (``easy`` / ``medium`` / ``hard``), for per-band tables."""
+    extra: dict[str, float] = dataclasses.field(default_factory=dict)
+    """Scalars a policy reports about its episode (e.g. the memory agent's node count), merged into the row."""
 
     def as_dict(self) -> dict[str, Any]:
         """Plain-data view (JSON rows, ``info`` dictionaries); shallow, as every field is a scalar
         (``dataclasses.asdict`` deep-copies and cost ~8% of an environment step)."""
-        return {name: getattr(self, name) for name in _FIELD_NAMES}
+        return {**{name: getattr(self, name) for name in _FIELD_NAMES}, **self.extra}
 
 
-_FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(EpisodeMetrics))
+_FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(EpisodeMetrics) if f.name != "extra")
 
 
 class MetricTracker:

@@ -360,8 +360,9 @@ def test_frozen_encoder_stays_bitwise_and_cnn_runs_only_in_rollouts(tmp_path: Pa
     assert all(p.grad is None for p in agent.encoder.parameters())
     assert agent.encoder.training  # mode restored
     assert any(not torch.equal(a, b) for a, b in zip(policy_before, agent.policy.parameters()))
-    # Per update: 5 steps + 1 for the last value, + 1 per step where some env was truncated; never in the update.
-    assert 2 * 6 <= calls["n"] <= 2 * 6 + 10
+    # Each observation is encoded once: 1 at reset + 5 per update (the last one also serves the bootstrap
+    # value and the next rollout), + 1 per step where some env was truncated; never in the update.
+    assert 1 + 2 * 5 <= calls["n"] <= 1 + 2 * 5 + 10
 
 
 def test_ppo_learns_corridor(tmp_path: Path) -> None:

@@ -31,10 +31,10 @@ from autonav.search_space.spaces import SKELETON
 
 
 def test_registry_lists_all_candidates_and_rejects_unknown_names() -> None:
-    assert set(S_CANDIDATES) | set(L_CANDIDATES) | {"maxpool2x2"} == set(list_ops())
+    assert set(S_CANDIDATES) | set(L_CANDIDATES) | {"maxpool2x2", "basic3"} == set(list_ops())  # basic3: R18
     assert list_ops("sepconv*") == sorted(n for n in L_CANDIDATES if n.startswith("sepconv"))
     assert get_op("s5e6").name == "sepconv5x5_e6"  # short codes resolve
-    with pytest.raises(ArchitectureError, match=r"unknown op 'conv9x9' \(known: conv1x1, conv3x3"):
+    with pytest.raises(ArchitectureError, match=r"unknown op 'conv9x9' \(known: basic3, conv1x1, conv3x3"):
         get_op("conv9x9")
     with pytest.raises(ArchitectureError, match="unknown search space 'M'"):
         get_space("M")

@@ -74,11 +74,11 @@ _DELETE = object()
     ("changes", "message"),
     [
         ({"ops": ["conv1x1", "conv9x9", "identity", "identity", "identity", "identity", "identity"]},
-         r"ops\[1\]: unknown op 'conv9x9' \(known: conv1x1"),
+         r"ops\[1\]: unknown op 'conv9x9' \(known: basic3, conv1x1"),
         ({"ops": ["identity"] * 6}, "ops: space L has 7 searchable layers, got 6"),
         ({"ops": ["conv7x7"] * 7}, r"ops\[0\]: op 'conv7x7' is not a candidate of space L layer conv1"),
         ({"space": "S"}, "ops: space S has 4 searchable layers, got 7"),
-        ({"space": "XL"}, "space: unknown search space 'XL' \\(known: L, S\\)"),
+        ({"space": "XL"}, "space: unknown search space 'XL' \\(known: L, R18, S\\)"),
         ({"format_version": 2}, "format_version: expected 1, got 2"),
         ({"format_version": _DELETE}, "format_version: expected 1, got None"),
         ({"in_channels": 0}, r"in_channels: expected an integer in \[1, 64\]"),

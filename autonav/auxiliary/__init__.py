@@ -14,8 +14,9 @@ not load the others, and the search stage can import the trainer without the col
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from autonav.utils.lazy import lazy_getattr
 
 _EXPORTS = {
     "CollectionSettings": "autonav.auxiliary.collect",
@@ -44,10 +45,4 @@ if TYPE_CHECKING:
     from autonav.data.shards import FrameShards
 
 
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'autonav.auxiliary' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _EXPORTS)

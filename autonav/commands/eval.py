@@ -35,6 +35,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of sampled actions (default 0)")
     parser.add_argument("--workers", type=int, default=2, help="worker processes (0: this process; default 2)")
     parser.add_argument("--maps", type=int, default=4, help="trajectory maps to draw (default 4)")
+    parser.add_argument("--bands", default=None,
+                        help="topological agent: comma-separated difficulty bands of generated episodes "
+                             "(default: the agent's task bands, medium = 3-5 m)")
+    parser.add_argument("--max-nodes", default=None,
+                        help="topological agent: node limit N of the graph memory for this evaluation "
+                             "(an integer or 'inf'; default: as trained)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
@@ -65,6 +71,17 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix != ".json":
         raise ConfigError(f"--out {out}: expected a .json file name")
+    from autonav.utils.checkpoint import load_checkpoint
+
+    state = load_checkpoint(args.checkpoint)
+    from autonav.topological.checkpoint import is_topological_checkpoint
+
+    if is_topological_checkpoint(state):
+        from autonav.topological.cli import run_topological_eval
+
+        return run_topological_eval(args, state)
+    if args.bands is not None or args.max_nodes is not None:
+        raise ConfigError("--bands and --max-nodes: only for topological agents")
     agent = load_agent(args.checkpoint)
     config = agent_search_config(agent, args.checkpoint)
     task = task_config(config)

@@ -4,6 +4,7 @@ Examples::
 
     autonav export --space S --ops conv7x7,conv3x3,conv3x3,conv3x3 --in-channels 4 --image-size 64 --out arch.json
     autonav export --baseline --in-channels 3 --image-size 256 --out splitnet.json
+    autonav export --reference resnet18 --in-channels 4 --image-size 64 --feature-dim 256 --out r18.json
     autonav export --arch-string L:s3e6-id-c1-p3-s5e3-s7e6-id --in-channels 4 --out l.json
     autonav export --check arch.json
 
@@ -18,10 +19,12 @@ from typing import Any
 
 from autonav.errors import ArchitectureError
 from autonav.search_space.architecture import (
+    REFERENCE_ARCHITECTURES,
     Architecture,
     architecture_to_dict,
     baseline_architecture,
     load_architecture,
+    reference_architecture,
     save_architecture,
 )
 
@@ -33,11 +36,13 @@ def register(subparsers: Any) -> None:
         help="write or check an architecture JSON file",
         description=__doc__.splitlines()[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="\n".join(__doc__.splitlines()[2:8]),
+        epilog="\n".join(__doc__.splitlines()[2:9]),
     )
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--ops", help="comma-separated op names (or short codes), one per searchable layer")
     source.add_argument("--baseline", action="store_true", help="SplitNet's encoder, S:c7-c3-c3-c3")
+    source.add_argument("--reference", metavar="NAME",
+                        help=f"a hand-designed reference encoder: {', '.join(sorted(REFERENCE_ARCHITECTURES))}")
     source.add_argument("--arch-string", help="compact form such as S:c7-c3-c3-c3")
     source.add_argument("--check", metavar="FILE", help="validate an existing architecture file and print it")
     parser.add_argument("--space", help="search space of --ops (S or L)")
@@ -63,6 +68,12 @@ def _architecture(args: argparse.Namespace) -> Architecture:
         if args.space not in (None, "S"):
             raise ArchitectureError(f"--space: the baseline belongs to space S, not {args.space!r}")
         return baseline_architecture(args.in_channels, size)
+    if args.reference:
+        arch = reference_architecture(args.reference, args.in_channels, size)
+        if args.space is not None and args.space != arch.space:
+            raise ArchitectureError(f"--space: reference {args.reference!r} belongs to space {arch.space}, "
+                                    f"not {args.space!r}")
+        return arch
     if args.arch_string:
         arch = Architecture.from_string(args.arch_string, args.in_channels, size)
         if args.space is not None and args.space != arch.space:
@@ -104,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.out:
         raise ArchitectureError("--out: required to write an architecture file")
     arch = _architecture(args)
-    provenance = {"command": "autonav export", "source": args.arch_string or args.ops or "baseline"}
+    provenance = {"command": "autonav export", "source": args.arch_string or args.ops or args.reference or "baseline"}
     document = save_architecture(arch, args.out, feature_dim=args.feature_dim, provenance=provenance)
     _print_summary(document, f"wrote {args.out}")
     return 0

@@ -4,6 +4,7 @@
     autonav retrain --arch baseline.json --config searches/quick.yaml --out runs/blind --blind
     autonav retrain ... --stages aux,bc            # then later: --stages ppo (reads aux/ and bc/ from --out)
     autonav retrain ... --inherit-supernet runs/quick  # encoder weights from the search's supernet, no Stage 1
+    autonav retrain --agent topological --arch A.json --config searches/imagenav-topological.yaml --out runs/topo
 
 Writes ``agent.pt`` (what `autonav eval` loads), per-stage folders with checkpoints and TensorBoard logs,
 and ``retrain_summary.json``; ``--resume`` skips complete stages and continues an interrupted one.
@@ -27,8 +28,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--arch", required=True, help="architecture JSON (from `autonav search` or `autonav export`)")
     parser.add_argument("--config", required=True, help="search YAML with an optional retrain: section")
     parser.add_argument("--out", required=True, help="output folder, e.g. runs/quick-retrain")
+    parser.add_argument("--agent", choices=("gru", "topological"), default="gru",
+                        help="gru: the PointNav GRU policy (default); topological: the ImageNav topological-memory "
+                             "agent with this architecture as its visual encoder F_vis")
     parser.add_argument("--stages", default=None,
-                        help="comma-separated subset of aux,bc,ppo (default: all that apply)")
+                        help="comma-separated subset of aux,bc,ppo (topological: aux,loc,il,ppo; default: all)")
+    parser.add_argument("--no-memory", action="store_true",
+                        help="topological agent: the memory-less baseline (same actor and recurrent cell, no graph)")
+    parser.add_argument("--vis-from", metavar="RUN_DIR", default=None,
+                        help="topological agent: adopt F_vis's Stage 1 from RUN_DIR/aux/encoder.pt (e.g. a PointNav "
+                             "retrain of the same architecture) instead of training it")
+    parser.add_argument("--loc-from", metavar="RUN_DIR", default=None,
+                        help="topological agent: adopt the localisation network of another topological run")
+    parser.add_argument("--loc-arch", default=None,
+                        help="topological agent: architecture JSON of the localisation network's CNN "
+                             "(default: the SplitNet baseline)")
     parser.add_argument("--blind", action="store_true", help="control agent: the encoder sees only zeros")
     parser.add_argument("--inherit-supernet", metavar="RUN_DIR", default=None,
                         help="take the encoder's weights from RUN_DIR/stage1/encoder.pt instead of Stage 1")
@@ -43,6 +57,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from autonav.errors import ConfigError
     from autonav.retrain.stages import parse_stages, run_retrain
     from autonav.search.config import load_search_config
     from autonav.search_space import load_architecture
@@ -51,10 +66,34 @@ def run(args: argparse.Namespace) -> int:
     config = load_search_config(args.config)
     if args.seed is not None:
         config = dataclasses.replace(config, seed=args.seed)
+    if args.agent == "topological":
+        return _run_topological(args, arch, config)
+    if args.no_memory or args.loc_arch or args.vis_from or args.loc_from:
+        raise ConfigError("--no-memory, --loc-arch, --vis-from and --loc-from: only with --agent topological")
     stages = parse_stages(args.stages, args.blind, args.inherit_supernet is not None)
     outcome = run_retrain(arch, config, args.out, stages=stages, blind=args.blind,
                           inherit_supernet=args.inherit_supernet, data_dir=args.data_dir, resume=args.resume,
                           progress=not args.no_progress)
+    print(format_summary(outcome))
+    return 0
+
+
+def _run_topological(args: argparse.Namespace, arch: object, config: object) -> int:
+    from autonav.errors import ConfigError
+    from autonav.search_space import load_architecture
+    from autonav.topological.stages import parse_topological_stages, run_topological_retrain
+
+    if args.blind or args.inherit_supernet:
+        raise ConfigError("--blind and --inherit-supernet: only for the GRU agent (--agent gru)")
+    memory = not args.no_memory
+    if args.loc_arch and not memory:
+        raise ConfigError("--loc-arch: the memory-less agent (--no-memory) has no localisation network")
+    loc_arch = load_architecture(args.loc_arch) if args.loc_arch else None
+    stages = parse_topological_stages(args.stages, memory)
+    outcome = run_topological_retrain(arch, config, args.out, stages=stages, memory=memory,  # type: ignore[arg-type]
+                                      loc_arch=loc_arch, data_dir=args.data_dir, vis_from=args.vis_from,
+                                      loc_from=args.loc_from, resume=args.resume,
+                                      progress=not args.no_progress)
     print(format_summary(outcome))
     return 0
 

@@ -230,7 +230,7 @@ class NavEnv(gym.Env[Obs, int]):
         self.trajectory.append((float(state.x), float(state.y), float(state.yaw)))
         truncated = not terminated and self._tracker.steps >= cfg.max_steps
         self._tracker.mark_success(success)
-        reward = previous - self._distance + cfg.reward.slack + (cfg.reward.success_bonus if success else 0.0)
+        reward = cfg.reward.progress_scale * (previous - self._distance) + cfg.reward.slack + (cfg.reward.success_bonus if success else 0.0)
         self._prev_action = action
         self._done = terminated or truncated
         return self._observe(), float(reward), bool(terminated), bool(truncated), self._info()

@@ -20,6 +20,12 @@ class RewardConfig:
     """lambda, the per-step time penalty."""
     success_bonus: float = 2.5
     """theta, added once when the episode ends in success."""
+    progress_scale: float = 1.0
+    """Factor on the progress term ``d_{t-1} - d_t`` (the topological seed's lambda, §3.3); 1 in Eq. 1."""
+
+    def __post_init__(self) -> None:
+        if self.progress_scale <= 0:
+            raise ValueError(f"progress_scale: expected > 0, got {self.progress_scale}")
 
 
 @dataclass
@@ -96,6 +102,9 @@ class ImageNavConfig(NavTaskConfig):
     panorama: bool = False
     """Observe and show the goal as a 4-camera 360-degree panorama (the 4 views side by side); needs
     ``sim.hfov = 90`` so the four views tile the circle without gaps or overlap."""
+    goal_depth: bool = False
+    """Also observe the goal's depth as ``imagegoal_depth`` (float32 HxWx1, normalised like ``depth``), for
+    agents that encode the goal with the same RGB-D encoder as the current view."""
 
     def __post_init__(self) -> None:
         super().__post_init__()

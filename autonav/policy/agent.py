@@ -108,6 +108,19 @@ class Agent(nn.Module):
             )
         return feature
 
+    def encode_step(self, observations: Mapping[str, Any], masks: Tensor) -> tuple[Tensor, Tensor]:
+        """What the policy consumes for one step of ``N`` envs: ``(features [N, D], goals [N, G])``.
+
+        ``masks`` (0 = the observation starts an episode) is unused here; an agent with per-episode
+        perception state (:class:`autonav.topological.TopologicalAgent`) resets it there. Rollouts call
+        this exactly once per observation.
+        """
+        return self.features(observations), self.goal_fn(observations, self._device())
+
+    def encode_terminal(self, observations: Mapping[str, Any], env_index: Tensor) -> tuple[Tensor, Tensor]:
+        """:meth:`encode_step` for the terminal observations of the envs ``env_index``, without side effects."""
+        return self.features(observations), self.goal_fn(observations, self._device())
+
     def forward_step(
         self, observations: Mapping[str, Any], prev_action: Tensor, hidden: Tensor, masks: Tensor
     ) -> PolicyOutput:

@@ -14,8 +14,9 @@ trainers (and without a cycle through :mod:`autonav.search`).
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from autonav.utils.lazy import lazy_getattr
 
 _EXPORTS = {
     "STAGES": "autonav.retrain.config",
@@ -70,10 +71,4 @@ if TYPE_CHECKING:
     from autonav.retrain.stages import RetrainOutcome, parse_stages, run_retrain
 
 
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'autonav.retrain' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _EXPORTS)

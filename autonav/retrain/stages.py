@@ -65,7 +65,7 @@ from autonav.retrain.evaluate import (
     make_episodes,
     task_config,
 )
-from autonav.search.config import SearchConfig
+from autonav.search.config import SearchConfig, same_config
 from autonav.search.demos import DemoSet
 from autonav.search_space import (
     Architecture,
@@ -155,7 +155,7 @@ def _check_out_dir(layout: _Layout, config: SearchConfig, run_info: dict[str, An
     out = layout.out
     saved_cfg, saved_run = out / "config.yaml", out / "run.json"
     if saved_cfg.is_file():
-        if yaml.safe_load(saved_cfg.read_text()) != _plain(to_dict(config)):
+        if not same_config(yaml.safe_load(saved_cfg.read_text()), config):
             raise ConfigError(f"{saved_cfg}: this retrain folder was started with another config; use another --out")
         before = json.loads(saved_run.read_text()) if saved_run.is_file() else {}
         for key, value in run_info.items():

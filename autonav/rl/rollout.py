@@ -16,6 +16,13 @@ an episode's first step is exactly zero (the policy also multiplies by the mask;
 keeps ``hidden0``, the state before its first step, which is all the update needs to replay any subset
 of envs from the start (STYLE item 2).
 
+**Encoding once per observation.** Each observation is encoded exactly once, when it arrives
+(:meth:`Agent.encode_step`, which also sees the masks), and the result is kept until it is acted on - by
+the next step or by the next :meth:`RolloutCollector.collect`. An agent with a stateful perception module
+(the topological memory of :mod:`autonav.topological`, which must add each view to its graph once) relies
+on this; terminal observations of truncated episodes go through :meth:`Agent.encode_terminal`, which
+must not change that state.
+
 **Truncation.** For an env truncated at step ``t`` the value of its terminal observation is computed with
 the hidden state *after* step ``t`` (the episode's history, not a reset state), ``prev_action = a_t`` and
 ``mask = 1``, and stored in ``bootstrap[t]``; :func:`autonav.rl.gae.compute_gae` adds ``gamma`` times it
@@ -107,6 +114,7 @@ class RolloutCollector:
         self.generator = generator
         self.device = agent.policy.actor.weight.device
         self._obs: Observations | None = None
+        self._encoded: tuple[Tensor, Tensor] | None = None
         self.hidden = agent.policy.initial_hidden(self.num_envs, self.device)
         self.prev_action = torch.full((self.num_envs,), NO_ACTION, dtype=torch.long, device=self.device)
         self.masks = torch.zeros(self.num_envs, device=self.device)
@@ -124,17 +132,15 @@ class RolloutCollector:
         self.hidden = self.agent.policy.initial_hidden(self.num_envs, self.device)
         self.prev_action.fill_(NO_ACTION)
         self.masks.zero_()
+        with torch.no_grad():
+            self._encoded = self.agent.encode_step(obs, self.masks)
         self._return[:] = 0.0
         self._length[:] = 0
-
-    def _encode(self, obs: Observations) -> tuple[Tensor, Tensor]:
-        """Frozen features and goal vectors of a batch of observations."""
-        return self.agent.features(obs), self.agent.goal_fn(obs, self.device)
 
     @torch.no_grad()
     def collect(self) -> tuple[Rollout, list[EpisodeRecord]]:
         """Run ``num_steps`` steps in every env; return the rollout and the episodes that ended in it."""
-        if self._obs is None:
+        if self._obs is None or self._encoded is None:
             raise RuntimeError("RolloutCollector.collect: call reset() first")
         t_len, n = self.num_steps, self.num_envs
         policy = self.agent.policy
@@ -144,7 +150,7 @@ class RolloutCollector:
         )}
         episodes: list[EpisodeRecord] = []
         for _ in range(t_len):
-            features, goals = self._encode(self._obs)
+            features, goals = self._encoded
             act = policy.act(features, goals, self.prev_action, self.hidden, self.masks, generator=self.generator)
             next_obs, rewards, dones, infos = self.env.step(act.action.cpu().numpy())
 
@@ -163,8 +169,9 @@ class RolloutCollector:
             self.hidden = act.hidden * self.masks.view(1, n, 1)
             self.prev_action = torch.where(self.masks > 0, act.action, torch.full_like(act.action, NO_ACTION))
             self._obs = next_obs
+            self._encoded = self.agent.encode_step(next_obs, self.masks)
 
-        features, goals = self._encode(self._obs)
+        features, goals = self._encoded
         last = policy.forward_step(features, goals, self.prev_action, self.hidden, self.masks)
         rollout = Rollout(
             **{name: torch.stack(values) for name, values in steps.items()},
@@ -185,7 +192,7 @@ class RolloutCollector:
             raise KeyError(f"env {missing[0]}: truncated but infos has no 'terminal_observation' (not an SB3 VecEnv?)")
         terminal = _stack([infos[i]["terminal_observation"] for i in cut])
         idx = torch.as_tensor(cut, dtype=torch.long, device=self.device)
-        features, goals = self._encode(terminal)
+        features, goals = self.agent.encode_terminal(terminal, idx)
         ones = torch.ones(len(cut), device=self.device)
         value = self.agent.policy.forward_step(features, goals, actions[idx], hidden[:, idx], ones).value
         out[idx] = value

@@ -17,6 +17,7 @@ from autonav.auxiliary.config import AuxiliaryConfig
 from autonav.config import load_config
 from autonav.retrain.config import RetrainConfig
 from autonav.sim.simulator import SimConfig
+from autonav.topological.config import TopologicalConfig
 
 
 @dataclass
@@ -146,9 +147,32 @@ class SearchConfig:
     demos: DemoConfig = field(default_factory=DemoConfig)
     search: BCSearchConfig = field(default_factory=BCSearchConfig)
     retrain: RetrainConfig = field(default_factory=RetrainConfig)
+    topological: TopologicalConfig = field(default_factory=TopologicalConfig)
+    """The topological-memory agent (`autonav retrain --agent topological`), which plugs in a searched encoder."""
 
     def __post_init__(self) -> None:
         self.auxiliary = dataclasses.replace(self.auxiliary, seed=self.seed)
+
+
+def same_config(saved: object, config: SearchConfig) -> bool:
+    """Whether a run folder's saved ``config.yaml`` (plain data) describes ``config``.
+
+    The saved document is read back through the schema first, so a field added to autonav after the folder
+    was made compares at its default instead of making every older folder unresumable.
+    """
+    import json
+
+    from autonav.config import from_dict, to_dict
+    from autonav.errors import ConfigError
+
+    def plain(c: SearchConfig) -> object:
+        return json.loads(json.dumps(to_dict(c)))
+
+    try:
+        before = from_dict(SearchConfig, saved)  # type: ignore[arg-type]
+    except (ConfigError, TypeError, ValueError):
+        return False
+    return plain(before) == plain(config)
 
 
 def load_search_config(path: str | Path) -> SearchConfig:

@@ -31,7 +31,7 @@ from autonav.auxiliary.trainer import train_auxiliary
 from autonav.config import to_dict
 from autonav.errors import ConfigError
 from autonav.search.bc_search import BCSearch, RandomComparison, compare_with_random
-from autonav.search.config import SearchConfig
+from autonav.search.config import SearchConfig, same_config
 from autonav.search.demos import collect_demonstrations, load_demonstrations, split_demonstrations
 from autonav.search.plots import plot_beta_history
 from autonav.search_space import build_supernet, save_architecture
@@ -61,8 +61,7 @@ def _check_out_dir(out_dir: Path, config: SearchConfig, resume: bool) -> None:
     if saved.is_file():
         if not resume:
             raise ConfigError(f"{out_dir}: holds an earlier search; pass --resume to continue it or choose another --out")
-        before = yaml.safe_load(saved.read_text())
-        if before != resolved:
+        if not same_config(yaml.safe_load(saved.read_text()), config):
             raise ConfigError(f"{saved}: the search in this folder was started with another config; use another --out")
     elif out_dir.exists() and any(out_dir.iterdir()) and not resume:
         raise ConfigError(f"{out_dir}: folder is not empty; choose another --out")

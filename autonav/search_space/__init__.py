@@ -7,15 +7,19 @@ Torch only. The binding contract is ``docs/interfaces.md`` (section ``autonav.se
 >>> out = supernet(x, arch.indices)                                     # EncoderOutput(feature_map, feature)
 >>> out = UniformPath(seed=0)(supernet, x)                              # SPOS, Eq. 10 / 13
 >>> encoder = build_encoder(arch, 512, supernet=supernet)               # standalone, inherited weights
+>>> ref = reference_architecture("resnet18", 4, 64)                      # R18:b3-b3-..., a fixed reference
 """
 
 from autonav.search_space.architecture import (
     FORMAT_VERSION,
+    REFERENCE_ARCHITECTURES,
     Architecture,
     architecture_from_dict,
     architecture_to_dict,
     baseline_architecture,
     load_architecture,
+    reference_architecture,
+    resnet18_architecture,
     save_architecture,
 )
 from autonav.search_space.complexity import Complexity, count_complexity
@@ -23,9 +27,11 @@ from autonav.search_space.encoder import Encoder, EncoderOutput, build_encoder
 from autonav.search_space.ops import LayerSpec, OpInfo, build_op, get_op, list_ops, register_op
 from autonav.search_space.spaces import (
     L_CANDIDATES,
+    R18_WIDTHS,
     S_CANDIDATES,
     SearchSpace,
     count_architectures,
+    define_reference_space,
     define_space,
     enumerate_architectures,
     get_space,
@@ -46,6 +52,8 @@ from autonav.search_space.supernet import MixedLayer, Supernet, build_supernet
 __all__ = [
     "FORMAT_VERSION",
     "L_CANDIDATES",
+    "R18_WIDTHS",
+    "REFERENCE_ARCHITECTURES",
     "S_CANDIDATES",
     "Architecture",
     "Complexity",
@@ -71,6 +79,7 @@ __all__ = [
     "build_supernet",
     "count_architectures",
     "count_complexity",
+    "define_reference_space",
     "define_space",
     "enumerate_architectures",
     "get_op",
@@ -78,7 +87,9 @@ __all__ = [
     "list_ops",
     "list_spaces",
     "load_architecture",
+    "reference_architecture",
     "register_op",
+    "resnet18_architecture",
     "sample_architectures",
     "save_architecture",
 ]

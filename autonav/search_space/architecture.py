@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -25,7 +25,7 @@ from autonav import __version__
 from autonav.errors import ArchitectureError
 from autonav.search_space.encoder import Encoder, check_channels, check_feature_dim, image_size_pair
 from autonav.search_space.ops import get_op, output_shape
-from autonav.search_space.spaces import get_space
+from autonav.search_space.spaces import R18, get_space
 from autonav.utils.files import atomic_write_json
 
 FORMAT_NAME = "autonav-architecture"
@@ -107,6 +107,33 @@ def baseline_architecture(in_channels: int, image_size: int | tuple[int, int] = 
     does). Padding 2 on the stem gives the same map at 256 but breaks shape agreement at other sizes.
     """
     return Architecture("S", BASELINE_OPS, in_channels, image_size)  # type: ignore[arg-type]
+
+
+def resnet18_architecture(in_channels: int, image_size: int | tuple[int, int] = PAPER_IMAGE_SIZE) -> Architecture:
+    """ResNet-18-style reference: the layout of ResNet-18 at half width, space R18 (``R18:b3-b3-...``).
+
+    Stem conv7x7/2 + max pool 3x3/2, then 8 BasicBlocks in 4 stages of widths 32-64-128-256 (ResNet-18
+    proper: 64-128-256-512); the topological-memory agent's F_vis / F_CNN (seed §3.3) use ResNet-18.
+    """
+    ops = tuple(R18.slots[i].candidates[0] for i in R18.searchable)
+    return Architecture(R18.name, ops, in_channels, image_size)
+
+
+REFERENCE_ARCHITECTURES: dict[str, Callable[[int, int | tuple[int, int]], Architecture]] = {
+    "resnet18": resnet18_architecture,
+    "splitnet": baseline_architecture,
+}
+"""Hand-designed encoders to compare searched ones with, by name (``autonav export --reference``)."""
+
+
+def reference_architecture(
+    name: str, in_channels: int, image_size: int | tuple[int, int] = PAPER_IMAGE_SIZE
+) -> Architecture:
+    """A reference encoder by name (``resnet18``, ``splitnet``); unknown names list the known ones."""
+    if name not in REFERENCE_ARCHITECTURES:
+        known = ", ".join(sorted(REFERENCE_ARCHITECTURES))
+        raise ArchitectureError(f"reference: unknown reference architecture {name!r} (known: {known})")
+    return REFERENCE_ARCHITECTURES[name](in_channels, image_size)
 
 
 def _softmax(values: Sequence[float]) -> tuple[float, ...]:
@@ -267,9 +294,12 @@ def load_architecture(path: str | Path) -> Architecture:
 __all__ = [
     "Architecture",
     "FORMAT_VERSION",
+    "REFERENCE_ARCHITECTURES",
     "architecture_from_dict",
     "architecture_to_dict",
     "baseline_architecture",
     "load_architecture",
+    "reference_architecture",
+    "resnet18_architecture",
     "save_architecture",
 ]

@@ -14,6 +14,8 @@ Conventions shared by all ops:
 * Plain convs keep ``bias=True`` (PyTorch's default, which SplitNet uses; the paper's 208.57M only comes
   out with the bias adds counted, see :mod:`autonav.search_space.complexity`). Convs inside the inverted
   residual and the adapters have no bias, as in MobileNetV2/timm, because a GroupNorm follows directly.
+* ``basic3`` (ResNet's BasicBlock, used by the fixed reference space R18) keeps ResNet's ReLU and its
+  bias-free convs; only its normalisation is the GroupNorm(8) of every other op.
 * Ops that cannot change channels or resolution by themselves get the smallest adapter that does:
   pooling carries the layer's stride itself (padding 1 for 3×3); identity uses parameter-free strided
   subsampling (``x[..., ::s, ::s]``, a 1×1 pool) for the stride; both add a 1×1 conv + GroupNorm
@@ -189,6 +191,28 @@ class InvertedResidual(nn.Module):
         return out + x if self.use_residual else out
 
 
+class BasicBlock(nn.Module):
+    """ResNet's BasicBlock (He et al. 2016): 3×3 conv (carries the stride) -> 3×3 conv, plus a shortcut.
+
+    ``relu(norm(conv(relu(norm(conv(x))))) + shortcut(x))``; the shortcut is the identity when stride and
+    channels are unchanged, else ResNet's projection (1×1 conv with the stride + GroupNorm, option B).
+    Convs have no bias because a GroupNorm follows each, as in torchvision's ResNet.
+    """
+
+    def __init__(self, spec: LayerSpec) -> None:
+        super().__init__()
+        self.conv1 = ConvNormAct(spec.in_channels, spec.out_channels, 3, spec.stride, bias=False, act=False)
+        self.conv2 = ConvNormAct(spec.out_channels, spec.out_channels, 3, bias=False, act=False)
+        self.relu = nn.ReLU()
+        self.shortcut: nn.Module = nn.Identity()
+        if spec.stride != 1 or spec.in_channels != spec.out_channels:
+            self.shortcut = ConvNormAct(spec.in_channels, spec.out_channels, 1, spec.stride, bias=False, act=False)
+
+    def forward(self, x: Tensor) -> Tensor:
+        out = self.conv2(self.relu(self.conv1(x)))
+        return self.relu(out + self.shortcut(x))
+
+
 # --------------------------------------------------------------------------------------------------------
 # Registered candidates
 
@@ -228,6 +252,12 @@ def _maxpool2x2(spec: LayerSpec) -> nn.Module:
     if spec.stride != 2:
         raise ValueError(f"maxpool2x2 only implements stride 2, the layer has stride {spec.stride}")
     return nn.Sequential(nn.MaxPool2d(2, 2), *_channel_adapter(spec))
+
+
+@register_op("basic3", "b3")
+def _basic3(spec: LayerSpec) -> nn.Module:
+    """ResNet BasicBlock: two 3x3 convs + GroupNorm, ReLU; identity or 1x1 projection shortcut."""
+    return BasicBlock(spec)
 
 
 @register_op("identity", "id")

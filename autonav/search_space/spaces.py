@@ -2,7 +2,8 @@
 
 A space is data, not code: seven layer slots (channels and stride fixed by the skeleton) and, for each,
 a tuple of registered op names. Adding a third space is one :func:`define_space` call with two lists.
-Architectures are tuples of op indices over the *searchable* slots (those with more than one candidate).
+Architectures are tuples of op indices over the slots they name: the *searchable* ones (more than one
+candidate) and, in a fixed reference space such as R18 (:func:`define_reference_space`), its blocks.
 """
 
 from __future__ import annotations
@@ -45,6 +46,23 @@ L_CANDIDATES: tuple[str, ...] = (
 )
 """Auto-Navigator-L: all 7 layers are searched over these 9 ops."""
 
+R18_WIDTHS: tuple[int, int, int, int] = (32, 64, 128, 256)
+"""Stage widths of R18: ResNet-18's 64-128-256-512 halved, to keep the reference cheap on CPUs."""
+
+# ResNet-18's layout (torchvision's resnet18): conv7x7/2 stem, 3x3/2 max pool, then 4 stages of 2
+# BasicBlocks, the first block of stages 2-4 with stride 2. (name, out channels, stride, op)
+# The stem is the registry's conv7x7 (GroupNorm + ELU like every autonav stem), and the head is the
+# encoder's flatten + linear (as for S and L) rather than ResNet's global average pool + fc.
+R18_STEM: tuple[tuple[str, int, int, str], ...] = (
+    ("stem", R18_WIDTHS[0], 2, "conv7x7"),
+    ("pool", R18_WIDTHS[0], 2, "maxpool3x3"),
+)
+R18_BLOCKS: tuple[tuple[str, int, int, str], ...] = tuple(
+    (f"res{stage + 1}{'ab'[block]}", width, 2 if stage > 0 and block == 0 else 1, "basic3")
+    for stage, width in enumerate(R18_WIDTHS)
+    for block in range(2)
+)
+
 
 @dataclass(frozen=True)
 class Slot:
@@ -54,10 +72,18 @@ class Slot:
     out_channels: int
     stride: int
     candidates: tuple[str, ...]
+    named: bool = False
+    """Named by architectures despite a single candidate (R18's blocks), so arch strings list it."""
 
     @property
     def searchable(self) -> bool:
+        """More than one candidate: a search chooses here."""
         return len(self.candidates) > 1
+
+    @property
+    def in_architecture(self) -> bool:
+        """An architecture names this slot's op: searchable, or ``named``."""
+        return self.searchable or self.named
 
 
 @dataclass(frozen=True)
@@ -70,8 +96,8 @@ class SearchSpace:
 
     @property
     def searchable(self) -> list[int]:
-        """Positions (in ``slots``) of the searchable layers, i.e. what an architecture indexes."""
-        return [i for i, slot in enumerate(self.slots) if slot.searchable]
+        """Positions (in ``slots``) of the layers an architecture indexes (``Slot.in_architecture``)."""
+        return [i for i, slot in enumerate(self.slots) if slot.in_architecture]
 
     @property
     def num_choices(self) -> list[int]:
@@ -97,7 +123,7 @@ class SearchSpace:
     def full_ops(self, ops: Sequence[str]) -> list[str]:
         """Op name of every slot, given the op names of the searchable ones (fixed slots filled in)."""
         chosen = iter(ops)
-        return [next(chosen) if slot.searchable else slot.candidates[0] for slot in self.slots]
+        return [next(chosen) if slot.in_architecture else slot.candidates[0] for slot in self.slots]
 
     def indices_of(self, ops: Sequence[str]) -> tuple[int, ...]:
         """Op names (searchable layers) -> op indices; raises ArchitectureError naming the bad layer."""
@@ -127,27 +153,52 @@ class SearchSpace:
 _SPACES: dict[str, SearchSpace] = {}
 
 
+def _register(space: SearchSpace) -> SearchSpace:
+    if space.name in _SPACES:
+        raise ValueError(f"search space {space.name!r} is already defined")
+    if not space.name.isidentifier():
+        raise ValueError(f"search space name {space.name!r} must be an identifier (it appears in arch strings)")
+    for slot in space.slots:
+        for op in slot.candidates:
+            get_op(op)  # fail at definition time on a typo
+    _SPACES[space.name] = space
+    return space
+
+
 def define_space(
     name: str, conv_candidates: Sequence[str], pool_candidates: Sequence[str], description: str = ""
 ) -> SearchSpace:
     """Register a space on the SplitNet skeleton: one candidate list for conv slots, one for pool slots."""
-    if name in _SPACES:
-        raise ValueError(f"search space {name!r} is already defined")
-    if not name.isidentifier():
-        raise ValueError(f"search space name {name!r} must be an identifier (it appears in arch strings)")
-    for op in (*conv_candidates, *pool_candidates):
-        get_op(op)  # fail at definition time on a typo
     slots = tuple(
         Slot(slot, channels, stride, tuple(conv_candidates if kind == "conv" else pool_candidates))
         for slot, channels, stride, kind in SKELETON
     )
-    space = SearchSpace(name, slots, description)
-    _SPACES[name] = space
-    return space
+    return _register(SearchSpace(name, slots, description))
+
+
+def define_reference_space(
+    name: str,
+    stem: Sequence[tuple[str, int, int, str]],
+    blocks: Sequence[tuple[str, int, int, str]],
+    description: str = "",
+) -> SearchSpace:
+    """Register a fixed network as a space with exactly one architecture: ``(slot, channels, stride, op)``.
+
+    The stem layers are fixed slots (like S's pools); the blocks are named by the architecture, so its
+    string lists them (``R18:b3-b3-...``). Being a space, it goes wherever an architecture JSON goes
+    (``build_encoder``, ``save_architecture``, ``autonav export``); the supernet refuses it.
+    """
+    slots = tuple(Slot(slot, channels, stride, (op,)) for slot, channels, stride, op in stem)
+    slots += tuple(Slot(slot, channels, stride, (op,), named=True) for slot, channels, stride, op in blocks)
+    return _register(SearchSpace(name, slots, description))
 
 
 S = define_space("S", S_CANDIDATES, ("maxpool2x2",), "Auto-Navigator-S: 4 cells x 5 ops (5^4 = 625)")
 L = define_space("L", L_CANDIDATES, L_CANDIDATES, "Auto-Navigator-L: 7 layers x 9 ops (9^7 = 4,782,969)")
+R18 = define_reference_space(
+    "R18", R18_STEM, R18_BLOCKS,
+    "ResNet-18-style reference: the layout of ResNet-18 at half width (32-64-128-256), one architecture",
+)
 
 
 def list_spaces() -> list[str]:

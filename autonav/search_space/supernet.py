@@ -19,6 +19,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from autonav.errors import ArchitectureError
 from autonav.search_space.architecture import Architecture
 from autonav.search_space.encoder import (
     EncoderOutput,
@@ -28,7 +29,7 @@ from autonav.search_space.encoder import (
     image_size_pair,
 )
 from autonav.search_space.ops import LayerSpec, build_op, output_shape
-from autonav.search_space.spaces import SearchSpace, check_indices, get_space
+from autonav.search_space.spaces import SearchSpace, check_indices, count_architectures, get_space
 from autonav.search_space.strategies import PathChoice
 
 
@@ -77,12 +78,18 @@ class Supernet(nn.Module):
     ) -> None:
         super().__init__()
         self.space = get_space(space)
+        if count_architectures(self.space) < 2:
+            raise ArchitectureError(
+                f"space: {self.space.name} holds a single architecture, there is nothing to search (use S or L)"
+            )
         self.in_channels = check_channels(in_channels)
         self.feature_dim = check_feature_dim(feature_dim)
         self.image_size = image_size_pair(image_size)
         layers: list[nn.Module] = []
         for slot, spec in zip(self.space.slots, self.space.layer_specs(in_channels)):
-            layers.append(MixedLayer(slot.candidates, spec) if slot.searchable else build_op(slot.candidates[0], spec))
+            layers.append(
+                MixedLayer(slot.candidates, spec) if slot.in_architecture else build_op(slot.candidates[0], spec)
+            )
         self.layers = nn.ModuleList(layers)
         # β: zeros = uniform softmax at the start of the search.
         self.arch_logits = nn.ParameterList(nn.Parameter(torch.zeros(n)) for n in self.space.num_choices)

@@ -1,0 +1,344 @@
+"""Observation triplets (anchor, positive, negative) from the simulator, for training the localisation net.
+
+One triplet, in one scene:
+
+* **anchor** -- a uniform navigable position (largest free region) with a uniform heading;
+* **positive** -- a free position within ``positive_distance`` metres *geodesic* of the anchor, in straight
+  line of sight of it on the occupancy grid, with a heading within ``+-positive_yaw`` degrees of the
+  anchor's: the two cameras look at much the same place;
+* **negative** -- a navigable position of the *same* scene (a hard negative: same textures and layout
+  style) farther than ``negative_distance`` metres geodesic from the anchor, with a uniform heading.
+  Visibility is not used for negatives (kept simple on purpose): far along the floor is "not close".
+
+Positions are drawn by rejection; an anchor whose positive or negative cannot be found within a few tries
+(a dead-end pocket, a small scene) is redrawn. Geodesic distances come from the anchor's distance field.
+
+Stored fields, one row per triplet (``<role>`` is ``anchor``, ``positive``, ``negative``):
+
+================== ================= =================================================================
+field              dtype / shape     meaning
+================== ================= =================================================================
+<role>_rgb         uint8 (H, W, 3)   camera image
+<role>_depth       float16 (H, W)    depth / far clipped to [0, 1] -- the env's depth sensor
+<role>_pose        float32 (3,)      camera pose (x, y, yaw)
+scene_seed         int32             scene of the triplet
+positive_geodesic  float32           geodesic anchor-positive distance, metres
+negative_geodesic  float32           geodesic anchor-negative distance, metres
+================== ================= =================================================================
+
+so ``observations_to_image({"rgb": <role>_rgb, "depth": <role>_depth[..., None]})`` is the encoder input.
+
+Every scene gets ``triplets // scenes`` triplets (the first ``triplets % scenes`` scenes one more), cut into
+shards of at most ``triplets_per_shard``; a shard belongs to one scene and depends only on
+``(seed, shard number)``, never on the number of workers, so a collection resumes shard by shard and
+reproduces bit for bit (as :mod:`autonav.auxiliary.collect` does for Stage 1 frames).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import multiprocessing as mp
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from autonav.data.shards import INDEX_NAME, FrameShards, field_specs, read_index, write_index, write_shard
+from autonav.errors import ConfigError
+from autonav.sim.agent import AgentState, wrap_angle
+from autonav.sim.occupancy import OccupancyGrid
+from autonav.sim.simulator import SimConfig, Simulator
+from autonav.sim.splits import SPLITS, scene_seeds
+
+TRIPLET_VERSION = 1
+ROLES = ("anchor", "positive", "negative")
+_POSITIVE_TRIES = 32
+_NEGATIVE_TRIES = 64
+_ANCHOR_TRIES = 200
+
+
+@dataclass
+class PairConfig:
+    """What to sample: how many triplets from which scenes, and what counts as close / far."""
+
+    scenes: int = 8
+    """Number of scenes, the first ones of ``split``."""
+    triplets: int = 1024
+    """Triplets in total, spread evenly over the scenes."""
+    split: str = "train"
+    """Scene split: ``train``, ``val`` or ``test``."""
+    positive_distance: float = 1.0
+    """A positive lies at most this far (geodesic, metres) from its anchor."""
+    positive_yaw: float = 45.0
+    """A positive's heading differs from the anchor's by at most this many degrees."""
+    negative_distance: float = 3.0
+    """A negative lies farther than this (geodesic, metres) from its anchor."""
+    workers: int = 2
+    """Collection processes (one simulator each); 0 or 1 collects in this process."""
+    triplets_per_shard: int = 128
+    """Largest shard; each scene's triplets are cut into shards of at most this many."""
+    seed: int = 0
+    """Seeds every draw; shard ``j`` depends only on ``(seed, j)``."""
+
+    def __post_init__(self) -> None:
+        if self.split not in SPLITS:
+            raise ValueError(f"split: expected one of {list(SPLITS)}, got {self.split!r}")
+        if not 1 <= self.scenes <= len(SPLITS[self.split]):
+            raise ValueError(f"scenes: expected an int in [1, {len(SPLITS[self.split])}], got {self.scenes}")
+        if self.triplets < self.scenes:
+            raise ValueError(f"triplets: expected >= scenes ({self.scenes}), got {self.triplets}")
+        if self.triplets_per_shard < 1:
+            raise ValueError(f"triplets_per_shard: expected >= 1, got {self.triplets_per_shard}")
+        if self.workers < 0:
+            raise ValueError(f"workers: expected >= 0, got {self.workers}")
+        if not self.positive_distance > 0:
+            raise ValueError(f"positive_distance: expected > 0 metres, got {self.positive_distance}")
+        if not self.negative_distance > self.positive_distance:
+            raise ValueError(f"negative_distance: expected > positive_distance ({self.positive_distance}), "
+                             f"got {self.negative_distance}")
+        if not 0 <= self.positive_yaw <= 180:
+            raise ValueError(f"positive_yaw: expected [0, 180] degrees, got {self.positive_yaw}")
+
+
+@dataclass(frozen=True)
+class Triplet:
+    """Three camera poses of one scene and their geodesic distances to the anchor."""
+
+    anchor: AgentState
+    positive: AgentState
+    negative: AgentState
+    positive_geodesic: float
+    negative_geodesic: float
+
+
+def line_of_sight(grid: OccupancyGrid, a: tuple[float, float], b: tuple[float, float]) -> bool:
+    """True when the straight segment a-b stays in free cells (sampled every half cell).
+
+    The grid is inflated by the agent radius, so this is slightly stricter than optical visibility: a
+    segment grazing a wall corner counts as blocked.
+    """
+    length = math.hypot(b[0] - a[0], b[1] - a[1])
+    n = max(2, math.ceil(length / (0.5 * grid.resolution)) + 1)
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    points = np.asarray(a, dtype=np.float64)[None, :] * (1.0 - t) + np.asarray(b, dtype=np.float64)[None, :] * t
+    return bool(grid.are_free(points).all())
+
+
+def sample_triplet(sim: Simulator, rng: np.random.Generator, config: PairConfig) -> Triplet:
+    """One triplet of ``sim``'s scene by the rules of the module docstring (ConfigError if none is found)."""
+    max_yaw = math.radians(config.positive_yaw)
+    for _ in range(_ANCHOR_TRIES):
+        ax, ay = sim.sample_navigable_point(rng)
+        anchor = AgentState(ax, ay, float(rng.uniform(-math.pi, math.pi)))
+        positive = _sample_positive(sim, rng, anchor, config.positive_distance, max_yaw)
+        if positive is None:
+            continue
+        negative = _sample_negative(sim, rng, anchor, config.negative_distance)
+        if negative is None:
+            continue
+        (pos, d_pos), (neg, d_neg) = positive, negative
+        return Triplet(anchor, pos, neg, d_pos, d_neg)
+    raise ConfigError(f"scene {sim.scene.seed}: no triplet found in {_ANCHOR_TRIES} anchors (negative_distance "
+                      f"{config.negative_distance} m may exceed the scene's size)")
+
+
+def _sample_positive(sim: Simulator, rng: np.random.Generator, anchor: AgentState, radius: float,
+                     max_yaw: float) -> tuple[AgentState, float] | None:
+    for _ in range(_POSITIVE_TRIES):
+        r = radius * math.sqrt(float(rng.random()))  # uniform over the disc
+        theta = float(rng.uniform(-math.pi, math.pi))
+        xy = (anchor.x + r * math.cos(theta), anchor.y + r * math.sin(theta))
+        if not sim.grid.is_free(xy) or not line_of_sight(sim.grid, anchor.position, xy):
+            continue
+        d = sim.geodesic_distance(xy, anchor.position)
+        if math.isfinite(d) and d <= radius:
+            yaw = wrap_angle(anchor.yaw + float(rng.uniform(-max_yaw, max_yaw)))
+            return AgentState(float(xy[0]), float(xy[1]), yaw), d
+    return None
+
+
+def _sample_negative(sim: Simulator, rng: np.random.Generator, anchor: AgentState,
+                     min_distance: float) -> tuple[AgentState, float] | None:
+    for _ in range(_NEGATIVE_TRIES):
+        xy = sim.sample_navigable_point(rng)
+        d = sim.geodesic_distance(xy, anchor.position)
+        if math.isfinite(d) and d > min_distance:
+            return AgentState(xy[0], xy[1], float(rng.uniform(-math.pi, math.pi))), d
+    return None
+
+
+# -- collection ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Job:
+    shard: int
+    scene: int
+    triplets: int
+    path: str
+    sim: dict[str, Any]
+    pairs: dict[str, Any]
+
+
+_WORKER_SIM: tuple[int, Simulator] | None = None
+
+
+def _simulator(scene: int, sim_config: dict[str, Any]) -> Simulator:
+    """The process's one simulator, rebuilt only when the scene changes."""
+    global _WORKER_SIM
+    if _WORKER_SIM is not None and _WORKER_SIM[0] == scene:
+        return _WORKER_SIM[1]
+    _close_simulator()
+    sim = Simulator(scene, SimConfig(**sim_config))
+    _WORKER_SIM = (scene, sim)
+    return sim
+
+
+def _close_simulator() -> None:
+    global _WORKER_SIM
+    if _WORKER_SIM is not None:
+        _WORKER_SIM[1].close()
+        _WORKER_SIM = None
+
+
+def _collect_shard(job: _Job) -> dict[str, Any]:
+    """Sample, render and write one shard; returns its index entry (runs in a worker process)."""
+    config = PairConfig(**job.pairs)
+    sim = _simulator(job.scene, job.sim)
+    far = float(job.sim["far"])
+    rng = np.random.default_rng(np.random.SeedSequence([config.seed, job.shard]))
+    rows: dict[str, list[Any]] = {}
+    for _ in range(job.triplets):
+        triplet = sample_triplet(sim, rng, config)
+        for role in ROLES:
+            state: AgentState = getattr(triplet, role)
+            frame = sim.render_at(state)
+            depth = np.clip(np.asarray(frame.depth, dtype=np.float32) / far, 0.0, 1.0)  # the env's depth sensor
+            rows.setdefault(f"{role}_rgb", []).append(np.asarray(frame.rgb, dtype=np.uint8))
+            rows.setdefault(f"{role}_depth", []).append(depth.astype(np.float16))
+            rows.setdefault(f"{role}_pose", []).append((state.x, state.y, state.yaw))
+        rows.setdefault("positive_geodesic", []).append(triplet.positive_geodesic)
+        rows.setdefault("negative_geodesic", []).append(triplet.negative_geodesic)
+    arrays: dict[str, np.ndarray] = {}
+    for role in ROLES:
+        arrays[f"{role}_rgb"] = np.stack(rows[f"{role}_rgb"])
+        arrays[f"{role}_depth"] = np.stack(rows[f"{role}_depth"])
+        arrays[f"{role}_pose"] = np.asarray(rows[f"{role}_pose"], dtype=np.float32)
+    arrays["scene_seed"] = np.full(job.triplets, job.scene, dtype=np.int32)
+    arrays["positive_geodesic"] = np.asarray(rows["positive_geodesic"], dtype=np.float32)
+    arrays["negative_geodesic"] = np.asarray(rows["negative_geodesic"], dtype=np.float32)
+    write_shard(job.path, arrays)
+    return _entry(job.shard, Path(job.path).name, job.scene, arrays)
+
+
+def _entry(shard: int, name: str, scene: int, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
+    stats = {"positive_geodesic_sum": float(arrays["positive_geodesic"].astype(np.float64).sum()),
+             "negative_geodesic_sum": float(arrays["negative_geodesic"].astype(np.float64).sum())}
+    return {"shard": shard, "file": name, "frames": int(arrays["scene_seed"].shape[0]), "scene": scene,
+            "stats": stats, "fields": field_specs(arrays)}
+
+
+def _existing_entry(path: Path, shard: int, triplets: int, scene: int) -> dict[str, Any] | None:
+    """Index entry of an already written shard, or None if it is missing, damaged or of another shape."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except Exception:  # a foreign or damaged file: regenerate it
+        return None
+    if "scene_seed" not in arrays or any(v.shape[:1] != (triplets,) for v in arrays.values()):
+        return None
+    return _entry(shard, path.name, scene, arrays)
+
+
+def plan_shards(config: PairConfig) -> list[tuple[int, int]]:
+    """``(scene seed, triplets)`` of every shard, scene by scene (see the module docstring)."""
+    scenes = scene_seeds(config.split, config.scenes)
+    base, extra = divmod(config.triplets, config.scenes)
+    plan: list[tuple[int, int]] = []
+    for k, scene in enumerate(scenes):
+        count = base + (1 if k < extra else 0)
+        for start in range(0, count, config.triplets_per_shard):
+            plan.append((scene, min(config.triplets_per_shard, count - start)))
+    return plan
+
+
+def collect_triplets(
+    config: PairConfig,
+    sim_config: SimConfig,
+    out_dir: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+) -> FrameShards:
+    """Collect ``config.triplets`` rendered triplets into the shard store ``out_dir`` and open it.
+
+    ``resume=True`` reuses a complete store made with the same settings and finishes a partial one,
+    keeping the shards already written (a store made with other settings is a ConfigError); without it
+    every shard is sampled and written afresh. ``config.workers`` > 1 runs that many spawned processes.
+    The image size is ``sim_config``'s ``height x width``.
+    """
+    sim_dict = dataclasses.asdict(sim_config)
+    pairs_dict = dataclasses.asdict(config)
+    settings = {k: v for k, v in pairs_dict.items() if k != "workers"}  # workers do not change the data
+    plan = plan_shards(config)
+    size = (sim_config.height, sim_config.width)
+    provenance = json.loads(json.dumps({
+        "kind": "localization-triplets", "version": TRIPLET_VERSION, "pairs": settings,
+        "scenes": scene_seeds(config.split, config.scenes), "image_size": list(size), "sim": sim_dict,
+    }))
+    out_dir = Path(out_dir)
+    index_path = out_dir / INDEX_NAME
+    if resume and index_path.is_file():
+        index = read_index(out_dir)
+        if index.get("provenance") != provenance:
+            raise ConfigError(f"{index_path}: triplets were collected with other settings "
+                              f"({_first_difference(index.get('provenance', {}), provenance)}); "
+                              "use another folder or resume=False to overwrite it")
+        if index["complete"]:
+            return FrameShards(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    names = [f"shard_{j:05d}.npz" for j in range(len(plan))]
+    planned = [{"file": names[j], "frames": n, "scene": scene} for j, (scene, n) in enumerate(plan)]
+    write_index(out_dir, shards=planned, fields={}, image_size=size, provenance=provenance, complete=False)
+
+    entries: list[dict[str, Any] | None] = [
+        _existing_entry(out_dir / names[j], j, n, scene) if resume else None for j, (scene, n) in enumerate(plan)]
+    jobs = [_Job(j, scene, n, str(out_dir / names[j]), sim_dict, pairs_dict)
+            for j, (scene, n) in enumerate(plan) if entries[j] is None]
+    done = sum(e["frames"] for e in entries if e is not None)
+    bar = tqdm(total=config.triplets, initial=done, unit="triplet", desc=f"triplets {config.split}",
+               disable=not progress, dynamic_ncols=True)
+    try:
+        if config.workers > 1 and len(jobs) > 1:
+            ctx = mp.get_context("spawn")  # no fork after torch / PyBullet state exists in the parent
+            with ctx.Pool(min(config.workers, len(jobs))) as pool:
+                for entry in pool.imap_unordered(_collect_shard, jobs):
+                    entries[entry["shard"]] = entry
+                    bar.update(entry["frames"])
+        else:
+            try:
+                for job in jobs:
+                    entries[job.shard] = _collect_shard(job)
+                    bar.update(job.triplets)
+            finally:
+                _close_simulator()
+    finally:
+        bar.close()
+    final = [e for e in entries if e is not None]
+    fields = final[0]["fields"]
+    for e in final:
+        e.pop("shard")
+        if e.pop("fields") != fields:
+            raise ConfigError(f"{out_dir / e['file']}: fields differ from the other shards (delete it and rerun)")
+    write_index(out_dir, shards=final, fields=fields, image_size=size, provenance=provenance, complete=True)
+    return FrameShards(out_dir)
+
+
+def _first_difference(old: dict[str, Any], new: dict[str, Any]) -> str:
+    for key in sorted(set(old) | set(new)):
+        if old.get(key) != new.get(key):
+            return f"{key}: {old.get(key)!r} there, {new.get(key)!r} now"
+    return "unknown difference"
