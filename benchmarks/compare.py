@@ -165,13 +165,14 @@ def _cell(stats: dict[str, float]) -> str:
 
 
 def markdown(rows: list[dict[str, Any]], header: str) -> str:
-    lines = [header, "", "| Method | BC | PPO | MACs | Params | SPL (%) | Success (%) | SoftSPL (%) |",
-             "| --- | :-: | :-: | --: | --: | --: | --: | --: |"]
+    lines = [header, "", "| Method | BC | PPO | MACs | Params | Seeds | SPL (%) | Success (%) | SoftSPL (%) |",
+             "| --- | :-: | :-: | --: | --: | --: | --: | --: | --: |"]
     for r in rows:
         macs = f"{r['macs'] / 1e6:.2f}M" if r["macs"] is not None else "-"
         params = f"{r['params'] / 1e6:.3f}M" if r["params"] is not None else "-"
         s = r["over_seeds"] if r["seeds"] > 1 else r["pooled"]
         lines.append(f"| {r['method']} | {'✓' if r['bc'] else ''} | {'✓' if r['ppo'] else ''} | {macs} | {params} | "
+                     f"{r['seeds']} | "
                      f"{_cell(s['spl'])} | {_cell(s['success'])} | {_cell(s['soft_spl'])} |")
     note = ("Mean ± 95% CI (Student t) over seeds of each seed's mean over the episodes (with one seed: over "
             "the episodes). MACs and params of the conv encoder at the run's image size (as the seed's Table 1 "
@@ -223,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--arch-l", type=Path, default=None, help="searched architecture of space L")
     parser.add_argument("--seeds", type=int, default=3, help="training seeds per agent (default 3)")
     parser.add_argument("--first-seed", type=int, default=0, help="seeds are first-seed .. first-seed+N-1")
+    parser.add_argument("--random-seeds", type=int, default=None,
+                        help="training seeds of the random-architecture rows (default: --seeds); the first ones")
     parser.add_argument("--episodes", type=int, default=100, help="test episodes (default 100)")
     parser.add_argument("--episode-seed", type=int, default=0, help="seed of the test episodes")
     parser.add_argument("--random-seed", type=int, default=0, help="seed of the random architectures")
@@ -250,7 +253,8 @@ def _run(args: argparse.Namespace) -> int:
     rows, records_after = [], {}
     for entry in entries(args, size):
         print(f"{entry.label}", flush=True)
-        stages = run_entry(entry, config, seeds, episodes, args)
+        entry_seeds = seeds[: args.random_seeds] if entry.slug.startswith("random-") and args.random_seeds else seeds
+        stages = run_entry(entry, config, entry_seeds, episodes, args)
         rows.extend(summarize_entry(entry, stages))
         final = stages.get("ppo") or stages.get("none") or {}
         records_after[entry.label.split(" (")[0]] = [r for recs in final.values() for r in recs]
@@ -258,7 +262,8 @@ def _run(args: argparse.Namespace) -> int:
     retrain = config.retrain
     aux_iters = retrain.aux_iterations or config.auxiliary.iterations
     header = (f"# Table 1 on the embedded world ({args.config})\n\n"
-              f"{len(episodes)} `test` episodes (unseen scenes), argmax actions; {len(seeds)} seed(s) {seeds}; "
+              f"{len(episodes)} `test` episodes (unseen scenes), argmax actions; {len(seeds)} seed(s) {seeds}"
+              f"{f' ({args.random_seeds} for the random architectures and random actions)' if args.random_seeds else ''}; "
               f"{size[0]}x{size[1]} RGB-D; budget: {aux_iters} auxiliary steps, {config.demos.episodes} demonstrations, "
               f"{retrain.bc.iterations} BC updates, {retrain.ppo.total_steps} PPO env steps. "
               f"Wall time {time.perf_counter() - started:.0f} s, load average {load}.")

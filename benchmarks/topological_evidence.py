@@ -8,7 +8,7 @@
 Trains four agents with `autonav retrain --agent topological`'s stages (data shared in ``OUT/data``):
 memory and memory-less, each with the searched encoder (``--arch``) and with SplitNet's baseline as F_vis.
 F_vis's Stage 1 is adopted from PointNav retrain folders when ``--vis-*`` are given (otherwise trained);
-the memory agents share one localisation network. Then, on unseen ``test`` scenes (argmax actions):
+the memory agents share one localisation network (``--loc-from``, else the first memory agent's). Then, on unseen ``test`` scenes (argmax actions):
 
 * image-goal episodes of 3-5 m (the seed's range): Success, SPL, nodes per episode, for each agent;
 * the same agents per difficulty band (easy / medium / hard);
@@ -72,6 +72,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--arch", type=Path, required=True, help="the searched architecture JSON (F_vis)")
     parser.add_argument("--vis-searched", type=Path, default=None, help="retrain folder with the searched F_vis's Stage 1")
     parser.add_argument("--vis-baseline", type=Path, default=None, help="retrain folder with the baseline's Stage 1")
+    parser.add_argument("--loc-from", type=Path, default=None,
+                        help="topological folder whose trained localisation network all memory agents adopt")
+    parser.add_argument("--data-dir", type=Path, default=None, help="shared data folder (default OUT/data)")
     parser.add_argument("--episodes", type=int, default=50, help="3-5 m test episodes per agent (default 50)")
     parser.add_argument("--band-episodes", type=int, default=24, help="test episodes over the three bands (default 24)")
     parser.add_argument("--episode-seed", type=int, default=0)
@@ -93,11 +96,12 @@ def _run(args: argparse.Namespace) -> int:
     topo = config.topological
     size = (config.sim.height, config.sim.width)
     searched, baseline = load_architecture(args.arch), baseline_architecture(4, size)
-    data = args.out / "data"
+    data = args.data_dir or args.out / "data"
     progress = not args.no_progress
     agents: dict[str, Path] = {}
-    plan = [("memory, searched F_vis", "memory-searched", searched, True, args.vis_searched, None),
-            ("memory, baseline F_vis", "memory-baseline", baseline, True, args.vis_baseline, "memory-searched"),
+    shared_loc = args.loc_from or args.out / "memory-searched"
+    plan = [("memory, searched F_vis", "memory-searched", searched, True, args.vis_searched, args.loc_from),
+            ("memory, baseline F_vis", "memory-baseline", baseline, True, args.vis_baseline, shared_loc),
             ("no memory, searched F_vis", "nomemory-searched", searched, False, args.vis_searched, None),
             ("no memory, baseline F_vis", "nomemory-baseline", baseline, False, args.vis_baseline, None)]
     timings: dict[str, float] = {}
@@ -105,7 +109,7 @@ def _run(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         print(f"training {label} ({arch.to_string()})", flush=True)
         outcome = run_topological_retrain(arch, config, args.out / slug, memory=memory, data_dir=data,
-                                          vis_from=vis_from, loc_from=args.out / loc_from if loc_from else None,
+                                          vis_from=vis_from, loc_from=loc_from,
                                           resume=True, progress=progress)
         agents[label] = outcome.agent_path  # type: ignore[assignment]
         timings[slug] = round(time.perf_counter() - t0, 1)

@@ -26,6 +26,8 @@ topological:
   task:
     max_steps: 150        # seed: 500; a 3-5 m episode takes about 35 actions here
     bands: [medium]       # 3-5 m, the seed's evaluation range
+    reward:               # seed: lambda (d_{t-1} - d_t) - 0.01; see TopologicalTaskConfig for the bonus
+      success_bonus: 2.5
   memory:
     max_nodes: 100        # supplement / issue default
     threshold: 0.75
@@ -45,9 +47,10 @@ topological:
     goals_per_demo: 3
     bands: [medium]
   il:
-    iterations: 400
+    iterations: 800
     chunk_len: 16
     lanes: 8
+    lr: 0.001
   ppo:
     total_steps: 2048     # supplement: 10M frames
     num_envs: 2

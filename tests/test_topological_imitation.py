@@ -35,7 +35,8 @@ def make_demos(count: int = 3, seed: int = 1, e: int = E) -> list[EncodedDemo]:
                                  goal_features=torch.randn(2, D, generator=g),
                                  goal_embeddings=torch.nn.functional.normalize(torch.randn(2, e, generator=g), dim=-1),
                                  goal_index=torch.tensor([0] * (t // 2) + [1] * (t - t // 2)),
-                                 actions=torch.randint(0, 4, (t,), generator=g)))
+                                 actions=torch.randint(0, 4, (t,), generator=g),
+                                 executed=torch.randint(0, 3, (t,), generator=g)))
     return demos
 
 
@@ -46,7 +47,7 @@ def test_lanes_reset_memory_only_at_demo_starts() -> None:
     agent = make_agent()
     demos = make_demos()
     trainer = ImitationTrainer(agent, demos, CONFIG, seed=0, out_dir="unused", progress=False)
-    _, contexts, masks, _ = trainer._batch()
+    _, contexts, masks, prev, _ = trainer._batch()
     # Every lane starts a demonstration at the first step, and only where one ends afterwards.
     assert torch.equal(masks[0], torch.zeros(2))
     first = [len(demos[d]) for d in (trainer._queue(0), trainer._queue(1))]
@@ -57,6 +58,9 @@ def test_lanes_reset_memory_only_at_demo_starts() -> None:
             expected[length] = 0.0
         assert torch.equal(masks[:, lane], expected)
     assert trainer.memory is not None and int(trainer.memory.num_nodes().min()) >= 1
+    assert torch.equal(prev[0], torch.full((2,), -1))  # no previous action at a demonstration's start
+    lane0 = demos[trainer._queue(0)]
+    assert int(prev[1, 0]) == int(lane0.executed[0])  # then the action executed one step before
 
 
 def test_resumed_run_equals_uninterrupted(tmp_path: Path) -> None:

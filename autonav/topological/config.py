@@ -28,8 +28,10 @@ STAGES: tuple[str, ...] = ("aux", "loc", "il", "ppo")
 
 
 def _topological_reward() -> RewardConfig:
-    # Seed §3.3: lambda (d_{t-1} - d_t) - 0.01 per step; no success bonus is named there.
-    return RewardConfig(slack=-0.01, success_bonus=0.0, progress_scale=1.0)
+    # Seed §3.3: lambda (d_{t-1} - d_t) - 0.01 per step. It names no success bonus, but with STOP in the
+    # action space and no bonus our PPO runs learned to STOP at once (a return of about 0 beats a weak
+    # policy's wandering), so the default adds Eq. 1's bonus for a STOP inside the radius.
+    return RewardConfig(slack=-0.01, success_bonus=2.5, progress_scale=1.0)
 
 
 @dataclass

@@ -45,6 +45,7 @@ class EncodedDemo:
     goal_embeddings: Tensor  # [G, d]
     goal_index: Tensor  # [T] long
     actions: Tensor  # [T] long, the expert's labels
+    executed: Tensor  # [T] long, the actions taken (the next step's previous action)
 
     def __len__(self) -> int:
         return int(self.actions.shape[0])
@@ -60,7 +61,8 @@ def encode_multigoal_demos(agent: TopologicalAgent, demos: MultiGoalDemoSet, bat
         feats = torch.cat([agent.visual_features(frames[i:i + batch]) for i in range(0, len(frames), batch)])
         embs = torch.cat([agent.embeddings(frames[i:i + batch]) for i in range(0, len(frames), batch)])
         out.append(EncodedDemo(feats, embs, agent.visual_features(goals), agent.embeddings(goals),
-                               demo.goal_index.long().clone(), demo.actions.long().clone()))
+                               demo.goal_index.long().clone(), demo.actions.long().clone(),
+                               demo.executed.long().clone()))
     return out
 
 
@@ -118,10 +120,11 @@ class ImitationTrainer:
         self.lane_step[lane] += 1
         return demo, step, starts
 
-    def _batch(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """``features [T, L, D]``, ``contexts [T, L, G]``, ``masks [T, L]`` and ``labels [T, L]`` of one chunk."""
+    def _batch(self) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """``features [T, L, D]``, ``contexts [T, L, G]``, ``masks [T, L]``, ``prev_actions [T, L]`` (the action
+        executed before each step, NO_ACTION at a demonstration's start) and ``labels [T, L]`` of one chunk."""
         lanes = self.config.lanes
-        feats, contexts, masks, labels = [], [], [], []
+        feats, contexts, masks, prevs, labels = [], [], [], [], []
         for _ in range(self.config.chunk_len):
             rows = [self._next_step(lane) for lane in range(lanes)]
             demos = [self.demos[d] for d, _, _ in rows]
@@ -139,14 +142,16 @@ class ImitationTrainer:
             feats.append(s_t)
             contexts.append(self.policy.pack_context(s_goal, e_goal, snapshot))
             masks.append((~start).float())
+            prevs.append(torch.tensor([int(dm.executed[t - 1]) if t > 0 else NO_ACTION
+                                       for dm, (_, t, _) in zip(demos, rows)]))
             labels.append(torch.stack([dm.actions[t] for dm, (_, t, _) in zip(demos, rows)]))
-        return torch.stack(feats), torch.stack(contexts), torch.stack(masks), torch.stack(labels)
+        return (torch.stack(feats), torch.stack(contexts), torch.stack(masks), torch.stack(prevs),
+                torch.stack(labels))
 
     # -- training --------------------------------------------------------------------------------------
     def step(self) -> tuple[float, float]:
         """One update on the next chunk; returns (loss, accuracy)."""
-        features, contexts, masks, labels = self._batch()
-        prev = torch.full(labels.shape, NO_ACTION, dtype=torch.long)
+        features, contexts, masks, prev, labels = self._batch()
         self.policy.train()
         out = self.policy.forward_sequence(features, contexts, prev, self.hidden, masks)
         logits = out.logits.reshape(-1, out.logits.shape[-1])

@@ -21,8 +21,9 @@ the policy in its update; packing the graph into the goal vector lets the update
 the rollout saw, with no change to :mod:`autonav.rl`. The memory itself is built outside the policy
 (:class:`autonav.topological.memory.GraphMemory`) and is not differentiable.
 
-The previous action is accepted for signature compatibility with
-:class:`autonav.policy.recurrent.RecurrentPolicy` and ignored: the seed's actor sees no previous action.
+The previous action (``prev_action``, :data:`~autonav.policy.NO_ACTION` or a masked step = none) enters the
+recurrent cell through a small embedding unless ``prev_action_dim = 0``; the seed's actor has no such
+input, SplitNet's and habitat's recurrent policies do (:class:`NavigationConfig` says why we keep it).
 """
 
 from __future__ import annotations
@@ -56,12 +57,19 @@ class NavigationConfig:
     """False: the memory-less baseline (seed Table 1 "LSTM"), whose context holds no memory."""
     max_time: int = 1000
     """Rows of the sinusoidal visit-time table; later visit times use the last row."""
+    prev_action_dim: int = 16
+    """Width of a learned embedding of the previous action fed to the recurrent cell beside ``v`` (0: none,
+    the seed's actor). On by default: expert actions repeat (64% of demonstration steps), and in our
+    data-starved imitation the previous action is the cheapest cue, as in SplitNet's and habitat's policies."""
 
     def __post_init__(self) -> None:
         for name in ("hidden_dim", "gcn_layers", "heads", "actor_dim", "hidden_size", "max_time"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name}: expected an int >= 1, got {value!r}")
+        if isinstance(self.prev_action_dim, bool) or not isinstance(self.prev_action_dim, int) \
+                or self.prev_action_dim < 0:
+            raise ValueError(f"prev_action_dim: expected an int >= 0, got {self.prev_action_dim!r}")
         if self.hidden_dim % self.heads != 0:
             raise ValueError(f"heads: expected a divisor of hidden_dim ({self.hidden_dim}), got {self.heads}")
 
@@ -168,7 +176,9 @@ class TopologicalPolicy(nn.Module):
         self.actor_fc = nn.Sequential(
             nn.Linear(actor_in, config.actor_dim), nn.ReLU(), nn.Linear(config.actor_dim, config.actor_dim)
         )
-        self.rnn = nn.GRU(config.actor_dim, config.hidden_size, num_layers=1)
+        self.action_embedding = (nn.Embedding(num_actions + 1, config.prev_action_dim)
+                                 if config.prev_action_dim else None)
+        self.rnn = nn.GRU(config.actor_dim + config.prev_action_dim, config.hidden_size, num_layers=1)
         self.actor = nn.Linear(config.hidden_size, num_actions)
         self.critic = nn.Linear(config.hidden_size, 1)
         self._init_weights()
@@ -273,6 +283,15 @@ class TopologicalPolicy(nn.Module):
         if hidden.shape != (1, n, self.hidden_size):
             raise ValueError(f"hidden: expected shape (1, {n}, {self.hidden_size}), got {tuple(hidden.shape)}")
 
+    def _with_prev_action(self, v: Tensor, prev_action: Tensor, masks: Tensor) -> Tensor:
+        """``v`` with the previous action's embedding appended (index ``num_actions`` at episode starts)."""
+        if self.action_embedding is None:
+            return v
+        prev = prev_action.long().to(v.device)
+        none = (masks.to(v.device) == 0) | (prev < 0)
+        prev = torch.where(none, torch.full_like(prev, self.num_actions), prev)
+        return torch.cat([v, self.action_embedding(prev).to(v.dtype)], dim=-1)
+
     def _heads(self, out: Tensor) -> tuple[Tensor, Tensor]:
         return self.actor(out), self.critic(out).squeeze(-1)
 
@@ -280,12 +299,13 @@ class TopologicalPolicy(nn.Module):
     def forward_step(
         self, features: Tensor, goals: Tensor, prev_action: Tensor, hidden: Tensor, masks: Tensor
     ) -> PolicyOutput:
-        """One step for ``N`` envs: features ``[N, D]``, goals ``[N, G]``, prev_action ``[N]`` (ignored),
+        """One step for ``N`` envs: features ``[N, D]``, goals ``[N, G]``, prev_action ``[N]``,
         hidden ``[1, N, H]``, masks ``[N]`` (0 = first step of an episode) -> logits ``[N, A]``, value ``[N]``."""
         self._check_inputs(features, goals, prev_action, masks)
         n = features.shape[0]
         self._check_hidden(hidden, n)
         v, _, _ = self._contexts(features, goals)
+        v = self._with_prev_action(v, prev_action, masks)
         h = hidden * masks.to(hidden.dtype).view(1, n, 1)
         out, h = self.rnn(v.unsqueeze(0), h)
         logits, value = self._heads(out.squeeze(0))
@@ -306,7 +326,7 @@ class TopologicalPolicy(nn.Module):
         t_len, n = features.shape[:2]
         self._check_hidden(hidden0, n)
         v, _, _ = self._contexts(features.reshape(t_len * n, -1), goals.reshape(t_len * n, -1))
-        x = v.reshape(t_len, n, -1)
+        x = self._with_prev_action(v.reshape(t_len, n, -1), prev_action, masks)
         m = masks.to(hidden0.dtype)
         starts = ((m[1:] == 0).any(dim=1).nonzero().squeeze(-1) + 1).tolist()
         bounds = [0, *starts, t_len]

@@ -247,7 +247,8 @@ class TopologicalRetrain:
         digest = state_digest(agent.encoder)
         if path.is_file():
             cached = load_checkpoint(path)
-            if cached.get("digest") == digest:
+            names = {f.name for f in dataclasses.fields(EncodedDemo)}
+            if cached.get("digest") == digest and all(set(d) == names for d in cached["demos"]):
                 return [EncodedDemo(**d) for d in cached["demos"]]
         demos_config = dataclasses.replace(self.topo.demos, seed=self.seed,
                                            success_distance=self.topo.task.success_distance,
