@@ -198,8 +198,9 @@ def _run(args: argparse.Namespace) -> int:
         print(f"training {name} RecurrentPPO for {args.steps} steps ...", flush=True)
         policy, stats = train(encoder, blind, config, args)
         val = evaluate(policy, episodes, "pointnav", task_config(config), split="val")
-        stats["validation"] = {m: val.summary[m] for m in ("success", "spl", "soft_spl")}
-        stats["validation_line"] = format_summary(val.summary)
+        metrics = ("success", "spl", "soft_spl", "distance_to_goal")
+        stats["validation"] = {m: val.summary[m] for m in metrics}
+        stats["validation_line"] = format_summary(val.summary, metrics)
         results[name] = stats
     unchanged = all(torch.equal(before[k], v) for k, v in encoder.state_dict().items())
 

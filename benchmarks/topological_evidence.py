@@ -75,6 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--loc-from", type=Path, default=None,
                         help="topological folder whose trained localisation network all memory agents adopt")
     parser.add_argument("--data-dir", type=Path, default=None, help="shared data folder (default OUT/data)")
+    parser.add_argument("--searched-only", action="store_true",
+                        help="only the two agents with the searched F_vis (memory and no memory)")
     parser.add_argument("--episodes", type=int, default=50, help="3-5 m test episodes per agent (default 50)")
     parser.add_argument("--band-episodes", type=int, default=24, help="test episodes over the three bands (default 24)")
     parser.add_argument("--episode-seed", type=int, default=0)
@@ -104,6 +106,8 @@ def _run(args: argparse.Namespace) -> int:
             ("memory, baseline F_vis", "memory-baseline", baseline, True, args.vis_baseline, shared_loc),
             ("no memory, searched F_vis", "nomemory-searched", searched, False, args.vis_searched, None),
             ("no memory, baseline F_vis", "nomemory-baseline", baseline, False, args.vis_baseline, None)]
+    if args.searched_only:
+        plan = [p for p in plan if p[1].endswith("-searched")]
     timings: dict[str, float] = {}
     for label, slug, arch, memory, vis_from, loc_from in plan:
         t0 = time.perf_counter()

@@ -91,6 +91,10 @@ class MemoryEncoder(nn.Module):
         super().__init__()
         self.input_fc = nn.Linear(2 * embed_dim, hidden_dim)
         self.layers = nn.ModuleList(nn.Linear(hidden_dim, hidden_dim, bias=False) for _ in range(num_layers))
+        # Unit-scale node states, so that the attention's output is on the scale of its query in Eq. 5's
+        # residual: without it the GCN output of unit-norm embeddings was ~100x smaller than the projected
+        # F_vis feature, LayerNorm(M' + q) ignored the memory and imitation learned to ignore c_t.
+        self.norm = nn.LayerNorm(hidden_dim)
 
     def forward(self, nodes: Tensor, goal_embedding: Tensor, adjacency: Tensor, valid: Tensor) -> Tensor:
         """``nodes [B, N, d]``, ``goal_embedding [B, d]``, ``adjacency [B, N, N]``, ``valid [B, N]`` -> ``[B, N, d_m]``."""
@@ -101,7 +105,7 @@ class MemoryEncoder(nn.Module):
         h = h * valid.unsqueeze(-1).to(h.dtype)
         for layer in self.layers:
             h = torch.relu(a_norm @ layer(h))
-        return h
+        return self.norm(h) * valid.unsqueeze(-1).to(h.dtype)
 
 
 class MemoryDecoder(nn.Module):
