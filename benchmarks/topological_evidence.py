@@ -75,6 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--loc-from", type=Path, default=None,
                         help="topological folder whose trained localisation network all memory agents adopt")
     parser.add_argument("--data-dir", type=Path, default=None, help="shared data folder (default OUT/data)")
+    parser.add_argument("--stage", choices=("ppo", "il"), default="ppo",
+                        help="evaluate the agents after PPO (default) or after imitation learning")
     parser.add_argument("--searched-only", action="store_true",
                         help="only the two agents with the searched F_vis (memory and no memory)")
     parser.add_argument("--episodes", type=int, default=50, help="3-5 m test episodes per agent (default 50)")
@@ -115,7 +117,7 @@ def _run(args: argparse.Namespace) -> int:
         outcome = run_topological_retrain(arch, config, args.out / slug, memory=memory, data_dir=data,
                                           vis_from=vis_from, loc_from=loc_from,
                                           resume=True, progress=progress)
-        agents[label] = outcome.agent_path  # type: ignore[assignment]
+        agents[label] = outcome.out_dir / ("agent.pt" if args.stage == "ppo" else "il/agent.pt")
         timings[slug] = round(time.perf_counter() - t0, 1)
         print(f"  done in {timings[slug]:.0f} s", flush=True)
 
@@ -125,27 +127,32 @@ def _run(args: argparse.Namespace) -> int:
     key = {"episodes": args.episodes, "seed": args.episode_seed, "max_steps": topo.task.max_steps}
     band_key = {"episodes": args.band_episodes, "seed": args.episode_seed + 1, "max_steps": topo.task.max_steps}
     rows, band_rows, sweep_rows = [], [], []
+    tag = "" if args.stage == "ppo" else "_il"
     for label, path in agents.items():
         agent = load_topological_agent(path).agent
-        folder = path.parent
-        recs = _cached_eval(folder / "eval_test_medium.json", key, lambda a=agent: evaluate_topological(
+        key = {**key, "agent_mtime": path.stat().st_mtime}  # a retrained agent is never scored from cache
+        band_key = {**band_key, "agent_mtime": path.stat().st_mtime}
+        folder = path.parent if args.stage == "ppo" else path.parent.parent
+        recs = _cached_eval(folder / f"eval_test_medium{tag}.json", key, lambda a=agent: evaluate_topological(
             a, main_eps, topo, config.sim, workers=args.workers, split="test"))
         rows.append(_row(label, recs))
-        recs = _cached_eval(folder / "eval_test_bands.json", band_key, lambda a=agent: evaluate_topological(
+        recs = _cached_eval(folder / f"eval_test_bands{tag}.json", band_key, lambda a=agent: evaluate_topological(
             a, band_eps, topo, config.sim, workers=args.workers, split="test"))
         band_rows.append(_row(label, recs))
         print(f"  {label}: success {rows[-1]['success']['mean']:.3f}, spl {rows[-1]['spl']['mean']:.3f}", flush=True)
-    searched_agent = load_topological_agent(agents["memory, searched F_vis"]).agent
+    searched_path = agents["memory, searched F_vis"]
+    searched_agent = load_topological_agent(searched_path).agent
+    key = {**key, "agent_mtime": searched_path.stat().st_mtime}
     for limit in SWEEP:
         capacity = topo.task.max_steps + 1 if limit == "inf" else int(limit)
         agent = with_capacity(searched_agent, capacity)
-        recs = _cached_eval(args.out / "memory-searched" / f"eval_test_medium_N{limit}.json", key,
+        recs = _cached_eval(args.out / "memory-searched" / f"eval_test_medium_N{limit}{tag}.json", key,
                             lambda a=agent: evaluate_topological(a, main_eps, topo, config.sim, workers=args.workers,
                                                                  split="test"))
         sweep_rows.append(_row(f"N <= {limit}", recs))
 
     load = [round(v, 2) for v in os.getloadavg()]
-    lines = [f"# Topological-memory agent on ImageNav ({args.config})", "",
+    lines = [f"# Topological-memory agent on ImageNav ({args.config}), after {args.stage.upper()}", "",
              f"Unseen `test` scenes, argmax actions, episodes cut at {topo.task.max_steps} steps, success = STOP "
              f"within {topo.task.success_distance} m. Searched F_vis {searched.to_string()}, baseline "
              f"{baseline.to_string()}. Wall time {time.perf_counter() - started:.0f} s, load average {load}.", "",
@@ -168,8 +175,8 @@ def _run(args: argparse.Namespace) -> int:
         lines.append(f"| {r['agent']} | {_fmt(r['success'])} | {_fmt(r['spl'])} | {n.get('mean_nodes', 0):.1f} | "
                      f"{n.get('max_nodes', 0):.0f} |")
     table = "\n".join(lines) + "\n"
-    atomic_write_bytes(args.out / "table.md", table.encode())
-    atomic_write_json(args.out / "results.json", json_safe({"rows": rows, "bands": band_rows, "sweep": sweep_rows,
+    atomic_write_bytes(args.out / f"table{tag}.md", table.encode())
+    atomic_write_json(args.out / f"results{tag}.json", json_safe({"rows": rows, "bands": band_rows, "sweep": sweep_rows,
                                                             "train_seconds": timings, "load_average": load}))
     print(table)
     return 0

@@ -161,7 +161,7 @@ def test_memoryless_agent_evaluates_without_nodes(trained: dict[str, Path], tmp_
     assert autonav_main(["eval", "--checkpoint", str(trained["no-memory"] / "agent.pt"), "--episodes", "1",
                          "--workers", "0", "--bands", "easy", "--out", str(out), "--no-progress"]) == 0
     doc = json.loads(out.read_text())
-    assert not doc["memory"] and doc["nodes"]["max_nodes"] == 0
+    assert not doc["memory"] and doc["nodes"] == {} and "nodes" not in doc["episodes"][0]
 
 
 def test_eval_errors_are_one_line(trained: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
@@ -171,3 +171,14 @@ def test_eval_errors_are_one_line(trained: dict[str, Path], tmp_path: Path, caps
     code = autonav_main(["eval", "--checkpoint", str(trained["no-memory"] / "agent.pt"), "--max-nodes", "5",
                          "--out", str(tmp_path / "x.json")])
     assert code == 2 and "memory-less" in capsys.readouterr().err
+
+
+def test_adopting_perception_from_another_architecture_is_refused(trained: dict[str, Path], tmp_path: Path) -> None:
+    other = Architecture.from_string("S:c3-c3-c3-c3", 4, SIZE)
+    with pytest.raises(ConfigError, match="--vis-from holds S:c7-c3-c3-c3"):
+        run_topological_retrain(other, tiny_config(), tmp_path / "x", vis_from=trained["memory"], stages=["aux"],
+                                progress=False)
+    with pytest.raises(ConfigError, match="panorama"):
+        config = tiny_config()
+        config.topological.task.panorama = True
+        run_topological_retrain(other, config, tmp_path / "y", progress=False)

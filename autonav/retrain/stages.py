@@ -158,6 +158,9 @@ def _check_out_dir(layout: _Layout, config: SearchConfig, run_info: dict[str, An
         if not same_config(yaml.safe_load(saved_cfg.read_text()), config):
             raise ConfigError(f"{saved_cfg}: this retrain folder was started with another config; use another --out")
         before = json.loads(saved_run.read_text()) if saved_run.is_file() else {}
+        if before.get("agent") != run_info.get("agent"):
+            raise ConfigError(f"{saved_run}: this folder holds a {before.get('agent') or 'gru'} agent's retrain, not a "
+                              f"{run_info.get('agent') or 'gru'} one (--agent); use another --out")
         for key, value in run_info.items():
             if before.get(key) != value:
                 raise ConfigError(f"{saved_run}: this retrain folder was started with {key}={before.get(key)!r}, "
@@ -396,6 +399,9 @@ class Retrain:
                 for name, value in means.items():
                     writer.add_scalar(f"val/{name}", value, update * batch)
                 atomic_write_json(history_path, json_safe(validations))
+            if not summary:  # every boundary was validated before an interruption: load the trained policy back
+                summary = train_ppo(rl_agent, env, config, num_updates * batch, self.layout.ppo, resume=True,
+                                    writer=writer, progress=False)
         finally:
             env.close()
             writer.close()

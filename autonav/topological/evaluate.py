@@ -14,6 +14,7 @@ decoders' attention over the nodes at every step.
 from __future__ import annotations
 
 import dataclasses
+import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -40,20 +41,25 @@ class TopologicalEvalPolicy:
         self.seed = seed
 
     def __getstate__(self) -> dict[str, Any]:
-        self.agent.reset_memory()
+        self.agent.reset_memory()  # the live memories stay behind; a worker starts with none
         return dict(self.__dict__)
 
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        torch.set_num_threads(1)  # one thread per evaluation worker process
+        self.__dict__.update(state)
+
     def __call__(self, obs: dict[str, Any], state: EvalState) -> int:
-        torch.set_num_threads(1)
         mem = state.memory
         agent = self.agent
+        device = agent.policy.actor.weight.device
         if not mem:
             agent.reset_memory()
             mem["hidden"] = agent.policy.initial_hidden(1)
-            mem["prev"] = torch.tensor([NO_ACTION])
-            mem["generator"] = torch.Generator().manual_seed(self.seed * 1_000_003 + state.step)
+            mem["prev"] = torch.tensor([NO_ACTION], device=device)
+            episode_seed = zlib.crc32(state.episode.episode_id.encode())
+            mem["generator"] = torch.Generator(device=device).manual_seed(self.seed * 1_000_003 + episode_seed)
             mem["added"] = 0
-        masks = torch.tensor([0.0 if state.step == 0 else 1.0])
+        masks = torch.tensor([0.0 if state.step == 0 else 1.0], device=device)
         with torch.no_grad():
             features, context = agent.encode_step(obs, masks)
             out = agent.policy.act(features, context, mem["prev"], mem["hidden"], masks,
@@ -65,10 +71,10 @@ class TopologicalEvalPolicy:
         return int(out.action[0])
 
     def episode_extras(self, state: EvalState) -> dict[str, float]:
-        """Extra record columns: nodes held at the end and nodes ever added (0 for the memory-less agent)."""
+        """Extra record columns: nodes held at the end and nodes ever added (none for the memory-less agent)."""
         memory = self.agent.memory
-        if memory is None:
-            return {"nodes": 0.0, "nodes_added": 0.0}
+        if memory is None:  # the memory-less agent: no node columns
+            return {}
         return {"nodes": float(memory.num_nodes()[0]), "nodes_added": float(state.memory.get("added", 0))}
 
 

@@ -56,8 +56,9 @@ def encode_multigoal_demos(agent: TopologicalAgent, demos: MultiGoalDemoSet, bat
     """Frozen F_vis / F_CNN outputs of every frame and goal picture of ``demos``."""
     agent.eval()
     out = []
+    device = agent.policy.actor.weight.device
     for demo in demos:
-        frames, goals = demo.frames, demo.goal_frames
+        frames, goals = demo.frames.to(device), demo.goal_frames.to(device)
         feats = torch.cat([agent.visual_features(frames[i:i + batch]) for i in range(0, len(frames), batch)])
         embs = torch.cat([agent.embeddings(frames[i:i + batch]) for i in range(0, len(frames), batch)])
         out.append(EncodedDemo(feats, embs, agent.visual_features(goals), agent.embeddings(goals),

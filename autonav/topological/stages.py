@@ -54,6 +54,18 @@ from autonav.utils.checkpoint import atomic_write_json, load_checkpoint, save_ch
 NUM_ACTIONS = 4  # ImageNav with STOP
 
 
+def _same_architecture(path: Path, arch: Architecture, flag: str, other: str) -> None:
+    """Adopted weights must come from ``arch`` itself (parameter-free ops make shapes alone ambiguous)."""
+    from autonav.search_space import load_architecture
+
+    if not path.is_file():
+        raise ConfigError(f"{path}: {flag} needs the folder's architecture record to check it against {other}")
+    theirs = load_architecture(path)
+    if theirs.to_string() != arch.to_string() or tuple(theirs.image_size) != tuple(arch.image_size):
+        raise ConfigError(f"{path}: {flag} holds {theirs.to_string()} at {list(theirs.image_size)}, but this run "
+                          f"uses {arch.to_string()} at {list(arch.image_size)} ({other})")
+
+
 def parse_topological_stages(text: str | None, memory: bool = True) -> list[str]:
     """``"aux,loc,il,ppo"`` -> the stages in order; None: all that apply (no ``loc`` without memory)."""
     if text is None:
@@ -78,6 +90,9 @@ class TopologicalRetrain:
         self.base = Retrain(arch, config, out_dir, data_dir=data_dir, progress=progress)
         self.arch, self.config, self.seed = arch, config, config.seed
         self.topo: TopologicalConfig = config.topological
+        if self.topo.task.panorama:
+            raise ConfigError("topological.task.panorama: the retrain builds encoders for single views "
+                              f"({config.sim.height}x{config.sim.width}); panorama training is not supported yet")
         self.memory = memory
         size = (config.sim.height, config.sim.width)
         self.loc_arch = (loc_arch or baseline_architecture(4, size)) if memory else None
@@ -120,6 +135,7 @@ class TopologicalRetrain:
         source = self.vis_from / "aux" / "encoder.pt"
         if not source.is_file():
             raise ConfigError(f"{source}: --vis-from needs a retrain folder whose Stage 1 is complete")
+        _same_architecture(self.vis_from / "architecture.json", self.arch, "--vis-from", "--arch")
         check_weights(build_encoder(self.arch, self.feature_dim), load_checkpoint(source).get("model", {}),
                       f"F_vis ({self.arch.to_string()})", str(source))
         (self.out / "aux").mkdir(parents=True, exist_ok=True)
@@ -171,6 +187,8 @@ class TopologicalRetrain:
         source = folder / "loc" / "localization.pt"
         if not source.is_file():
             raise ConfigError(f"{source}: --loc-from needs a topological retrain folder whose loc stage is complete")
+        assert self.loc_arch is not None
+        _same_architecture(folder / "loc_architecture.json", self.loc_arch, "--loc-from", "--loc-arch")
         load_localization(self._localization(), source)  # checks sizes and every tensor
         (self.out / "loc").mkdir(parents=True, exist_ok=True)
         shutil.copyfile(source, self.out / "loc" / "localization.pt")
@@ -337,6 +355,10 @@ class TopologicalRetrain:
                 for name, value in means.items():
                     writer.add_scalar(f"val/{name}", value, update * batch)
                 atomic_write_json(history, json_safe(validations))
+            if not summary:  # every boundary was validated before an interruption: load the trained policy back
+                agent.reset_memory()
+                summary = train_ppo(agent, env, config, num_updates * batch, self.out / "ppo", resume=True,
+                                    writer=writer, progress=False)
         finally:
             env.close()
             writer.close()
