@@ -57,6 +57,7 @@ def _row(name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
     report = summarize(rows)
     s = report["summary"]
     return {"agent": name, "n": len(rows), "success": s["success"], "spl": s["spl"],
+            "mean_steps": float(np.mean([r["steps"] for r in rows])) if rows else 0.0,
             "nodes": node_statistics(rows), "by_band": {b: {m: v[m] for m in ("success", "spl")}
                                                         for b, v in report["by_difficulty"].items()}}
 
@@ -161,7 +162,7 @@ def _run(args: argparse.Namespace) -> int:
     for r in rows:
         n = r["nodes"]
         lines.append(f"| {r['agent']} | {_fmt(r['success'])} | {_fmt(r['spl'])} | {n.get('mean_nodes', 0):.1f} | "
-                     f"{n.get('max_nodes', 0):.0f} | {n.get('mean_steps', 0):.0f} |")
+                     f"{n.get('max_nodes', 0):.0f} | {r['mean_steps']:.0f} |")
     lines += ["", f"## By difficulty band ({args.band_episodes} episodes over easy / medium / hard)", "",
               "| Agent | easy Success / SPL | medium Success / SPL | hard Success / SPL |", "| --- | --: | --: | --: |"]
     for r in band_rows:
