@@ -44,6 +44,7 @@ from autonav.sim.agent import Action, AgentState
 from autonav.sim.expert import ShortestPathExpert
 from autonav.sim.normals import normals_from_depth
 from autonav.sim.simulator import SimConfig, Simulator
+from autonav.sim.worker_cache import close_worker_simulator, worker_simulator
 from autonav.sim.splits import SPLITS, scene_seeds
 
 COLLECTION_VERSION = 1
@@ -89,25 +90,6 @@ class _Job:
     settings: dict[str, Any]
 
 
-_WORKER_SIM: tuple[int, Simulator] | None = None
-
-
-def _simulator(scene: int, sim_config: dict[str, Any]) -> Simulator:
-    """The worker's one simulator, rebuilt only when the scene changes."""
-    global _WORKER_SIM
-    if _WORKER_SIM is not None and _WORKER_SIM[0] == scene:
-        return _WORKER_SIM[1]
-    _close_simulator()
-    sim = Simulator(scene, SimConfig(**sim_config))
-    _WORKER_SIM = (scene, sim)
-    return sim
-
-
-def _close_simulator() -> None:
-    global _WORKER_SIM
-    if _WORKER_SIM is not None:
-        _WORKER_SIM[1].close()
-        _WORKER_SIM = None
 
 
 def _pick_goal(sim: Simulator, start: tuple[float, float], rng: np.random.Generator,
@@ -123,7 +105,7 @@ def _pick_goal(sim: Simulator, start: tuple[float, float], rng: np.random.Genera
 def _collect_shard(job: _Job) -> dict[str, Any]:
     """Generate and write one shard; returns its index entry (runs in a worker process)."""
     settings = CollectionSettings(**{**job.settings, "random_walk_steps": tuple(job.settings["random_walk_steps"])})
-    sim = _simulator(job.scene, job.sim)
+    sim = worker_simulator(job.scene, job.sim)
     far = float(job.sim["far"])
     hfov = float(job.sim["hfov"])
     rng = np.random.default_rng(np.random.SeedSequence([job.seed, job.shard]))
@@ -291,7 +273,7 @@ def collect_frames(
                     entries[job.shard] = _collect_shard(job)
                     bar.update(job.frames)
             finally:
-                _close_simulator()
+                close_worker_simulator()
     finally:
         bar.close()
     final = [e for e in entries if e is not None]

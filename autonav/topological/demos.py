@@ -68,6 +68,7 @@ from autonav.sim.agent import Action, AgentState
 from autonav.sim.expert import ShortestPathExpert
 from autonav.sim.geodesic import lookup
 from autonav.sim.simulator import SimConfig, Simulator
+from autonav.sim.worker_cache import close_worker_simulator, worker_simulator
 from autonav.sim.splits import SPLITS, scene_seeds
 
 KIND = "multigoal-demonstrations"
@@ -275,25 +276,6 @@ class _Job:
     sim: dict[str, Any]
 
 
-_WORKER_SIM: tuple[int, Simulator] | None = None
-
-
-def _simulator(scene: int, sim_fields: dict[str, Any]) -> Simulator:
-    """The process's one simulator, rebuilt only when the scene changes (demos come in scene blocks)."""
-    global _WORKER_SIM
-    if _WORKER_SIM is not None and _WORKER_SIM[0] == scene:
-        return _WORKER_SIM[1]
-    _close_simulator()
-    sim = Simulator(scene, SimConfig(**sim_fields))
-    _WORKER_SIM = (scene, sim)
-    return sim
-
-
-def _close_simulator() -> None:
-    global _WORKER_SIM
-    if _WORKER_SIM is not None:
-        _WORKER_SIM[1].close()
-        _WORKER_SIM = None
 
 
 def _demonstrate_shard(job: _Job) -> dict[str, Any]:
@@ -302,7 +284,7 @@ def _demonstrate_shard(job: _Job) -> dict[str, Any]:
     step_rows: dict[str, list[Any]] = {k: [] for k in _STEP_DTYPES}
     goal_rows: dict[str, list[Any]] = {k: [] for k in _GOAL_DTYPES}
     for demo_id, scene in zip(job.demos, job.scenes):
-        steps, goals = demonstrate(_simulator(scene, job.sim), config, demo_id, config.seed)
+        steps, goals = demonstrate(worker_simulator(scene, job.sim), config, demo_id, config.seed)
         for k in _STEP_DTYPES:
             step_rows[k].extend(steps[k])
         for k in _GOAL_DTYPES:
@@ -421,7 +403,7 @@ def collect_multigoal_demos(
                     entries[job.shard] = _demonstrate_shard(job)
                     bar.update(1)
             finally:
-                _close_simulator()
+                close_worker_simulator()
     finally:
         bar.close()
     final = [e for e in entries if e is not None]

@@ -52,6 +52,7 @@ from autonav.errors import ConfigError
 from autonav.sim.agent import AgentState, wrap_angle
 from autonav.sim.occupancy import OccupancyGrid
 from autonav.sim.simulator import SimConfig, Simulator
+from autonav.sim.worker_cache import close_worker_simulator, worker_simulator
 from autonav.sim.splits import SPLITS, scene_seeds
 
 TRIPLET_VERSION = 1
@@ -182,31 +183,12 @@ class _Job:
     pairs: dict[str, Any]
 
 
-_WORKER_SIM: tuple[int, Simulator] | None = None
-
-
-def _simulator(scene: int, sim_config: dict[str, Any]) -> Simulator:
-    """The process's one simulator, rebuilt only when the scene changes."""
-    global _WORKER_SIM
-    if _WORKER_SIM is not None and _WORKER_SIM[0] == scene:
-        return _WORKER_SIM[1]
-    _close_simulator()
-    sim = Simulator(scene, SimConfig(**sim_config))
-    _WORKER_SIM = (scene, sim)
-    return sim
-
-
-def _close_simulator() -> None:
-    global _WORKER_SIM
-    if _WORKER_SIM is not None:
-        _WORKER_SIM[1].close()
-        _WORKER_SIM = None
 
 
 def _collect_shard(job: _Job) -> dict[str, Any]:
     """Sample, render and write one shard; returns its index entry (runs in a worker process)."""
     config = PairConfig(**job.pairs)
-    sim = _simulator(job.scene, job.sim)
+    sim = worker_simulator(job.scene, job.sim)
     far = float(job.sim["far"])
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, job.shard]))
     rows: dict[str, list[Any]] = {}
@@ -324,7 +306,7 @@ def collect_triplets(
                     entries[job.shard] = _collect_shard(job)
                     bar.update(job.triplets)
             finally:
-                _close_simulator()
+                close_worker_simulator()
     finally:
         bar.close()
     final = [e for e in entries if e is not None]
