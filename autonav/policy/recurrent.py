@@ -72,7 +72,47 @@ class EvaluateResult(NamedTuple):
     hidden: Tensor  # [1, N, H]
 
 
-class RecurrentPolicy(nn.Module):
+class ActorCriticMixin:
+    """``act`` and ``evaluate_actions`` for any recurrent policy with ``forward_step`` / ``forward_sequence``
+    returning :class:`PolicyOutput` (the GRU policy here and the topological navigation module)."""
+
+    def act(
+        self,
+        features: Tensor,
+        goal: Tensor,
+        prev_action: Tensor,
+        hidden: Tensor,
+        masks: Tensor,
+        deterministic: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> ActResult:
+        """Choose one action per env (sampled with ``generator``, or argmax if ``deterministic``)."""
+        logits, value, h = self.forward_step(features, goal, prev_action, hidden, masks)  # type: ignore[attr-defined]
+        log_probs = torch.log_softmax(logits, dim=-1)
+        if deterministic:
+            action = logits.argmax(dim=-1)
+        else:
+            action = torch.multinomial(log_probs.exp(), 1, generator=generator).squeeze(-1)
+        log_prob = log_probs.gather(-1, action.unsqueeze(-1)).squeeze(-1)
+        return ActResult(action, log_prob, value, _entropy(log_probs), h)
+
+    def evaluate_actions(
+        self,
+        features: Tensor,
+        goal: Tensor,
+        prev_action: Tensor,
+        hidden0: Tensor,
+        masks: Tensor,
+        actions: Tensor,
+    ) -> EvaluateResult:
+        """Log-prob, value and entropy of ``actions [T, N]`` replayed from ``hidden0`` (recurrent PPO update)."""
+        logits, value, h = self.forward_sequence(features, goal, prev_action, hidden0, masks)  # type: ignore[attr-defined]
+        log_probs = torch.log_softmax(logits, dim=-1)
+        log_prob = log_probs.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
+        return EvaluateResult(log_prob, value, _entropy(log_probs), h)
+
+
+class RecurrentPolicy(ActorCriticMixin, nn.Module):
     """Projection -> one-layer GRU (goal and previous action in its input) -> Categorical actor and critic.
 
     Args:
@@ -213,42 +253,6 @@ class RecurrentPolicy(nn.Module):
         self, features: Tensor, goal: Tensor, prev_action: Tensor, hidden0: Tensor, masks: Tensor
     ) -> PolicyOutput:
         return self.forward_sequence(features, goal, prev_action, hidden0, masks)
-
-    # ------------------------------------------------------------------ RL helpers
-    def act(
-        self,
-        features: Tensor,
-        goal: Tensor,
-        prev_action: Tensor,
-        hidden: Tensor,
-        masks: Tensor,
-        deterministic: bool = False,
-        generator: torch.Generator | None = None,
-    ) -> ActResult:
-        """Choose one action per env (sampled with ``generator``, or argmax if ``deterministic``)."""
-        logits, value, h = self.forward_step(features, goal, prev_action, hidden, masks)
-        log_probs = torch.log_softmax(logits, dim=-1)
-        if deterministic:
-            action = logits.argmax(dim=-1)
-        else:
-            action = torch.multinomial(log_probs.exp(), 1, generator=generator).squeeze(-1)
-        log_prob = log_probs.gather(-1, action.unsqueeze(-1)).squeeze(-1)
-        return ActResult(action, log_prob, value, _entropy(log_probs), h)
-
-    def evaluate_actions(
-        self,
-        features: Tensor,
-        goal: Tensor,
-        prev_action: Tensor,
-        hidden0: Tensor,
-        masks: Tensor,
-        actions: Tensor,
-    ) -> EvaluateResult:
-        """Log-prob, value and entropy of ``actions [T, N]`` replayed from ``hidden0`` (recurrent PPO update)."""
-        logits, value, h = self.forward_sequence(features, goal, prev_action, hidden0, masks)
-        log_probs = torch.log_softmax(logits, dim=-1)
-        log_prob = log_probs.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
-        return EvaluateResult(log_prob, value, _entropy(log_probs), h)
 
 
 def _entropy(log_probs: Tensor) -> Tensor:

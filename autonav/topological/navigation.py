@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from autonav.policy.recurrent import ActResult, EvaluateResult, PolicyOutput
+from autonav.policy.recurrent import ActorCriticMixin, PolicyOutput
 from autonav.topological.memory import MemorySnapshot, normalized_adjacency, packed_size
 
 
@@ -135,7 +135,7 @@ class MemoryDecoder(nn.Module):
         return context * keep, weights.squeeze(1) * keep
 
 
-class TopologicalPolicy(nn.Module):
+class TopologicalPolicy(ActorCriticMixin, nn.Module):
     """Graph-memory encoder, two attention decoders and a recurrent actor-critic (module doc).
 
     Same call signatures and return types as :class:`autonav.policy.recurrent.RecurrentPolicy`, with
@@ -348,44 +348,3 @@ class TopologicalPolicy(nn.Module):
     ) -> PolicyOutput:
         """``nn.Module`` entry point: the sequence path."""
         return self.forward_sequence(features, goals, prev_action, hidden0, masks)
-
-    # ------------------------------------------------------------------ RL helpers
-    def act(
-        self,
-        features: Tensor,
-        goals: Tensor,
-        prev_action: Tensor,
-        hidden: Tensor,
-        masks: Tensor,
-        deterministic: bool = False,
-        generator: torch.Generator | None = None,
-    ) -> ActResult:
-        """Choose one action per env (sampled with ``generator``, or argmax if ``deterministic``)."""
-        logits, value, h = self.forward_step(features, goals, prev_action, hidden, masks)
-        log_probs = torch.log_softmax(logits, dim=-1)
-        if deterministic:
-            action = logits.argmax(dim=-1)
-        else:
-            action = torch.multinomial(log_probs.exp(), 1, generator=generator).squeeze(-1)
-        log_prob = log_probs.gather(-1, action.unsqueeze(-1)).squeeze(-1)
-        return ActResult(action, log_prob, value, _entropy(log_probs), h)
-
-    def evaluate_actions(
-        self,
-        features: Tensor,
-        goals: Tensor,
-        prev_action: Tensor,
-        hidden0: Tensor,
-        masks: Tensor,
-        actions: Tensor,
-    ) -> EvaluateResult:
-        """Log-prob, value and entropy of ``actions [T, N]`` replayed from ``hidden0`` (recurrent PPO update)."""
-        logits, value, h = self.forward_sequence(features, goals, prev_action, hidden0, masks)
-        log_probs = torch.log_softmax(logits, dim=-1)
-        log_prob = log_probs.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
-        return EvaluateResult(log_prob, value, _entropy(log_probs), h)
-
-
-def _entropy(log_probs: Tensor) -> Tensor:
-    """Categorical entropy from log-probabilities (as in :mod:`autonav.policy.recurrent`)."""
-    return torch.special.entr(log_probs.exp()).sum(dim=-1)
