@@ -31,6 +31,8 @@ TINY = {
         "hidden_size": 16,
         "max_steps": 40,
         "bc": {"iterations": 8, "chunk_len": 8, "lanes": 2, "checkpoint_every": 4, "log_every": 2},
+        "dagger": {"rounds": 2, "episodes": 3, "episodes_per_scene": 3, "iterations": 4, "workers": 0,
+                   "bands": ["easy"]},
         "ppo": {"total_steps": 64, "num_envs": 2, "num_steps": 16, "num_epochs": 2, "scenes": 2},
         "validation": {"episodes": 2, "every": 4, "ppo_every": 1, "bands": ["easy"]},
     },
@@ -77,7 +79,8 @@ def test_three_stages_write_the_documented_files(trained: dict[str, Path]) -> No
     out = trained["out"]
     for name in ("config.yaml", "run.json", "architecture.json", "val_episodes.json.gz", "aux/encoder.pt",
                  "bc/checkpoint.pt", "bc/features.pt", "bc/validation.json", "ppo/validation.json",
-                 "ppo/checkpoints/ppo_last.pt", "ppo/agent.pt", "agent.pt", "retrain_summary.json"):
+                 "ppo/checkpoints/ppo_last.pt", "ppo/agent.pt", "ppo/best/agent.pt", "ppo/last/agent.pt", "agent.pt",
+                 "retrain_summary.json"):
         assert (out / name).is_file(), name
     for stage in ("aux", "bc", "ppo"):
         assert any((out / stage / "tb").iterdir()), f"{stage} has no TensorBoard log"
@@ -93,7 +96,7 @@ def test_encoder_stays_bitwise_frozen_through_bc_and_ppo(trained: dict[str, Path
     out = trained["out"]
     stage1 = load_checkpoint(out / "aux" / "encoder.pt")["model"]
     after_bc = load_checkpoint(out / "bc" / "agent.pt")
-    after_ppo = load_checkpoint(out / "ppo" / "agent.pt")
+    after_ppo = load_checkpoint(out / "ppo" / "last" / "agent.pt")  # ppo/agent.pt may be the best: update 0
     assert same_state(stage1, after_bc["encoder"])
     assert same_state(stage1, after_ppo["encoder"])
     assert not same_state(after_bc["policy"], after_ppo["policy"]), "PPO did not update the policy"
@@ -104,7 +107,7 @@ def test_complete_stages_need_resume_and_are_then_skipped(trained: dict[str, Pat
     assert retrain(files["config"], files["arch"], files["out"]) == 2
     assert "already complete; pass --resume" in one_line_error(capsys)
     before = (files["out"] / "agent.pt").read_bytes()
-    assert retrain(files["config"], files["arch"], files["out"], "--resume") == 0
+    assert retrain(files["config"], files["arch"], files["out"], "--resume", "--stages", "aux,bc,ppo") == 0
     assert "skipped, complete: aux,bc,ppo" in capsys.readouterr().out
     assert (files["out"] / "agent.pt").read_bytes() == before
 
@@ -135,7 +138,8 @@ def test_blind_agent_sees_a_constant_feature(trained: dict[str, Path]) -> None:
     files = trained
     out = files["root"] / "blind"
     # Reuses the first run's frames and demonstrations; the default stages of a blind agent are bc,ppo.
-    assert retrain(files["config"], files["arch"], out, "--blind", "--data-dir", str(files["out"] / "data")) == 0
+    assert retrain(files["config"], files["arch"], out, "--blind", "--data-dir", str(files["out"] / "data"),
+                   "--stages", "bc,ppo") == 0
     assert not (out / "aux").exists()
     features = load_checkpoint(out / "bc" / "features.pt")["demos"]
     rows = torch.cat([d["observation"] for d in features])
@@ -226,8 +230,8 @@ def test_architecture_errors_are_one_line(files: dict[str, Path], capsys) -> Non
 
 
 def test_stage_flags_are_checked(capsys) -> None:
-    assert parse_stages(None) == ["aux", "bc", "ppo"]
-    assert parse_stages(None, blind=True) == ["bc", "ppo"]
+    assert parse_stages(None) == ["aux", "bc", "dagger", "ppo"]
+    assert parse_stages(None, blind=True) == ["bc", "dagger", "ppo"]
     assert parse_stages("ppo, bc") == ["bc", "ppo"]
     for text, kwargs, message in (("aux,fly", {}, "unknown stage 'fly'"), ("aux", {"blind": True}, "leave out aux"),
                                   ("aux,bc", {"inherit": True}, "replaces Stage 1")):

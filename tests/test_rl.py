@@ -433,3 +433,50 @@ def test_ppo_config_validation() -> None:
     agent = Agent(TinyEncoder(), make_agent().policy, freeze_encoder=False)
     with pytest.raises(ValueError, match="freeze_encoder"):
         train_ppo(agent, _corridor_venv(1), PPOConfig(), total_steps=1, out_dir="unused", progress=False)
+
+
+def test_critic_warmup_trains_the_value_head_alone(tmp_path: Path) -> None:
+    agent = make_agent(seed=2)
+    before = {k: v.clone() for k, v in agent.policy.state_dict().items()}
+    config = PPOConfig(num_steps=8, num_epochs=1, num_minibatches=2, critic_warmup_updates=3, checkpoint_interval=1)
+    seen: list[dict[str, torch.Tensor]] = []
+    original = ppo_update
+
+    import autonav.rl.trainer as trainer_module
+
+    def spy(policy: RecurrentPolicy, *args: Any) -> dict[str, float]:
+        seen.append({k: v.clone() for k, v in policy.state_dict().items()})
+        return original(policy, *args)
+
+    trainer_module.ppo_update = spy  # type: ignore[assignment]
+    try:
+        result = train_ppo(agent, _corridor_venv(2), config, total_steps=16, out_dir=tmp_path, progress=False)
+    finally:
+        trainer_module.ppo_update = original  # type: ignore[assignment]
+    assert result["warmup_updates"] == 3 and len(seen) == 1
+    warmed = seen[0]  # the weights the first policy update started from
+    for name, value in before.items():
+        if name.startswith("critic."):
+            assert not torch.equal(value, warmed[name]), f"{name} did not learn in the warm-up"
+        else:
+            assert torch.equal(value, warmed[name]), f"{name} changed during the critic warm-up"
+    assert load_checkpoint(tmp_path / CHECKPOINT_NAME)["warmup_updates"] == 3
+
+
+def test_validation_callback_does_not_change_the_training(tmp_path: Path) -> None:
+    config = PPOConfig(num_steps=6, num_epochs=2, num_minibatches=2, checkpoint_interval=4)
+
+    def validate(agent: Agent, calls: list[int]) -> Any:
+        def callback(update: int, global_step: int) -> None:
+            calls.append(update)
+            _reward_rate(agent, seed=99)  # a closed-loop evaluation on envs of its own, as the retrain's
+        return callback
+
+    weights = []
+    for every in (1, 8):
+        agent, calls = make_agent(seed=4), []
+        train_ppo(agent, _corridor_venv(2), config, total_steps=12 * 9, out_dir=tmp_path / str(every),
+                  progress=False, callback=validate(agent, calls), callback_every=every)
+        assert calls == (list(range(1, 10)) if every == 1 else [8, 9])
+        weights.append(agent.policy.state_dict())
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])

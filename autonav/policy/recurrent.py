@@ -10,9 +10,12 @@ Input of the GRU at step ``t`` is ``[ELU(W f(o_t)), goal_embedding(g_t), action_
   sensor's ``[distance, angle]`` into ``[distance, cos angle, sin angle]`` (the angle wraps at +-pi; its
   cos/sin does not jump there) and a learned ``Linear(goal_dim, goal_embed_dim)`` embeds it, as in
   habitat-baselines' PointNav policy. ``goal_embed_dim=0`` feeds the raw vector instead.
-* **previous action** - a learned ``nn.Embedding(num_actions + 1, action_embed_dim)``; index
+* **previous action** (optional) - a learned ``nn.Embedding(num_actions + 1, action_embed_dim)``; index
   ``num_actions`` means "no previous action". It is used wherever ``mask == 0`` (episode start, whatever
-  ``prev_action`` holds there) and wherever ``prev_action == NO_ACTION`` (-1).
+  ``prev_action`` holds there) and wherever ``prev_action == NO_ACTION`` (-1). ``action_embed_dim=0``
+  leaves it out: the seed's actor has none, and under behavioural cloning it invites the copycat form of
+  causal confusion (expert actions repeat on most steps, so "repeat the last action" scores well on the
+  BC loss and fails in closed loop; de Haan et al. 2019). The retrain's default follows its measurement.
 
 One RNN-with-masks design serves rollouts and training (STYLE.md item 3, habitat-baselines'
 ``RNNStateEncoder``): ``masks[t, n] == 0`` marks the first step of an episode, and the hidden state is
@@ -121,7 +124,7 @@ class RecurrentPolicy(ActorCriticMixin, nn.Module):
         num_actions: ``A``; 3 without STOP, 4 with (``autonav.sim.agent.Action``).
         hidden_size: GRU state size ``H`` (also the projection's width).
         goal_embed_dim: width of the goal embedding; 0 feeds the raw goal vector.
-        action_embed_dim: width of the previous-action embedding.
+        action_embed_dim: width of the previous-action embedding; 0: no previous-action input.
     """
 
     def __init__(
@@ -140,7 +143,7 @@ class RecurrentPolicy(ActorCriticMixin, nn.Module):
             ("num_actions", num_actions, 2),
             ("hidden_size", hidden_size, 1),
             ("goal_embed_dim", goal_embed_dim, 0),
-            ("action_embed_dim", action_embed_dim, 1),
+            ("action_embed_dim", action_embed_dim, 0),
         ):
             if not isinstance(value, int) or value < low:
                 raise ValueError(f"RecurrentPolicy: {name} must be an int >= {low}, got {value!r}")
@@ -148,10 +151,13 @@ class RecurrentPolicy(ActorCriticMixin, nn.Module):
         self.goal_dim = goal_dim
         self.num_actions = num_actions
         self.hidden_size = hidden_size
+        self.action_embed_dim = action_embed_dim
 
         self.visual_fc = nn.Sequential(nn.Linear(feature_dim, hidden_size), nn.ELU())
         self.goal_embed: nn.Module = nn.Linear(goal_dim, goal_embed_dim) if goal_embed_dim > 0 else nn.Identity()
-        self.action_embed = nn.Embedding(num_actions + 1, action_embed_dim)
+        self.action_embed: nn.Embedding | None = (
+            nn.Embedding(num_actions + 1, action_embed_dim) if action_embed_dim > 0 else None
+        )
         rnn_in = hidden_size + (goal_embed_dim if goal_embed_dim > 0 else goal_dim) + action_embed_dim
         self.rnn = nn.GRU(rnn_in, hidden_size, num_layers=1)
         self.actor = nn.Linear(hidden_size, num_actions)
@@ -193,10 +199,11 @@ class RecurrentPolicy(ActorCriticMixin, nn.Module):
                 f"prev_action {tuple(prev_action.shape)}, masks {tuple(masks.shape)}"
             )
         dtype = self.actor.weight.dtype
-        prev = prev_action.long()
-        none = torch.full_like(prev, self.num_actions)
-        prev = torch.where((masks == 0) | (prev < 0), none, prev)
-        parts = [self.visual_fc(features.to(dtype)), self.goal_embed(goal.to(dtype)), self.action_embed(prev)]
+        parts = [self.visual_fc(features.to(dtype)), self.goal_embed(goal.to(dtype))]
+        if self.action_embed is not None:
+            prev = prev_action.long()
+            none = torch.full_like(prev, self.num_actions)
+            parts.append(self.action_embed(torch.where((masks == 0) | (prev < 0), none, prev)))
         return torch.cat(parts, dim=-1)
 
     def _heads(self, out: Tensor) -> tuple[Tensor, Tensor]:

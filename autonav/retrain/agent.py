@@ -11,7 +11,11 @@ atomic ``torch.save`` of plain data and tensors, so ``torch.load(..., weights_on
     hidden_size, num_actions, goal_dim   the policy's shape
     channels                    observation keys stacked into the encoder input, e.g. ["rgb", "depth"]
     blind                       the control agent: its encoder sees only zeros
-    stage                       the last stage the agent went through: "bc" or "ppo"
+    feature_source              what the policy reads: "map" (the flattened conv map) or "projection"
+                                (the encoder's linear projection f(o_t)); absent in older files: "projection"
+    action_embed_dim            width of the policy's previous-action embedding (0: no such input;
+                                absent in older files: 32)
+    stage                       the last stage the agent went through: "bc", "dagger" or "ppo"
     config                      the resolved search config (with its ``retrain`` section)
     provenance                  free-form plain data (seed, stages, encoder source, validation)
 
@@ -53,6 +57,28 @@ AGENT_FORMAT = "autonav-agent"
 AGENT_FORMAT_VERSION = 1
 NUM_ACTIONS = 3  # PointNav without STOP (the seed's setting)
 RGBD: tuple[str, ...] = ("rgb", "depth")
+FEATURE_SOURCES: tuple[str, ...] = ("map", "projection")
+"""What the policy reads from the frozen encoder (see :func:`frozen_view`)."""
+
+
+class MapView(nn.Module):
+    """The frozen conv encoder's flattened feature map as the policy's input, skipping its projection.
+
+    Stage 1 trains the projection ``f(o_t)`` through the feature-prediction loss only (Eq. 8: D, S, R and E
+    read the map), so a frozen projection passes on whatever Eq. 8 found useful. Reading the map instead
+    lets behavioural cloning, DAgger and PPO train the projection (the policy's ``visual_fc``) for the task,
+    with the conv layers still frozen (seed §3.1), as SplitNet does.
+    """
+
+    def __init__(self, encoder: nn.Module) -> None:
+        super().__init__()
+        self.encoder = encoder
+
+    def forward(self, x: Tensor) -> Any:
+        from autonav.search_space.encoder import EncoderOutput
+
+        feature_map = self.encoder.forward_features(x)
+        return EncoderOutput(feature_map, feature_map.flatten(1))
 
 
 class BlindEncoder(nn.Module):
@@ -70,9 +96,19 @@ class BlindEncoder(nn.Module):
         return self.encoder(torch.zeros_like(x))
 
 
-def frozen_view(encoder: nn.Module, blind: bool) -> nn.Module:
-    """What the policy actually looks through: the encoder, or the encoder fed zeros (blind)."""
-    return BlindEncoder(encoder) if blind else encoder
+def frozen_view(encoder: nn.Module, blind: bool, feature_source: str = "projection") -> nn.Module:
+    """What the policy actually looks through: the encoder's projection or its flat map, fed zeros if blind."""
+    if feature_source not in FEATURE_SOURCES:
+        raise ValueError(f"feature_source: expected one of {list(FEATURE_SOURCES)}, got {feature_source!r}")
+    view = MapView(encoder) if feature_source == "map" else encoder
+    return BlindEncoder(view) if blind else view
+
+
+def view_dim(encoder: nn.Module, feature_source: str) -> int:
+    """Width of the vector :func:`frozen_view` hands the policy."""
+    if feature_source == "map":
+        return int(encoder.projection.in_features)
+    return int(encoder.projection.out_features)
 
 
 def state_digest(module: nn.Module) -> str:
@@ -98,11 +134,12 @@ class TrainedAgent:
     stage: str = "bc"
     config: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
+    feature_source: str = "projection"
 
     @property
     def view(self) -> nn.Module:
-        """The encoder as the policy sees it (zero input when blind)."""
-        return frozen_view(self.encoder, self.blind)
+        """The encoder as the policy sees it (its map or projection; zero input when blind)."""
+        return frozen_view(self.encoder, self.blind, self.feature_source)
 
 
 def save_agent(path: str | Path, agent: TrainedAgent) -> None:
@@ -120,6 +157,8 @@ def save_agent(path: str | Path, agent: TrainedAgent) -> None:
         "goal_dim": agent.policy.goal_dim,
         "channels": list(agent.channels),
         "blind": agent.blind,
+        "feature_source": agent.feature_source,
+        "action_embed_dim": agent.policy.action_embed_dim,
         "stage": agent.stage,
         "config": agent.config,
         "provenance": agent.provenance,
@@ -161,11 +200,14 @@ def load_agent(path: str | Path) -> TrainedAgent:
                 "channels", "blind", "stage"):
         if key not in state:
             raise CheckpointError(f"{path}: {key}: required field is missing")
+    source = state.get("feature_source", "projection")
+    if source not in FEATURE_SOURCES:
+        raise CheckpointError(f"{path}: feature_source: expected one of {list(FEATURE_SOURCES)}, got {source!r}")
     try:
         arch = architecture_from_dict(state["architecture"], f"{path}: architecture")
         encoder = build_encoder(arch, int(state["feature_dim"]))
-        policy = RecurrentPolicy(int(state["feature_dim"]), int(state["goal_dim"]), int(state["num_actions"]),
-                                 int(state["hidden_size"]))
+        policy = RecurrentPolicy(view_dim(encoder, source), int(state["goal_dim"]), int(state["num_actions"]),
+                                 int(state["hidden_size"]), action_embed_dim=int(state.get("action_embed_dim", 32)))
     except (ValueError, TypeError) as err:
         raise CheckpointError(f"{path}: cannot rebuild the agent ({err})") from None
     except AutonavError as err:
@@ -176,7 +218,8 @@ def load_agent(path: str | Path) -> TrainedAgent:
     policy.eval()
     return TrainedAgent(arch=arch, feature_dim=int(state["feature_dim"]), encoder=encoder, policy=policy,
                         channels=tuple(state["channels"]), blind=bool(state["blind"]), stage=str(state["stage"]),
-                        config=dict(state.get("config") or {}), provenance=dict(state.get("provenance") or {}))
+                        config=dict(state.get("config") or {}), provenance=dict(state.get("provenance") or {}),
+                        feature_source=source)
 
 
 class AgentPolicy:
@@ -190,8 +233,9 @@ class AgentPolicy:
     """
 
     def __init__(self, encoder: nn.Module, policy: RecurrentPolicy, channels: Sequence[str] = RGBD,
-                 blind: bool = False, deterministic: bool = True, seed: int = 0) -> None:
-        self.view = frozen_view(encoder, blind)
+                 blind: bool = False, deterministic: bool = True, seed: int = 0,
+                 feature_source: str = "projection") -> None:
+        self.view = frozen_view(encoder, blind, feature_source)
         self.policy = policy
         self.channels = tuple(channels)
         self.deterministic = deterministic
@@ -199,7 +243,8 @@ class AgentPolicy:
 
     @classmethod
     def from_agent(cls, agent: TrainedAgent, deterministic: bool = True, seed: int = 0) -> AgentPolicy:
-        return cls(agent.encoder, agent.policy, agent.channels, agent.blind, deterministic, seed)
+        return cls(agent.encoder, agent.policy, agent.channels, agent.blind, deterministic, seed,
+                   agent.feature_source)
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
@@ -224,11 +269,16 @@ class AgentPolicy:
         return int(out.action.item())
 
 
-def new_policy(feature_dim: int, hidden_size: int, seed: int) -> RecurrentPolicy:
-    """A freshly initialised PointNav policy, its weights fixed by ``seed`` alone (global RNG untouched)."""
+def new_policy(feature_dim: int, hidden_size: int, seed: int, action_embed_dim: int = 32) -> RecurrentPolicy:
+    """A freshly initialised PointNav policy, its weights fixed by ``seed`` alone (global RNG untouched).
+
+    ``feature_dim`` is the width of what the policy reads (:func:`view_dim`); ``action_embed_dim=0`` gives
+    it no previous-action input.
+    """
     with torch.random.fork_rng():
         torch.manual_seed(seed)
-        return RecurrentPolicy(feature_dim, POINTGOAL_DIM, NUM_ACTIONS, hidden_size)
+        return RecurrentPolicy(feature_dim, POINTGOAL_DIM, NUM_ACTIONS, hidden_size,
+                               action_embed_dim=action_embed_dim)
 
 
 __all__ = [
@@ -236,6 +286,8 @@ __all__ = [
     "AGENT_FORMAT_VERSION",
     "AgentPolicy",
     "BlindEncoder",
+    "FEATURE_SOURCES",
+    "MapView",
     "TrainedAgent",
     "check_weights",
     "frozen_view",
@@ -243,4 +295,5 @@ __all__ = [
     "new_policy",
     "save_agent",
     "state_digest",
+    "view_dim",
 ]

@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from autonav.errors import CheckpointError
 from autonav.policy import (
+    NO_ACTION,
     Demonstration,
     RecurrentPolicy,
     bc_accuracy,
@@ -117,8 +118,14 @@ class BCTrainer:
         """One update on the next (T, N) chunk batch; the carried hidden state is detached."""
         batch, hidden = self.stream.next()
         t, n = batch.action.shape
+        prev_action = batch.prev_action
+        if self.config.prev_action_dropout > 0:
+            # a pure function of (seed, iteration), so a resumed run drops exactly the same inputs
+            gen = torch.Generator().manual_seed(self.seed * 1_000_003 + self.iteration)
+            drop = torch.rand(prev_action.shape, generator=gen) < self.config.prev_action_dropout
+            prev_action = torch.where(drop, torch.full_like(prev_action, NO_ACTION), prev_action)
         out = self.policy.forward_sequence(batch.observation.float().reshape(t, n, -1),
-                                           encode_pointgoal(batch.goal.float()), batch.prev_action, hidden,
+                                           encode_pointgoal(batch.goal.float()), prev_action, hidden,
                                            batch.masks)
         loss = bc_loss(out.logits, batch.label, batch.valid)
         self.optimizer.zero_grad(set_to_none=True)

@@ -22,8 +22,9 @@ from autonav.envs.config import RewardConfig
 from autonav.episodes import BANDS
 from autonav.rl.config import PPOConfig
 
-STAGES: tuple[str, ...] = ("aux", "bc", "ppo")
-"""The three stages of §3.1 in order: auxiliary pretraining, behavioural cloning, PPO fine-tuning."""
+STAGES: tuple[str, ...] = ("aux", "bc", "dagger", "ppo")
+"""The stages in order: §3.1's auxiliary pretraining, behavioural cloning and PPO fine-tuning, with DAgger
+(Ross et al. 2011) between BC and PPO."""
 
 
 @dataclass
@@ -50,17 +51,64 @@ class RetrainBCConfig:
     """TensorBoard scalars every this many updates."""
     feature_batch: int = 256
     """Frames per encoder forward when the frozen features are precomputed."""
+    prev_action_dropout: float = 0.0
+    """Probability that a step's previous-action input is replaced by "no previous action" in training
+    (a remedy for copycat causal confusion when the policy has that input)."""
 
     def __post_init__(self) -> None:
         for name in ("iterations", "chunk_len", "lanes", "checkpoint_every", "log_every", "feature_batch"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.prev_action_dropout <= 1.0:
+            raise ValueError(f"prev_action_dropout: expected a value in [0, 1], got {self.prev_action_dropout}")
         if self.lr <= 0 or self.grad_clip <= 0:
             raise ValueError(f"lr and grad_clip: expected > 0, got {self.lr} and {self.grad_clip}")
         if self.weight_decay < 0:
             raise ValueError(f"weight_decay: expected >= 0, got {self.weight_decay}")
         if not all(0.0 <= b < 1.0 for b in self.betas):
             raise ValueError(f"betas: expected two values in [0, 1), got {list(self.betas)}")
+
+
+@dataclass
+class RetrainDaggerConfig:
+    """DAgger between BC and PPO (:mod:`autonav.retrain.dagger`): rounds of mixture rollouts, expert labels
+    at every visited state, aggregation and retraining. The BC trainer's other settings (chunk length,
+    lanes, Adam betas, weight decay, clipping) come from ``bc``."""
+
+    rounds: int = 3
+    """Collection + retraining rounds."""
+    episodes: int = 96
+    """``train`` episodes rolled out per round."""
+    episodes_per_scene: int = 4
+    """Episodes per scene in a round (rounds spread over ``ceil(episodes / episodes_per_scene)`` scenes)."""
+    beta: float = 0.5
+    """beta_1: the expert's share of executed actions in round 1 (0: pure learner rollouts)."""
+    beta_decay: float = 0.5
+    """beta_i = beta * beta_decay ** (i - 1)."""
+    iterations: int = 1000
+    """Policy updates on the aggregate after each round."""
+    lr: float | None = None
+    """Adam learning rate of the retraining (None: ``bc.lr``)."""
+    workers: int = 2
+    """Collection worker processes (one torch thread each; 0 or 1: in the training process)."""
+    bands: list[str] = field(default_factory=lambda: list(BANDS))
+    """Difficulty bands of the rolled-out episodes."""
+
+    def __post_init__(self) -> None:
+        for name in ("rounds", "episodes", "episodes_per_scene", "iterations"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.beta <= 1.0:
+            raise ValueError(f"beta: expected a value in [0, 1], got {self.beta}")
+        if not 0.0 <= self.beta_decay <= 1.0:
+            raise ValueError(f"beta_decay: expected a value in [0, 1], got {self.beta_decay}")
+        if self.lr is not None and self.lr <= 0:
+            raise ValueError(f"lr: expected > 0 or null, got {self.lr}")
+        if self.workers < 0:
+            raise ValueError(f"workers: expected >= 0, got {self.workers}")
+        unknown = [b for b in self.bands if b not in BANDS]
+        if unknown or not self.bands:
+            raise ValueError(f"bands: expected a non-empty subset of {list(BANDS)}, got {self.bands}")
 
 
 @dataclass
@@ -77,6 +125,9 @@ class RetrainPPOConfig(PPOConfig):
     """Episodes an env draws in a scene before it builds another (scene builds cost ~0.2 s)."""
     vec_env: Literal["subproc", "dummy"] = "subproc"
     """``subproc``: SB3 ``SubprocVecEnv`` (one process per env); ``dummy``: all envs in this process."""
+    keep: Literal["best", "last"] = "best"
+    """Which PPO agent becomes ``ppo/agent.pt``: the best by validation SPL (the starting policy, validated
+    before the first update, included) or the last. Both are kept under ``ppo/best`` and ``ppo/last``."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -131,6 +182,13 @@ class RetrainConfig:
 
     hidden_size: int = 256
     """GRU state size of the policy (SplitNet uses 256)."""
+    feature_source: Literal["map", "projection"] = "map"
+    """What the policy reads from the frozen encoder. ``map``: the flattened conv map, so BC, DAgger and
+    PPO train the projection (the policy's first layer), as SplitNet does; ``projection``: the encoder's
+    own projection f(o_t), trained in Stage 1 by the feature-prediction loss alone (Eq. 8) and frozen."""
+    prev_action: bool = False
+    """Feed the previous action to the GRU. Off by default: under behavioural cloning it invites copycat
+    causal confusion (the blind agent learned to repeat its last turn forever); the seed's actor has none."""
     max_steps: int = 500
     """Episode step limit in PPO, validation and ``autonav eval`` (seed §4.1: 500)."""
     reward: RewardConfig = field(default_factory=RewardConfig)
@@ -138,6 +196,7 @@ class RetrainConfig:
     aux_iterations: int | None = None
     """Stage 1 steps of the standalone encoder; None: the search's ``auxiliary.iterations``."""
     bc: RetrainBCConfig = field(default_factory=RetrainBCConfig)
+    dagger: RetrainDaggerConfig = field(default_factory=RetrainDaggerConfig)
     ppo: RetrainPPOConfig = field(default_factory=RetrainPPOConfig)
     validation: ValidationConfig = field(default_factory=ValidationConfig)
 
@@ -150,4 +209,5 @@ class RetrainConfig:
             raise ValueError(f"aux_iterations: expected >= 1 or null, got {self.aux_iterations}")
 
 
-__all__ = ["STAGES", "RetrainBCConfig", "RetrainConfig", "RetrainPPOConfig", "ValidationConfig"]
+__all__ = ["STAGES", "RetrainBCConfig", "RetrainConfig", "RetrainDaggerConfig", "RetrainPPOConfig",
+           "ValidationConfig"]

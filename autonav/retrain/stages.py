@@ -2,7 +2,10 @@
 
 1. ``aux``: the standalone encoder on the auxiliary tasks (Eq. 4-10) over frames from ``collect_frames``;
 2. ``bc``: the GRU policy by behavioural cloning of shortest paths, encoder frozen (features precomputed);
-3. ``ppo``: the policy fine-tuned with recurrent PPO on Eq. 1's reward, encoder still frozen.
+3. ``dagger``: rounds of DAgger (:mod:`autonav.retrain.dagger`): the policy's own rollouts labelled by the
+   expert, aggregated with the demonstrations, the policy retrained on them;
+4. ``ppo``: the policy fine-tuned with recurrent PPO on Eq. 1's reward, encoder still frozen, from the
+   DAgger agent (or the BC agent when there was no DAgger stage).
 
 Each stage writes its files under ``out_dir``, and a later stage reads an earlier one's output from
 there, so ``--stages`` can run a subset (``aux,bc`` today, ``ppo`` tomorrow)::
@@ -14,7 +17,9 @@ there, so ``--stages`` can run a subset (``aux,bc`` today, ``ppo`` tomorrow)::
       data/frames_train, frames_val, demos   Stage data (or under --data-dir, shareable between runs)
       aux/                        train_auxiliary's checkpoint.pt, encoder.pt, heads.pt, tb/, eval/
       bc/                         checkpoint.pt, features.pt (frozen features), validation.json, tb/, agent.pt
-      ppo/                        checkpoints/ppo_last.pt, validation.json, tb/, agent.pt
+      dagger/                     round_XX/ (collector.pt, data/, train/, policy.pt), validation.json, tb/, agent.pt
+      ppo/                        checkpoints/ppo_last.pt, validation.json, tb/, best/agent.pt, last/agent.pt,
+                                  agent.pt (the one ``ppo.keep`` names)
       agent.pt                    the agent after the last stage reached (what `autonav eval` loads)
       retrain_summary.json        headline numbers and where everything is
 
@@ -55,6 +60,7 @@ from autonav.retrain.agent import (
     new_policy,
     save_agent,
     state_digest,
+    view_dim,
 )
 from autonav.retrain.bc import BCTrainer, encode_demonstrations
 from autonav.retrain.config import STAGES
@@ -73,6 +79,7 @@ from autonav.search_space import (
     build_supernet,
     save_architecture,
 )
+from autonav.utils.run_folder import BOOKKEEPING
 from autonav.utils.checkpoint import (
     atomic_write_bytes,
     atomic_write_json,
@@ -81,6 +88,7 @@ from autonav.utils.checkpoint import (
 )
 
 IN_CHANNELS = 4  # RGB-D, the seed's input and what the frame and demonstration stores hold
+ACTION_EMBED_DIM = 32  # width of the previous-action embedding when ``retrain.prev_action`` is on
 
 
 @dataclass
@@ -137,13 +145,15 @@ class _Layout:
     def __init__(self, out: Path, data_dir: Path | None) -> None:
         self.out = out
         self.data = data_dir if data_dir is not None else out / "data"
-        self.aux, self.bc, self.ppo = out / "aux", out / "bc", out / "ppo"
+        self.aux, self.bc, self.dagger, self.ppo = out / "aux", out / "bc", out / "dagger", out / "ppo"
         self.agent = out / "agent.pt"
 
     def status(self, stage: str) -> str:
         """``done``, ``partial`` (interrupted) or ``new``."""
-        done = {"aux": self.aux / "encoder.pt", "bc": self.bc / "agent.pt", "ppo": self.ppo / "agent.pt"}[stage]
+        done = {"aux": self.aux / "encoder.pt", "bc": self.bc / "agent.pt", "dagger": self.dagger / "agent.pt",
+                "ppo": self.ppo / "agent.pt"}[stage]
         started = {"aux": [self.aux / "checkpoint.pt"], "bc": [self.bc / "checkpoint.pt", self.bc / "features.pt"],
+                   "dagger": list(self.dagger.glob("round_*/collector.pt")),
                    "ppo": [self.ppo / "checkpoints" / "ppo_last.pt"]}[stage]
         if done.is_file():
             return "done"
@@ -166,7 +176,7 @@ def _check_out_dir(layout: _Layout, config: SearchConfig, run_info: dict[str, An
                 raise ConfigError(f"{saved_run}: this retrain folder was started with {key}={before.get(key)!r}, "
                                   f"not {value!r}; use another --out")
         return False
-    if out.exists() and any(out.iterdir()):
+    if out.exists() and any(p.name not in BOOKKEEPING for p in out.iterdir()):  # the lock and kind record are ours
         raise ConfigError(f"{out}: folder is not empty and holds no retrain; choose another --out")
     return True
 
@@ -283,7 +293,8 @@ class Retrain:
     def _agent(self, encoder: nn.Module, policy: Any, stage: str, provenance: dict[str, Any]) -> TrainedAgent:
         return TrainedAgent(arch=self.arch, feature_dim=self.feature_dim, encoder=encoder, policy=policy,
                             channels=RGBD, blind=self.blind, stage=stage, config=_plain(to_dict(self.config)),
-                            provenance={"seed": self.seed, **provenance})
+                            provenance={"seed": self.seed, **provenance},
+                            feature_source=self.config.retrain.feature_source)
 
     # -- stage 2 ---------------------------------------------------------------------------------------
     def _features(self, view: nn.Module) -> DemoSet:
@@ -292,7 +303,7 @@ class Retrain:
         from autonav.search.demos import collect_demonstrations, load_demonstrations
 
         path = self.layout.bc / "features.pt"
-        digest = state_digest(view)
+        digest = f"{state_digest(view)}/{self.config.retrain.feature_source}/blind={self.blind}"
         if path.is_file():
             cached = load_checkpoint(path)
             if cached.get("digest") == digest:
@@ -314,10 +325,11 @@ class Retrain:
         from torch.utils.tensorboard import SummaryWriter
 
         encoder, source = self.frozen_encoder()
-        view = frozen_view(encoder, self.blind)
-        demos = self._features(view)
         retrain = self.config.retrain
-        policy = new_policy(self.feature_dim, retrain.hidden_size, self.seed)
+        view = frozen_view(encoder, self.blind, retrain.feature_source)
+        demos = self._features(view)
+        policy = new_policy(view_dim(encoder, retrain.feature_source), retrain.hidden_size, self.seed,
+                            action_embed_dim=ACTION_EMBED_DIM if retrain.prev_action else 0)
         draft = self._agent(encoder, policy, "bc", {})
 
         def validate(iteration: int) -> dict[str, float]:
@@ -357,63 +369,175 @@ class Retrain:
             return DummyVecEnv(fns)
         return SubprocVecEnv(fns, start_method="spawn")
 
+    def _start_agent(self, stage: str) -> TrainedAgent:
+        """The agent a later stage starts from: DAgger's if that stage is done (PPO only), else BC's."""
+        dagger_path, bc_path = self.layout.dagger / "agent.pt", self.layout.bc / "agent.pt"
+        path = dagger_path if stage == "ppo" and dagger_path.is_file() else bc_path
+        if not path.is_file():
+            raise ConfigError(f"{bc_path}: stage {stage} starts from the BC agent; run --stages bc first")
+        agent = load_agent(path)
+        if agent.arch.ops != self.arch.ops or agent.blind != self.blind:
+            raise ConfigError(f"{path}: holds another architecture or blind flag than this run; use another --out")
+        _freeze(agent.encoder)
+        return agent
+
+    # -- DAgger ----------------------------------------------------------------------------------------
+    def stage_dagger(self) -> dict[str, Any]:
+        """DAgger rounds from the BC agent (:mod:`autonav.retrain.dagger`), validating after each round."""
+        from torch.utils.tensorboard import SummaryWriter
+
+        from autonav.retrain import dagger
+
+        agent = self._start_agent("dagger")
+        retrain = self.config.retrain
+        cfg = retrain.dagger
+        sets = [self._features(agent.view)]
+        task = dagger.task_fields(self.task)
+        rounds: list[dict[str, Any]] = []
+        writer = SummaryWriter(str(self.layout.dagger / "tb"))
+        try:
+            for r in range(1, cfg.rounds + 1):
+                folder = self.layout.dagger / f"round_{r:02d}"
+                finished = folder / "policy.pt"
+                if finished.is_file():
+                    state = load_checkpoint(finished)
+                    check_weights(agent.policy, state["policy"], "policy", str(finished))
+                    sets.append(dagger.load_round(folder / "data"))
+                    rounds.append(state["summary"])
+                    continue
+                beta = dagger.mixing_rate(r, cfg.beta, cfg.beta_decay)
+                digest = dagger.save_collector(folder / "collector.pt", agent)
+                spec = dagger.RoundSpec(r, cfg.episodes, cfg.episodes_per_scene, tuple(cfg.bands), beta, self.seed,
+                                        cfg.workers)
+                bar = _ShardBar(f"dagger round {r}", self.progress)
+                try:
+                    dagger.collect_round(folder / "data", spec, folder / "collector.pt", digest, task,
+                                         self.config.sim, progress=bar.update)
+                finally:
+                    bar.close()
+                sets.append(dagger.load_round(folder / "data"))
+                aggregate = dagger.concat(sets)
+                bc_cfg = dataclasses.replace(retrain.bc, iterations=cfg.iterations, lr=cfg.lr or retrain.bc.lr)
+                trainer = BCTrainer(agent.policy, aggregate, bc_cfg, self.seed + r, folder / "train", writer=None,
+                                    progress=self.progress)
+                result = trainer.run(resume=True)
+                summary = {"round": r, "beta": beta, "rollouts": dagger.round_outcomes(folder / "data"),
+                           "demonstrations": len(aggregate),
+                           "steps": int(sum(len(d) for d in aggregate.demos)), "loss": result.loss,
+                           "accuracy": result.accuracy, "validation": self.validate(agent)}
+                for name, value in summary["validation"].items():
+                    writer.add_scalar(f"val/{name}", value, r)
+                for name, value in summary["rollouts"].items():
+                    writer.add_scalar(f"rollouts/{name}", value, r)
+                save_checkpoint(finished, {"policy": agent.policy.state_dict(), "summary": json_safe(summary)})
+                rounds.append(summary)
+                atomic_write_json(self.layout.dagger / "validation.json", json_safe(rounds))
+        finally:
+            writer.close()
+        agent.stage = "dagger"
+        agent.provenance.update({"dagger_rounds": cfg.rounds, "dagger": json_safe(rounds),
+                                 "validation": rounds[-1]["validation"] if rounds else None})
+        save_agent(self.layout.dagger / "agent.pt", agent)
+        shutil.copyfile(self.layout.dagger / "agent.pt", self.layout.agent)
+        return {"rounds": json_safe(rounds), "validation": rounds[-1]["validation"] if rounds else None}
+
+    # -- stage 3 ---------------------------------------------------------------------------------------
+    def _vec_env(self) -> Any:
+        from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+        from autonav.envs import PointNavEnv
+
+        ppo = self.config.retrain.ppo
+        cfg = dataclasses.replace(self.task, num_scenes=ppo.scenes, episodes_per_scene=ppo.episodes_per_scene)
+        fns = [partial(PointNavEnv, cfg, "train") for _ in range(ppo.num_envs)]
+        if ppo.vec_env == "dummy":
+            return DummyVecEnv(fns)
+        return SubprocVecEnv(fns, start_method="spawn")
+
     def stage_ppo(self) -> dict[str, Any]:
-        """Stage 3: PPO fine-tuning of the BC policy, encoder frozen, validating every ``ppo_every`` updates."""
+        """Stage 3: PPO fine-tuning from the DAgger (or BC) agent, encoder frozen, validated in a callback.
+
+        The starting policy is validated too (update 0), so ``ppo.keep: best`` never hands on a policy that
+        validated worse than the one PPO started from.
+        """
         from torch.utils.tensorboard import SummaryWriter
 
         from autonav.policy import Agent
         from autonav.rl import train_ppo
 
-        bc_path = self.layout.bc / "agent.pt"
-        if not bc_path.is_file():
-            raise ConfigError(f"{bc_path}: stage ppo starts from the BC agent; run --stages bc first")
-        agent = load_agent(bc_path)
-        if agent.arch.ops != self.arch.ops or agent.blind != self.blind:
-            raise ConfigError(f"{bc_path}: holds another architecture or blind flag than this run; use another --out")
-        _freeze(agent.encoder)
+        agent = self._start_agent("ppo")
+        start_stage = agent.stage
         agent.stage = "ppo"
         retrain = self.config.retrain
         ppo, val = retrain.ppo, retrain.validation
         config = ppo.ppo_config(self.seed)
         batch = ppo.num_envs * config.num_steps
         num_updates = math.ceil(ppo.total_steps / batch)
-        # train_ppo has no callback, so validation happens between calls that each continue the same run from
-        # its checkpoint. An annealed learning rate depends on the call's own length: one call then.
-        every = num_updates if config.anneal_lr else val.ppo_every
-        boundaries = sorted({*range(every, num_updates, every), num_updates})
         history_path = self.layout.ppo / "validation.json"
         validations: list[dict[str, Any]] = json.loads(history_path.read_text()) if history_path.is_file() else []
-        done = {int(v["update"]) for v in validations}
-        rl_agent = Agent(frozen_view(agent.encoder, self.blind), agent.policy, agent.channels, freeze_encoder=True)
+        best_dir, last_dir = self.layout.ppo / "best", self.layout.ppo / "last"
         writer = SummaryWriter(str(self.layout.ppo / "tb"))
+
+        def record(update: int, global_step: int) -> None:
+            means = self.validate(agent)
+            validations[:] = [v for v in validations if int(v["update"]) != update]
+            validations.append({"update": update, "global_step": global_step, **means})
+            for name, value in means.items():
+                writer.add_scalar(f"val/{name}", value, global_step)
+            best = max(validations, key=lambda v: (v["spl"], -v["update"]))
+            if best["update"] == update:
+                save_agent(best_dir / "agent.pt", agent)
+            atomic_write_json(history_path, json_safe(validations))
+
+        if not any(int(v["update"]) == 0 for v in validations):
+            record(0, 0)
+        rl_agent = Agent(agent.view, agent.policy, agent.channels, freeze_encoder=True)
         env = self._vec_env()
-        summary: dict[str, Any] = {}
         try:
-            for update in boundaries:
-                if update in done:
-                    continue
-                summary = train_ppo(rl_agent, env, config, update * batch, self.layout.ppo, resume=True,
-                                    writer=writer, progress=self.progress)
-                means = self.validate(agent)
-                validations.append({"update": update, "global_step": update * batch, **means})
-                for name, value in means.items():
-                    writer.add_scalar(f"val/{name}", value, update * batch)
-                atomic_write_json(history_path, json_safe(validations))
-            if not summary:  # every boundary was validated before an interruption: load the trained policy back
-                summary = train_ppo(rl_agent, env, config, num_updates * batch, self.layout.ppo, resume=True,
-                                    writer=writer, progress=False)
+            summary = train_ppo(rl_agent, env, config, num_updates * batch, self.layout.ppo, resume=True,
+                                writer=writer, progress=self.progress, callback=record, callback_every=val.ppo_every)
+            if not any(int(v["update"]) == num_updates for v in validations):  # resumed after the last update
+                record(num_updates, int(summary["global_step"]))
         finally:
             env.close()
             writer.close()
-        agent.provenance.update({"ppo_updates": num_updates, "ppo_steps": num_updates * batch,
-                                 "encoder_digest_after_ppo": state_digest(agent.encoder),
-                                 "validation": validations[-1] if validations else None})
-        save_agent(self.layout.ppo / "agent.pt", agent)
+        info = {"ppo_updates": num_updates, "ppo_steps": num_updates * batch, "ppo_started_from": start_stage,
+                "encoder_digest_after_ppo": state_digest(agent.encoder)}
+        agent.provenance.update({**info, "ppo_kept_update": num_updates, "validation": validations[-1]})
+        save_agent(last_dir / "agent.pt", agent)
+        best = max(validations, key=lambda v: (v["spl"], -v["update"]))
+        kept = load_agent(best_dir / "agent.pt") if ppo.keep == "best" else agent
+        final = best if ppo.keep == "best" else validations[-1]
+        kept.provenance.update({**info, "ppo_kept_update": int(final["update"]), "validation": final})
+        save_agent(self.layout.ppo / "agent.pt", kept)
         shutil.copyfile(self.layout.ppo / "agent.pt", self.layout.agent)
         stats = summary.get("stats", {})
-        return {"updates": num_updates, "steps": num_updates * batch, "validation": validations[-1] if validations
-                else None, "train_window": {k: summary.get(k) for k in ("episode_return", "success", "spl")},
+        return {"updates": num_updates, "steps": num_updates * batch, "started_from": start_stage,
+                "kept": ppo.keep, "kept_update": int(final["update"]), "validation": final,
+                "validation_start": next(v for v in validations if int(v["update"]) == 0),
+                "train_window": {k: summary.get(k) for k in ("episode_return", "success", "spl")},
                 "last_update": {k: stats.get(k) for k in ("approx_kl", "clip_fraction", "explained_variance")}}
+
+
+class _ShardBar:
+    """A tqdm bar over shards fed by ``update(done, total)`` callbacks."""
+
+    def __init__(self, desc: str, enabled: bool) -> None:
+        self.desc, self.enabled, self.bar = desc, enabled, None
+
+    def update(self, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=done, desc=self.desc, unit="shard", leave=False)
+        else:
+            self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def run_retrain(
@@ -445,8 +569,10 @@ def run_retrain(
     if "bc" in stages and "aux" not in stages and not (blind or inherit_supernet) and statuses["aux"] != "done":
         raise ConfigError(f"{layout.aux / 'encoder.pt'}: stage bc needs Stage 1's encoder; run --stages aux first "
                           "(or pass --inherit-supernet RUN_DIR)")
-    if "ppo" in stages and "bc" not in stages and statuses["bc"] != "done":
-        raise ConfigError(f"{layout.bc / 'agent.pt'}: stage ppo starts from the BC agent; run --stages bc first")
+    for later in ("dagger", "ppo"):
+        if later in stages and "bc" not in stages and statuses["bc"] != "done":
+            raise ConfigError(f"{layout.bc / 'agent.pt'}: stage {later} starts from the BC agent; "
+                              "run --stages bc first")
     if new_folder:
         _init_out_dir(layout, config, run.run_info)
         save_architecture(arch, layout.out / "architecture.json", feature_dim=config.encoder.feature_dim)
@@ -470,7 +596,7 @@ def run_retrain(
     summary["files"] = {"agent": str(layout.agent) if layout.agent.is_file() else None,
                         "tensorboard": [str(layout.out / s / "tb") for s in STAGES if (layout.out / s / "tb").is_dir()]}
     atomic_write_json(summary_path, json_safe(summary))
-    validation = {s: summary[s]["validation"] for s in ("bc", "ppo")
+    validation = {s: summary[s]["validation"] for s in ("bc", "dagger", "ppo")
                   if isinstance(summary.get(s), dict) and summary[s].get("validation")}
     return RetrainOutcome(out_dir=layout.out, arch_string=arch.to_string(), params=int(record["params"]),
                           macs=int(record["macs"]), stages_run=ran, stages_skipped=skipped, stage_reached=reached,

@@ -41,6 +41,15 @@ class PPOConfig:
     """Adam learning rate."""
     adam_eps: float = 1e-5
     """Adam epsilon."""
+    adam_betas: tuple[float, float] = (0.5, 0.999)
+    """Adam betas: seed §4.1 fine-tunes with "the same configuration as BC", i.e. (0.5, 0.999)."""
+    critic_warmup_updates: int = 0
+    """Rollouts before the first policy update that train the critic alone (value head only, so the policy
+    is untouched): a BC start has a critic that knows nothing, and its advantages would be noise."""
+    critic_warmup_epochs: int = 10
+    """Passes over each warm-up rollout."""
+    critic_warmup_lr: float = 1e-3
+    """Adam learning rate of the critic warm-up."""
     weight_decay: float = 1e-3
     """Adam weight decay (L2) on the policy's parameters."""
     anneal_lr: bool = False
@@ -53,7 +62,7 @@ class PPOConfig:
     """Seeds action sampling, minibatch shuffling and the vector env's resets."""
 
     def __post_init__(self) -> None:
-        positive_ints = ("num_steps", "num_epochs", "num_minibatches", "checkpoint_interval")
+        positive_ints = ("num_steps", "num_epochs", "num_minibatches", "checkpoint_interval", "critic_warmup_epochs")
         for name in positive_ints:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
@@ -62,7 +71,11 @@ class PPOConfig:
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name}: expected a value in [0, 1], got {value!r}")
-        for name in ("clip_coef", "lr", "adam_eps", "max_grad_norm"):
+        if not isinstance(self.critic_warmup_updates, int) or self.critic_warmup_updates < 0:
+            raise ValueError(f"critic_warmup_updates: expected an int >= 0, got {self.critic_warmup_updates!r}")
+        if not all(0.0 <= b < 1.0 for b in self.adam_betas) or len(self.adam_betas) != 2:
+            raise ValueError(f"adam_betas: expected two values in [0, 1), got {list(self.adam_betas)}")
+        for name in ("clip_coef", "lr", "adam_eps", "max_grad_norm", "critic_warmup_lr"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}: expected > 0, got {getattr(self, name)!r}")
         for name in ("value_coef", "entropy_coef", "weight_decay"):

@@ -27,7 +27,13 @@ from autonav.rl.rollout import Rollout
 
 def make_optimizer(policy: RecurrentPolicy, config: PPOConfig) -> torch.optim.Adam:
     """Adam over the policy's parameters only (the encoder is frozen and never handed to the optimiser)."""
-    return torch.optim.Adam(policy.parameters(), lr=config.lr, eps=config.adam_eps, weight_decay=config.weight_decay)
+    return torch.optim.Adam(policy.parameters(), lr=config.lr, eps=config.adam_eps, betas=tuple(config.adam_betas),
+                            weight_decay=config.weight_decay)
+
+
+def critic_parameters(policy: nn.Module) -> list[nn.Parameter]:
+    """The value head alone: training it cannot change a single action probability."""
+    return list(policy.critic.parameters())
 
 
 def env_minibatches(num_envs: int, num_minibatches: int, rng: np.random.Generator) -> list[np.ndarray]:
@@ -132,4 +138,46 @@ def _minibatch_step(
     }
 
 
-__all__ = ["env_minibatches", "explained_variance", "make_optimizer", "ppo_update"]
+def value_only_update(
+    policy: RecurrentPolicy,
+    optimizer: torch.optim.Optimizer,
+    rollout: Rollout,
+    returns: Tensor,
+    config: PPOConfig,
+    rng: np.random.Generator,
+) -> dict[str, float]:
+    """Critic warm-up: ``critic_warmup_epochs`` passes of unclipped value regression on one rollout.
+
+    Only the value head is in ``optimizer`` and the GRU outputs it reads are replayed once without
+    gradient, so every action probability stays bitwise what it was.
+    """
+    core = _core_outputs(policy, rollout)  # [T, N, H], fixed while only the head learns
+    losses = []
+    for _ in range(config.critic_warmup_epochs):
+        for env_index in env_minibatches(rollout.num_envs, config.num_minibatches, rng):
+            idx = torch.as_tensor(env_index, dtype=torch.long, device=returns.device)
+            value = policy.critic(core[:, idx]).squeeze(-1)
+            loss = 0.5 * ((value - returns[:, idx]) ** 2).mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            losses.append(float(loss.detach()))
+    return {"value_loss": float(np.mean(losses)),
+            "explained_variance": explained_variance(rollout.values.flatten(), returns.flatten())}
+
+
+def _core_outputs(policy: RecurrentPolicy, rollout: Rollout) -> Tensor:
+    """The GRU outputs ``[T, N, H]`` the heads read, replayed from the rollout's start state."""
+    captured: list[Tensor] = []
+    handle = policy.critic.register_forward_hook(lambda _m, inputs, _o: captured.append(inputs[0]))
+    try:
+        with torch.no_grad():
+            policy.forward_sequence(rollout.features, rollout.goals, rollout.prev_actions, rollout.hidden0,
+                                    rollout.masks)
+    finally:
+        handle.remove()
+    return captured[0].detach()
+
+
+__all__ = ["critic_parameters", "env_minibatches", "explained_variance", "make_optimizer", "ppo_update",
+           "value_only_update"]

@@ -4,6 +4,14 @@ Read top to bottom, one update is: collect a rollout (:class:`RolloutCollector`)
 (:func:`compute_gae`), the PPO epochs (:func:`ppo_update`), log, and every ``checkpoint_interval`` updates
 write ``<out_dir>/checkpoints/ppo_last.pt`` atomically.
 
+**Critic warm-up.** With ``critic_warmup_updates > 0`` the first rollouts train the value head alone
+(:func:`value_only_update`) before any policy update: a BC start comes with a critic that knows nothing,
+whose advantages would only be noise that wears the imitated policy down.
+
+**Callback.** ``callback(update, global_step)`` runs after every ``callback_every`` updates and after the
+last one, inside the loop (periodic validation). It must not touch the trainer's RNGs or envs; then the
+weights are the same whatever ``callback_every`` is.
+
 **Resume** restores the policy, the optimiser (Adam moments, step counts), the update and step counters,
 the RNG states and the recent-episode window, then continues with the next update. Environments cannot be
 checkpointed, so a resumed run starts fresh episodes (reset with ``seed + update``) - the one difference
@@ -16,7 +24,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -30,7 +38,7 @@ from autonav.errors import CheckpointError
 from autonav.policy import Agent
 from autonav.rl.config import PPOConfig
 from autonav.rl.gae import compute_gae
-from autonav.rl.ppo import make_optimizer, ppo_update
+from autonav.rl.ppo import critic_parameters, make_optimizer, ppo_update, value_only_update
 from autonav.rl.rollout import EpisodeRecord, RolloutCollector
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
 
@@ -53,6 +61,8 @@ def train_ppo(
     resume: bool = False,
     writer: SummaryWriter | None = None,
     progress: bool = True,
+    callback: Callable[[int, int], None] | None = None,
+    callback_every: int = 0,
 ) -> dict[str, Any]:
     """Fine-tune ``agent.policy`` with recurrent PPO on ``env`` for at least ``total_steps`` env steps.
 
@@ -79,23 +89,42 @@ def train_ppo(
     ckpt_path = Path(out_dir) / CHECKPOINT_NAME
 
     optimizer = make_optimizer(agent.policy, config)
+    critic_optimizer = torch.optim.Adam(critic_parameters(agent.policy), lr=config.critic_warmup_lr,
+                                        eps=config.adam_eps)
     generator = torch.Generator(device=device).manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     window: deque[EpisodeRecord] = deque(maxlen=EPISODE_WINDOW)
-    start_update, global_step = 0, 0
+    start_update, global_step, warmed = 0, 0, 0
     if ckpt_path.exists() and not resume:
         raise CheckpointError(f"{ckpt_path}: a PPO checkpoint exists; pass resume=True or use another out_dir")
     if resume and ckpt_path.exists():
-        start_update, global_step = _restore(ckpt_path, agent, optimizer, generator, rng, window)
+        start_update, global_step, warmed = _restore(ckpt_path, agent, optimizer, critic_optimizer, generator, rng,
+                                                     window)
 
     encoder_was_training = agent.encoder.training
     agent.encoder.eval()  # frozen also means no BatchNorm statistics updates
     collector = RolloutCollector(agent, env, config.num_steps, generator)
-    collector.reset(seed=config.seed + start_update)
+    collector.reset(seed=config.seed + start_update + warmed)
     stats: dict[str, float] = {}
     finished = 0
     bar = _progress_bar(progress, num_updates, start_update)
+
+    def save(update: int) -> None:
+        _save(ckpt_path, agent, optimizer, critic_optimizer, generator, rng, window, config, update, global_step,
+              warmed)
+
     try:
+        while start_update == 0 and warmed < config.critic_warmup_updates:
+            rollout, _ = collector.collect()
+            gae = compute_gae(rollout.rewards, rollout.values, rollout.masks, rollout.last_value, rollout.last_mask,
+                              config.gamma, 1.0, bootstrap=rollout.bootstrap)  # Monte Carlo targets
+            warm = value_only_update(agent.policy, critic_optimizer, rollout, gae.returns, config, rng)
+            warmed += 1
+            if writer is not None:
+                writer.add_scalar("warmup/value_loss", warm["value_loss"], warmed)
+                writer.add_scalar("warmup/explained_variance", warm["explained_variance"], warmed)
+            if warmed == config.critic_warmup_updates or warmed % config.checkpoint_interval == 0:
+                save(0)
         for update in range(start_update, num_updates):
             if config.anneal_lr:
                 for group in optimizer.param_groups:
@@ -119,13 +148,17 @@ def train_ppo(
                 bar.update(1)
                 bar.set_postfix(ret=f"{episode_means['episode_return']:.2f}", kl=f"{stats['approx_kl']:.4f}")
             if (update + 1) % config.checkpoint_interval == 0 or update + 1 == num_updates:
-                _save(ckpt_path, agent, optimizer, generator, rng, window, config, update + 1, global_step)
+                save(update + 1)
+            if callback is not None and ((callback_every and (update + 1) % callback_every == 0)
+                                         or update + 1 == num_updates):
+                callback(update + 1, global_step)
     finally:
         agent.encoder.train(encoder_was_training)
         if bar is not None:
             bar.close()
     return {
         "updates": num_updates,
+        "warmup_updates": warmed,
         "global_step": global_step,
         "checkpoint": str(ckpt_path),
         "episodes": finished,
@@ -184,12 +217,14 @@ def _save(
     path: Path,
     agent: Agent,
     optimizer: torch.optim.Optimizer,
+    critic_optimizer: torch.optim.Optimizer,
     generator: torch.Generator,
     rng: np.random.Generator,
     window: deque[EpisodeRecord],
     config: PPOConfig,
     update: int,
     global_step: int,
+    warmed: int,
 ) -> None:
     save_checkpoint(
         path,
@@ -199,6 +234,8 @@ def _save(
             "global_step": global_step,
             "policy": agent.policy.state_dict(),
             "optimizer": optimizer.state_dict(),
+            "critic_optimizer": critic_optimizer.state_dict(),
+            "warmup_updates": warmed,
             "torch_rng": generator.get_state(),
             "numpy_rng": rng.bit_generator.state,
             "episodes": [list(e) for e in window],
@@ -212,11 +249,12 @@ def _restore(
     path: Path,
     agent: Agent,
     optimizer: torch.optim.Optimizer,
+    critic_optimizer: torch.optim.Optimizer,
     generator: torch.Generator,
     rng: np.random.Generator,
     window: deque[EpisodeRecord],
-) -> tuple[int, int]:
-    """Load a :func:`_save` checkpoint into the given objects; returns ``(update, global_step)``."""
+) -> tuple[int, int, int]:
+    """Load a :func:`_save` checkpoint into the given objects; returns ``(update, global_step, warm-ups)``."""
     state = load_checkpoint(path)
     if state.get("kind") != "ppo":
         raise CheckpointError(f"{path}: not a PPO checkpoint (kind={state.get('kind')!r})")
@@ -225,13 +263,15 @@ def _restore(
     try:
         agent.policy.load_state_dict(state["policy"])
         optimizer.load_state_dict(state["optimizer"])
+        if "critic_optimizer" in state:
+            critic_optimizer.load_state_dict(state["critic_optimizer"])
     except (RuntimeError, ValueError, KeyError) as err:
         first = str(err).strip().splitlines()[0]
         raise CheckpointError(f"{path}: does not match this policy ({first})") from None
     generator.set_state(state["torch_rng"])
     rng.bit_generator.state = state["numpy_rng"]
     window.extend(EpisodeRecord(*row) for row in state["episodes"])
-    return int(state["update"]), int(state["global_step"])
+    return int(state["update"]), int(state["global_step"]), int(state.get("warmup_updates", 0))
 
 
 def _progress_bar(enabled: bool, total: int, initial: int) -> Any:

@@ -1,0 +1,332 @@
+"""DAgger (Ross et al. 2011; seed ``imitating-shortest-paths-dsac``) as the retrain stage between BC and PPO.
+
+Behavioural cloning only ever sees the expert's states, so the first mistake of the learner takes it where
+it has no data (the agent pinned against a wall beside a doorway). DAgger closes that gap. Round ``i``:
+
+1. roll out the mixture ``pi_i = beta_i * expert + (1 - beta_i) * learner`` (per step: with probability
+   ``beta_i`` the expert's action is executed, otherwise the learner's argmax), with
+   ``beta_i = beta * beta_decay ** (i - 1)``;
+2. label *every* visited state with the expert's soft label (:class:`~autonav.sim.expert.ShortestPathExpert`
+   works from any free pose, so it needs no stored plan);
+3. aggregate: the BC demonstrations plus every round so far;
+4. retrain the policy (warm-started) on the aggregate with the BC trainer.
+
+**Data.** Collection runs in worker processes (one torch thread each), one shard of episodes per job. A
+worker loads the round's collecting agent from ``round_XX/collector.pt`` and stores what the policy read -
+the frozen encoder's output, computed once while acting - so training never runs the CNN. A shard is
+written atomically; an interrupted round resumes shard by shard. The round's index records the digest of
+the collecting agent, so data made by another policy (a changed BC stage, another seed) is refused
+instead of silently mixed in.
+
+Layout under ``dagger/``::
+
+    round_01/collector.pt      the agent that collected round 1 (= the BC agent)
+    round_01/data/             shards + index.json (provenance, per-episode outcomes)
+    round_01/train/            the BC trainer's checkpoint on the aggregate (resumes exactly)
+    round_01/policy.pt         the policy after round 1's training (the round is complete)
+    ...
+    agent.pt                   the agent after the last round
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import multiprocessing as mp
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from autonav.config import to_dict
+from autonav.data.shards import read_index, write_index
+from autonav.utils.files import atomic_write_bytes
+from autonav.episodes import Episode, episode_from_dict, generate_episodes
+from autonav.errors import ConfigError
+from autonav.policy import Demonstration, NO_ACTION, observations_to_image, pointgoal_from_observations
+from autonav.retrain.agent import TrainedAgent, load_agent, save_agent, state_digest
+from autonav.search.demos import DemoSet
+from autonav.sim.splits import parse_scene_id
+
+EPISODES_PER_SHARD = 8
+OUTCOMES: tuple[str, ...] = ("success", "spl", "steps", "collisions", "expert_share")
+"""Per-episode columns of a shard's ``outcomes`` table: how the mixture did in closed loop."""
+_ROUND_SEED_SALT = 7919  # keeps DAgger's episodes apart from the demonstrations' (same run seed)
+
+
+def mixing_rate(round_index: int, beta: float, beta_decay: float) -> float:
+    """``beta_i = beta * beta_decay ** (i - 1)``: the expert's share of executed actions in round ``i`` (1-based)."""
+    if round_index < 1:
+        raise ValueError(f"round_index: expected >= 1, got {round_index}")
+    return float(beta * beta_decay ** (round_index - 1))
+
+
+def agent_digest(agent: TrainedAgent) -> str:
+    """Digest of the weights an agent acts with (encoder and policy): names the policy that collected a round."""
+    joint = hashlib.sha256()
+    joint.update(state_digest(agent.encoder).encode())
+    joint.update(state_digest(agent.policy).encode())
+    joint.update(f"{agent.blind}/{agent.feature_source}".encode())
+    return joint.hexdigest()
+
+
+# ------------------------------------------------------------------------------------------------ workers
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_agent(path: str, digest: str) -> TrainedAgent:
+    """The collecting agent, loaded once per process and round (keyed by the file's digest)."""
+    if _WORKER.get("digest") != digest:
+        agent = load_agent(path)
+        agent.encoder.eval()
+        agent.policy.eval()
+        _WORKER.update(digest=digest, agent=agent)
+    return _WORKER["agent"]
+
+
+def _worker_env(task: dict[str, Any]) -> Any:
+    """One PointNav env per process; its simulator cache keeps the scenes of consecutive shards alive."""
+    from autonav.config import from_dict
+    from autonav.envs import PointNavEnv
+    from autonav.envs.config import PointNavConfig
+
+    key = repr(sorted(task.items()))
+    if _WORKER.get("env_key") != key:
+        if "env" in _WORKER:
+            _WORKER["env"].close()
+        _WORKER.update(env_key=key, env=PointNavEnv(from_dict(PointNavConfig, task), split="train"))
+    return _WORKER["env"]
+
+
+@dataclass(frozen=True)
+class ShardJob:
+    """One worker job: walk ``episodes`` with the mixture policy and write them to ``path``."""
+
+    path: str
+    episodes: list[dict[str, Any]]
+    first_index: int
+    agent_path: str
+    agent_digest: str
+    task: dict[str, Any]
+    beta: float
+    seed: int
+    threads: int = 1
+
+
+def _collect_shard(job: ShardJob) -> tuple[int, list[dict[str, float]]]:
+    """Worker: run the mixture on the shard's episodes, label each state with the expert; write the shard."""
+    from autonav.sim.expert import ShortestPathExpert
+
+    torch.set_num_threads(job.threads)
+    agent = _worker_agent(job.agent_path, job.agent_digest)
+    env = _worker_env(job.task)
+    view, policy = agent.view, agent.policy
+    columns: dict[str, list[np.ndarray]] = {k: [] for k in ("feature", "pointgoal", "action", "label", "learner",
+                                                            "pose", "episode", "step", "scene")}
+    outcomes: list[dict[str, float]] = []
+    with torch.no_grad():
+        for k, record in enumerate(job.episodes):
+            episode = episode_from_dict(record)
+            index = job.first_index + k
+            rng = np.random.default_rng([job.seed, index])
+            obs, _ = env.reset(options={"episode": episode})
+            expert = ShortestPathExpert(env.sim, episode.goal_xy, env.config.success_distance, with_stop=False)
+            hidden = policy.initial_hidden(1)
+            prev = torch.tensor([NO_ACTION])
+            mask = torch.zeros(1)
+            scene = parse_scene_id(episode.scene_id)
+            expert_steps, t, done, info = 0, 0, False, {}
+            while not done:
+                state = env.sim.state
+                label = np.asarray(expert.action_probs(state), dtype=np.float32)
+                feature = view(observations_to_image(obs, agent.channels)).feature
+                out = policy.act(feature, pointgoal_from_observations(obs), prev, hidden, mask, deterministic=True)
+                hidden = out.hidden
+                action = learner = int(out.action.item())
+                if job.beta > 0 and rng.random() < job.beta:
+                    action = int(np.argmax(label))  # the expert's action (ties: forward, left, right)
+                    expert_steps += 1
+                columns["feature"].append(feature[0].float().numpy())
+                columns["pointgoal"].append(np.asarray(obs["pointgoal_with_gps_compass"], dtype=np.float32))
+                columns["action"].append(np.int64(action))
+                columns["label"].append(label)
+                columns["learner"].append(np.int64(learner))
+                columns["pose"].append(np.array([state.x, state.y, state.yaw], dtype=np.float64))
+                columns["episode"].append(np.int64(index))
+                columns["step"].append(np.int64(t))
+                columns["scene"].append(np.int64(scene))
+                obs, _, terminated, truncated, info = env.step(action)
+                done = terminated or truncated
+                prev = torch.tensor([action])
+                mask = torch.ones(1)
+                t += 1
+            outcomes.append({"success": float(info.get("success", 0.0)), "spl": float(info.get("spl", 0.0)),
+                             "steps": float(t), "collisions": float(info.get("collisions", 0.0)),
+                             "expert_share": expert_steps / max(t, 1)})  # the order of OUTCOMES
+    arrays = {k: np.stack(v) for k, v in columns.items()}
+    arrays["outcomes"] = np.asarray([[o[k] for k in OUTCOMES] for o in outcomes], dtype=np.float64)
+    _write_npz(Path(job.path), arrays)
+    return len(arrays["action"]), outcomes
+
+
+def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """One shard, atomically: per-step arrays plus the per-episode ``outcomes`` table (:data:`OUTCOMES`)."""
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def _ignore_sigint() -> None:
+    """Pool initializer: Ctrl-C is the parent's to report; workers just stop with it."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+# ------------------------------------------------------------------------------------------------ a round
+@dataclass(frozen=True)
+class RoundSpec:
+    """What one round collects: which episodes, with which policy and mixing rate."""
+
+    round_index: int
+    num_episodes: int
+    episodes_per_scene: int
+    bands: tuple[str, ...]
+    beta: float
+    seed: int
+    workers: int
+
+
+def round_episodes(spec: RoundSpec, sim: Any) -> list[Episode]:
+    """The round's ``train`` episodes: deterministic in ``(seed, round)``, disjoint from the demonstrations' draw."""
+    seed = spec.seed * _ROUND_SEED_SALT + spec.round_index
+    return generate_episodes("train", spec.num_episodes, seed=seed, bands=list(spec.bands),
+                             episodes_per_scene=spec.episodes_per_scene, sim_config=sim)
+
+
+def collect_round(
+    data_dir: Path, spec: RoundSpec, collector_path: Path, digest: str, task: dict[str, Any], sim: Any,
+    progress: Callable[[int, int], None] | None = None,
+) -> Path:
+    """Collect (or finish collecting) one round into ``data_dir``; refuse data another policy collected.
+
+    ``digest`` names the collecting agent's weights (:func:`agent_digest`); ``collector_path`` holds them.
+    """
+    provenance = {"kind": "dagger", "round": spec.round_index, "collector_digest": digest, "beta": spec.beta,
+                  "seed": spec.seed, "num_episodes": spec.num_episodes,
+                  "episodes_per_scene": spec.episodes_per_scene, "bands": list(spec.bands), "task": task}
+    if (data_dir / "index.json").is_file():
+        old = read_index(data_dir).get("provenance", {})
+        if old.get("collector_digest") != digest:
+            raise ConfigError(f"{data_dir}: DAgger round {spec.round_index} was collected by another policy "
+                              f"(digest {str(old.get('collector_digest'))[:12]}, this run's is {digest[:12]}); "
+                              "use another --out")
+        changed = sorted(k for k in provenance if old.get(k) != provenance[k])
+        if changed:
+            raise ConfigError(f"{data_dir}: DAgger round {spec.round_index} was collected with other settings "
+                              f"({changed[0]} differs); use another --out")
+        index = read_index(data_dir)
+        if index.get("complete") and all((data_dir / s["file"]).is_file() for s in index["shards"]):
+            return data_dir
+    data_dir.mkdir(parents=True, exist_ok=True)
+    episodes = round_episodes(spec, sim)
+    jobs = [ShardJob(str(data_dir / f"shard_{n:05d}.npz"), [ep.to_dict() for ep in episodes[lo:lo + EPISODES_PER_SHARD]],
+                     lo, str(collector_path), digest, task, spec.beta, spec.seed * 1000 + spec.round_index)
+            for n, lo in enumerate(range(0, len(episodes), EPISODES_PER_SHARD))]
+    write_index(data_dir, shards=[], fields={}, image_size=None, provenance=provenance, complete=False)
+    todo = [j for j in jobs if not Path(j.path).is_file()]
+    done = len(jobs) - len(todo)
+    if progress:
+        progress(done, len(jobs))
+    if todo:
+        if spec.workers > 1 and len(todo) > 1:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(min(spec.workers, len(todo)), initializer=_ignore_sigint) as pool:
+                for _ in pool.imap_unordered(_collect_shard, todo):
+                    done += 1
+                    if progress:
+                        progress(done, len(jobs))
+        else:
+            threads = torch.get_num_threads()
+            for job in todo:
+                _collect_shard(dataclasses.replace(job, threads=threads))
+                done += 1
+                if progress:
+                    progress(done, len(jobs))
+            torch.set_num_threads(threads)
+    shards = []
+    for job in jobs:
+        with np.load(job.path) as data:
+            shards.append({"file": Path(job.path).name, "frames": int(data["action"].shape[0]),
+                           "episodes": int(data["outcomes"].shape[0])})
+    write_index(data_dir, shards=shards, fields={}, image_size=None, provenance=provenance, complete=True)
+    return data_dir
+
+
+def load_round(data_dir: Path) -> DemoSet:
+    """A collected round as demonstrations whose observations are the stored policy inputs."""
+    index = read_index(data_dir)
+    demos: list[Demonstration] = []
+    scenes: list[int] = []
+    for entry in index["shards"]:
+        with np.load(data_dir / entry["file"]) as data:
+            arrays = {k: data[k] for k in data.files if k != "outcomes"}
+        cuts = np.flatnonzero(np.diff(arrays["episode"]) != 0) + 1
+        for lo, hi in zip([0, *cuts.tolist()], [*cuts.tolist(), len(arrays["episode"])]):
+            demos.append(Demonstration(observation=arrays["feature"][lo:hi], goal=arrays["pointgoal"][lo:hi],
+                                       action=arrays["action"][lo:hi], label=arrays["label"][lo:hi]))
+            scenes.append(int(arrays["scene"][lo]))
+    return DemoSet(demos, np.asarray(scenes, dtype=np.int64))
+
+
+def round_outcomes(data_dir: Path) -> dict[str, float]:
+    """Means of the round's closed-loop outcomes (Success, SPL, steps, collisions, expert share per episode)."""
+    tables = []
+    for entry in read_index(data_dir)["shards"]:
+        with np.load(data_dir / entry["file"]) as data:
+            tables.append(data["outcomes"])
+    table = np.concatenate(tables)
+    return {key: float(table[:, k].mean()) for k, key in enumerate(OUTCOMES)}
+
+
+def concat(sets: Sequence[DemoSet]) -> DemoSet:
+    """The aggregate of several demonstration sets (DAgger's D <- D u D_i)."""
+    demos = [d for s in sets for d in s.demos]
+    return DemoSet(demos, np.concatenate([s.scenes for s in sets]))
+
+
+def task_fields(task: Any) -> dict[str, Any]:
+    """A task config as plain data (what a worker rebuilds its env from)."""
+    return to_dict(task)
+
+
+def save_collector(path: Path, agent: TrainedAgent) -> str:
+    """Write the round's collecting agent and return its digest; a resumed round must find the same one."""
+    digest = agent_digest(agent)
+    if path.is_file():
+        saved = agent_digest(load_agent(path))
+        if saved != digest:
+            raise ConfigError(f"{path}: this DAgger round was collected by another policy (digest {saved[:12]}, "
+                              f"this run's is {digest[:12]}); use another --out")
+        return digest
+    save_agent(path, agent)
+    return digest
+
+
+__all__ = [
+    "EPISODES_PER_SHARD",
+    "RoundSpec",
+    "collect_round",
+    "concat",
+    "agent_digest",
+    "load_round",
+    "mixing_rate",
+    "round_episodes",
+    "round_outcomes",
+    "save_collector",
+    "task_fields",
+]
