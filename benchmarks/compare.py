@@ -4,8 +4,8 @@
         [--arch-l runs/quick-l/architecture.json] [--seeds 3] [--episodes 100] [--workers 2] [--out runs/compare]
 
 At one training budget (the config's ``auxiliary``, ``demos`` and ``retrain`` sections), for each of N seeds,
-every agent goes through `autonav retrain`'s three stages and is evaluated after BC and after PPO on the
-same ``test`` episodes (argmax actions):
+every agent goes through `autonav retrain`'s stages and is evaluated after BC, after DAgger and after PPO
+on the same ``test`` episodes (argmax actions):
 
 * SplitNet's baseline encoder (``S:c7-c3-c3-c3``);
 * the searched S and L encoders (``--arch-s`` / ``--arch-l``, architecture JSONs from `autonav search`);
@@ -134,7 +134,9 @@ def run_entry(entry: Entry, config: SearchConfig, seeds: list[int], episodes: li
         run_retrain(entry.arch, cfg, run_dir, blind=entry.blind, data_dir=args.out / "data" / f"seed{seed}",
                     resume=True, progress=not args.no_progress)
         print(f"  {entry.slug} seed {seed}: trained in {time.perf_counter() - started:.0f} s", flush=True)
-        for stage in ("bc", "ppo"):
+        for stage in ("bc", "dagger", "ppo"):
+            if not (run_dir / stage / "agent.pt").is_file():  # a config without that stage
+                continue
             agent = load_agent(run_dir / stage / "agent.pt")
             records = _evaluate_cached(run_dir / f"eval_{stage}.json", lambda a=agent: evaluate_agent(
                 a, episodes, task, deterministic=True, workers=args.workers, split="test"), key)
@@ -146,12 +148,14 @@ def summarize_entry(entry: Entry, stages: dict[str, dict[int, list[dict[str, Any
     """Table rows of one entry: per stage, mean ± CI over seeds of each seed's mean, plus pooled episodes."""
     record = architecture_to_dict(entry.arch) if entry.arch is not None else None
     rows = []
+    dagger = "dagger" in stages
     for stage, per_seed in stages.items():
         seed_means = {m: [float(np.mean([r[m] for r in recs])) for recs in per_seed.values()] for m in METRICS}
         pooled = aggregate([r for recs in per_seed.values() for r in recs])
         rows.append({
             "slug": entry.slug, "method": entry.label, "stage": stage,
-            "bc": stage in ("bc", "ppo"), "ppo": stage == "ppo",
+            "bc": stage in ("bc", "dagger", "ppo"), "dagger": stage == "dagger" or (stage == "ppo" and dagger),
+            "ppo": stage == "ppo",
             "params": record["params"] if record else None, "macs": record["macs"] if record else None,
             "seeds": len(per_seed), "over_seeds": {m: mean_ci95(v) for m, v in seed_means.items()},
             "pooled": {m: pooled[m] for m in METRICS},
@@ -165,13 +169,14 @@ def _cell(stats: dict[str, float]) -> str:
 
 
 def markdown(rows: list[dict[str, Any]], header: str) -> str:
-    lines = [header, "", "| Method | BC | PPO | MACs | Params | Seeds | SPL (%) | Success (%) | SoftSPL (%) |",
-             "| --- | :-: | :-: | --: | --: | --: | --: | --: | --: |"]
+    lines = [header, "", "| Method | BC | DAgger | PPO | MACs | Params | Seeds | SPL (%) | Success (%) | SoftSPL (%) |",
+             "| --- | :-: | :-: | :-: | --: | --: | --: | --: | --: | --: |"]
     for r in rows:
         macs = f"{r['macs'] / 1e6:.2f}M" if r["macs"] is not None else "-"
         params = f"{r['params'] / 1e6:.3f}M" if r["params"] is not None else "-"
         s = r["over_seeds"] if r["seeds"] > 1 else r["pooled"]
-        lines.append(f"| {r['method']} | {'✓' if r['bc'] else ''} | {'✓' if r['ppo'] else ''} | {macs} | {params} | "
+        lines.append(f"| {r['method']} | {'✓' if r['bc'] else ''} | {'✓' if r.get('dagger') else ''} | "
+                     f"{'✓' if r['ppo'] else ''} | {macs} | {params} | "
                      f"{r['seeds']} | "
                      f"{_cell(s['spl'])} | {_cell(s['success'])} | {_cell(s['soft_spl'])} |")
     note = ("Mean ± 95% CI (Student t) over seeds of each seed's mean over the episodes (with one seed: over "
@@ -190,21 +195,23 @@ def plot_bars(rows: list[dict[str, Any]], path: Path) -> Path:
 
     methods = list(dict.fromkeys(r["method"] for r in rows))
     fig, axes = plt.subplots(1, 2, figsize=(max(7.0, 1.4 * len(methods) + 2), 4.2), dpi=110)
-    width = 0.38
+    width = 0.27
     for ax, metric in zip(axes, ("spl", "success")):
-        for k, (stage, colour) in enumerate((("bc", "#7aa6d8"), ("ppo", "#1f5f9e"), ("none", "#999999"))):
+        for k, (stage, colour) in enumerate((("bc", "#a9c6e8"), ("dagger", "#5b8fc9"), ("ppo", "#1f4f8e"),
+                                             ("none", "#999999"))):
             xs, ys, errs = [], [], []
             for i, method in enumerate(methods):
                 row = next((r for r in rows if r["method"] == method and r["stage"] == stage), None)
                 if row is None:
                     continue
                 stats = (row["over_seeds"] if row["seeds"] > 1 else row["pooled"])[metric]
-                xs.append(i + (k - 0.5) * width if stage != "none" else i)
+                xs.append(i + (k - 1) * width if stage != "none" else i)
                 ys.append(100 * stats["mean"])
                 errs.append(0.0 if stats["ci95"] is None or np.isnan(stats["ci95"]) else 100 * stats["ci95"])
             if xs:
                 ax.bar(xs, ys, width, yerr=errs, capsize=3, color=colour,
-                       label={"bc": "after BC", "ppo": "after PPO", "none": "untrained"}[stage])
+                       label={"bc": "after BC", "dagger": "after DAgger", "ppo": "after PPO",
+                              "none": "untrained"}[stage])
         ax.set_xticks(range(len(methods)))
         ax.set_xticklabels([m.split(" (")[0] for m in methods], rotation=30, ha="right", fontsize=8)
         ax.set_ylabel(f"{metric.upper() if metric == 'spl' else 'Success'} (%) on test scenes")
@@ -265,7 +272,8 @@ def _run(args: argparse.Namespace) -> int:
               f"{len(episodes)} `test` episodes (unseen scenes), argmax actions; {len(seeds)} seed(s) {seeds}"
               f"{f' ({args.random_seeds} for the random architectures and random actions)' if args.random_seeds else ''}; "
               f"{size[0]}x{size[1]} RGB-D; budget: {aux_iters} auxiliary steps, {config.demos.episodes} demonstrations, "
-              f"{retrain.bc.iterations} BC updates, {retrain.ppo.total_steps} PPO env steps. "
+              f"{retrain.bc.iterations} BC updates, {retrain.dagger.rounds} DAgger rounds of {retrain.dagger.episodes} "
+              f"episodes, {retrain.ppo.total_steps} PPO env steps. "
               f"Wall time {time.perf_counter() - started:.0f} s, load average {load}.")
     table = markdown(rows, header)
     atomic_write_bytes(args.out / "table.md", table.encode())

@@ -129,3 +129,21 @@ def test_eval_rejects_weights_that_do_not_match_the_architecture(tmp_path: Path,
     save_checkpoint(not_agent, {"model": {}})
     assert main(["eval", "--checkpoint", str(not_agent), "--out", str(tmp_path / "r.json")]) == 2
     assert "not an agent checkpoint" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda s: s.__setitem__("channels", ["rgb"]), "stack 3 input channels but the encoder"),
+    (lambda s: s.__setitem__("channels", ["rgb", "sonar"]), "unknown image channel 'sonar'"),
+    (lambda s: s["config"]["sim"].update(width=128, height=128), "takes [32, 32] images but its config renders"),
+])
+def test_eval_rejects_an_agent_whose_sensors_do_not_match_the_environment(tmp_path: Path, capsys, edit,
+                                                                          message: str) -> None:
+    state = load_checkpoint(tiny_agent(tmp_path))
+    edit(state)  # weights still match the architecture: only the sensors were hand-edited
+    bad = tmp_path / "edited.pt"
+    save_checkpoint(bad, state)
+    code = main(["eval", "--checkpoint", str(bad), "--episodes", "1", "--workers", "0",
+                 "--out", str(tmp_path / "r.json")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert message in err and str(bad) in err

@@ -480,3 +480,18 @@ def test_validation_callback_does_not_change_the_training(tmp_path: Path) -> Non
         assert calls == (list(range(1, 10)) if every == 1 else [8, 9])
         weights.append(agent.policy.state_dict())
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+
+
+def test_resume_from_a_checkpoint_is_bitwise_an_uninterrupted_run(tmp_path: Path) -> None:
+    config = PPOConfig(num_steps=5, num_epochs=2, num_minibatches=2, checkpoint_interval=2, critic_warmup_updates=1)
+    straight = make_agent(seed=3)
+    train_ppo(straight, _corridor_venv(2), config, total_steps=10 * 6, out_dir=tmp_path / "a", progress=False)
+
+    interrupted = make_agent(seed=3)
+    train_ppo(interrupted, _corridor_venv(2), config, total_steps=10 * 4, out_dir=tmp_path / "b", progress=False)
+    resumed = make_agent(seed=7)  # other initial weights: everything must come from the checkpoint
+    resumed.encoder.load_state_dict(straight.encoder.state_dict())
+    train_ppo(resumed, _corridor_venv(2), config, total_steps=10 * 6, out_dir=tmp_path / "b", resume=True,
+              progress=False)
+    a, b = straight.policy.state_dict(), resumed.policy.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)

@@ -186,6 +186,28 @@ def check_weights(module: nn.Module, state: Mapping[str, Any], what: str, where:
     module.load_state_dict(state)
 
 
+def check_sensors(channels: Any, arch: Architecture, where: str) -> None:
+    """The observation keys an agent stacks must be known sensors that add up to its encoder's input."""
+    from autonav.policy.agent import num_input_channels
+
+    if not isinstance(channels, (list, tuple)) or not all(isinstance(c, str) for c in channels) or not channels:
+        raise CheckpointError(f"{where}: channels: expected a list of sensor names, got {channels!r}")
+    try:
+        total = num_input_channels(channels)
+    except ValueError as err:
+        raise CheckpointError(f"{where}: channels: {err}") from None
+    if total != arch.in_channels:
+        raise CheckpointError(f"{where}: channels {list(channels)} stack {total} input channels but the encoder "
+                              f"({arch.to_string()}) takes {arch.in_channels}")
+
+
+def check_image_size(agent: TrainedAgent, height: int, width: int, where: str) -> None:
+    """The environment must render the image size the agent's encoder was built for."""
+    if tuple(agent.arch.image_size) != (height, width):
+        raise CheckpointError(f"{where}: the agent's encoder takes {list(agent.arch.image_size)} images but its "
+                              f"config renders {[height, width]} (sim.height, sim.width)")
+
+
 def load_agent(path: str | Path) -> TrainedAgent:
     """Read ``agent.pt``, rebuild encoder and policy, and check every weight against the architecture."""
     path = Path(path)
@@ -212,6 +234,7 @@ def load_agent(path: str | Path) -> TrainedAgent:
         raise CheckpointError(f"{path}: cannot rebuild the agent ({err})") from None
     except AutonavError as err:
         raise CheckpointError(str(err)) from None
+    check_sensors(state["channels"], arch, str(path))
     check_weights(encoder, state["encoder"], f"encoder ({arch.to_string()})", str(path))
     check_weights(policy, state["policy"], "policy", str(path))
     encoder.eval()
@@ -289,6 +312,8 @@ __all__ = [
     "FEATURE_SOURCES",
     "MapView",
     "TrainedAgent",
+    "check_image_size",
+    "check_sensors",
     "check_weights",
     "frozen_view",
     "load_agent",

@@ -150,7 +150,7 @@ class RetrainPPOConfig(PPOConfig):
 class ValidationConfig:
     """Periodic validation during BC and PPO: Success / SPL on a small, fixed set of ``val`` episodes."""
 
-    episodes: int = 10
+    episodes: int = 30
     """Validation episodes (generated once from ``seed``, the same for every run and every seed)."""
     every: int = 200
     """BC: validate every this many policy updates (and at the end)."""
@@ -158,8 +158,9 @@ class ValidationConfig:
     """PPO: validate every this many PPO updates (and at the end)."""
     bands: list[str] = field(default_factory=lambda: list(BANDS))
     """Difficulty bands of the validation episodes."""
-    episodes_per_scene: int = 5
-    """Validation episodes per ``val`` scene."""
+    episodes_per_scene: int = 3
+    """Validation episodes per ``val`` scene: few per scene, so that the score is not one scene's (scene-to-scene
+    variance dominates small sets); the defaults spread 30 episodes over 10 scenes."""
     workers: int = 0
     """Worker processes of the validation (0: in the training process)."""
     seed: int = 0

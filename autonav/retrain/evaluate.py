@@ -18,7 +18,7 @@ from autonav.episodes import BANDS, Episode, generate_episodes
 from autonav.errors import CheckpointError, ConfigError, EpisodeError
 from autonav.evaluation import EvalResult, evaluate
 from autonav.metrics import EpisodeMetrics, aggregate, aggregate_by
-from autonav.retrain.agent import AgentPolicy, TrainedAgent
+from autonav.retrain.agent import AgentPolicy, TrainedAgent, check_image_size
 from autonav.search.config import SearchConfig
 from autonav.sim.splits import parse_scene_id, split_of
 
@@ -34,9 +34,11 @@ def task_config(config: SearchConfig) -> PointNavConfig:
 def agent_search_config(agent: TrainedAgent, where: str) -> SearchConfig:
     """The search config stored in an agent checkpoint, validated again."""
     try:
-        return from_dict(SearchConfig, agent.config)
+        config = from_dict(SearchConfig, agent.config)
     except ConfigError as err:
         raise CheckpointError(f"{where}: stored config is invalid ({err})") from None
+    check_image_size(agent, config.sim.height, config.sim.width, where)
+    return config
 
 
 def make_episodes(split: str, num: int, seed: int, config: SearchConfig, bands: Sequence[str] = tuple(BANDS),

@@ -14,8 +14,10 @@ weights are the same whatever ``callback_every`` is.
 
 **Resume** restores the policy, the optimiser (Adam moments, step counts), the update and step counters,
 the RNG states and the recent-episode window, then continues with the next update. Environments cannot be
-checkpointed, so a resumed run starts fresh episodes (reset with ``seed + update``) - the one difference
-from an uninterrupted run. A checkpoint records a digest of the frozen encoder's weights, and resuming with
+checkpointed, so after writing each checkpoint an uninterrupted run restarts its episodes exactly as a
+resumed one does (envs reset with ``seed + update + warm-ups``; the cut episodes bootstrap from the value
+of the state they were cut in, like a time limit). A run resumed from a checkpoint therefore ends with
+bitwise the weights of an uninterrupted one. A checkpoint records a digest of the frozen encoder's weights, and resuming with
 a different encoder is refused: the policy was trained on that encoder's features.
 """
 
@@ -109,9 +111,12 @@ def train_ppo(
     finished = 0
     bar = _progress_bar(progress, num_updates, start_update)
 
-    def save(update: int) -> None:
+    def save(update: int, more: bool) -> None:
+        """Checkpoint, then restart the episodes exactly as a run resumed from this checkpoint will."""
         _save(ckpt_path, agent, optimizer, critic_optimizer, generator, rng, window, config, update, global_step,
               warmed)
+        if more:
+            collector.reset(seed=config.seed + update + warmed)
 
     try:
         while start_update == 0 and warmed < config.critic_warmup_updates:
@@ -124,7 +129,7 @@ def train_ppo(
                 writer.add_scalar("warmup/value_loss", warm["value_loss"], warmed)
                 writer.add_scalar("warmup/explained_variance", warm["explained_variance"], warmed)
             if warmed == config.critic_warmup_updates or warmed % config.checkpoint_interval == 0:
-                save(0)
+                save(0, more=True)
         for update in range(start_update, num_updates):
             if config.anneal_lr:
                 for group in optimizer.param_groups:
@@ -148,7 +153,7 @@ def train_ppo(
                 bar.update(1)
                 bar.set_postfix(ret=f"{episode_means['episode_return']:.2f}", kl=f"{stats['approx_kl']:.4f}")
             if (update + 1) % config.checkpoint_interval == 0 or update + 1 == num_updates:
-                save(update + 1)
+                save(update + 1, more=update + 1 < num_updates)
             if callback is not None and ((callback_every and (update + 1) % callback_every == 0)
                                          or update + 1 == num_updates):
                 callback(update + 1, global_step)
