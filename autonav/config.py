@@ -23,21 +23,55 @@ T = TypeVar("T")
 
 
 def load_yaml(path: str | Path) -> dict[str, Any]:
-    """Read a YAML mapping, turning a missing file or a YAML syntax error into a one-line ConfigError."""
+    """Read a YAML mapping; every way a file can be unusable is a one-line ConfigError naming it.
+
+    An empty file is refused rather than read as "all defaults" (it would start a full default search),
+    and so is a key given twice (YAML would silently keep the second); ``{}`` asks for the defaults.
+    """
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: config file not found")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=_UniqueKeyLoader)  # a SafeLoader
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (expected UTF-8 YAML)") from None
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read config file ({err.strerror})") from None
+    except _DuplicateKey as dup:
+        raise ConfigError(f"{path}: key {dup.key!r} is given twice (lines {dup.first} and {dup.second})") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: nested too deeply to be a config") from None
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f" (line {mark.line + 1})" if mark is not None else ""
         raise ConfigError(f"{path}: not valid YAML{where}") from None
     if data is None:
-        return {}
+        raise ConfigError(f"{path}: config file is empty (write {{}} to run with every default)")
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
     return data
+
+
+class _DuplicateKey(Exception):
+    def __init__(self, key: object, first: int, second: int) -> None:
+        super().__init__(key)
+        self.key, self.first, self.second = key, first, second
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """SafeLoader that refuses a mapping key given twice (PyYAML keeps the last one without a word)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: dict[object, int] = {}
+        for key_node, _ in node.value:
+            if not isinstance(key_node, yaml.ScalarNode) or key_node.tag == "tag:yaml.org,2002:merge":
+                continue
+            key = self.construct_object(key_node, deep=deep)
+            line = key_node.start_mark.line + 1
+            if key in seen:
+                raise _DuplicateKey(key, seen[key], line)
+            seen[key] = line
+        return super().construct_mapping(node, deep=deep)
 
 
 def load_config(path: str | Path, cls: type[T]) -> T:
@@ -82,6 +116,44 @@ def to_dict(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {k: to_dict(v) for k, v in obj.items()}
     return obj
+
+
+class _Absent:
+    """Stands for a key one side of a comparison lacks (prints as ``<absent>``)."""
+
+    def __repr__(self) -> str:
+        return "<absent>"
+
+
+ABSENT: Any = _Absent()
+"""The value :func:`first_difference` reports for a key that one side lacks."""
+
+
+def first_difference(saved: dict, current: dict) -> tuple[str, Any, Any] | None:
+    """The first dotted key (``demos.bands[1]``) whose values differ, with both values; None if equal.
+
+    Used to say *what* changed when a run folder refuses a config. Mappings are compared key by key in
+    ``saved``'s order, then keys only ``current`` has; lists of equal length item by item.
+    """
+    return _difference(saved, current, "")
+
+
+def _difference(a: Any, b: Any, key: str) -> tuple[str, Any, Any] | None:
+    if isinstance(a, dict) and isinstance(b, dict):
+        for name in [*a, *(k for k in b if k not in a)]:
+            found = _difference(a.get(name, ABSENT), b.get(name, ABSENT), _join(key, str(name)))
+            if found is not None:
+                return found
+        return None
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)) and len(a) == len(b):
+        for i, (x, y) in enumerate(zip(a, b)):
+            found = _difference(x, y, f"{key}[{i}]")
+            if found is not None:
+                return found
+        return None
+    if a != b:
+        return (key or "<root>", a, b)
+    return None
 
 
 def _join(prefix: str, name: str) -> str:

@@ -108,11 +108,23 @@ class Episode:
 # Files
 
 
-def save_episodes(path: str | Path, episodes: Sequence[Episode]) -> None:
-    """Write ``{"episodes": [...]}`` as gzip-compressed JSON (atomically, so a crash leaves no torn file)."""
+def save_episodes(path: str | Path, episodes: Sequence[Episode], generator: dict[str, Any] | None = None) -> None:
+    """Write ``{"episodes": [...]}`` as gzip-compressed JSON, atomically (a crash leaves no torn file).
+
+    A generated set passes ``generator`` (split, seed, scene offset, ...): the file then also records it and
+    ``scenes``, the scene ids it uses in order, so that a held-out set can be checked against the scenes
+    an agent was trained or validated on. Readers of Habitat's format ignore both keys.
+    """
     path = Path(path)
-    payload = gzip.compress(json.dumps({"episodes": [ep.to_dict() for ep in episodes]}).encode(), mtime=0)
-    atomic_write_bytes(path, payload)
+    document: dict[str, Any] = {"episodes": [ep.to_dict() for ep in episodes]}
+    if generator is not None:
+        document.update(scenes=scene_ids_of(episodes), generator=generator)
+    atomic_write_bytes(path, gzip.compress(json.dumps(document).encode(), mtime=0))
+
+
+def scene_ids_of(episodes: Iterable[Episode]) -> list[str]:
+    """The distinct scene ids of ``episodes`` in order of first use."""
+    return list(dict.fromkeys(ep.scene_id for ep in episodes))
 
 
 def load_episodes(
@@ -135,6 +147,8 @@ def load_episodes(
         raise EpisodeError(f"{path}: not a gzip-compressed JSON episode file ({type(err).__name__})") from None
     if not isinstance(data, dict) or not isinstance(data.get("episodes"), list):
         raise EpisodeError(f'{path}: expected {{"episodes": [...]}} at the top level')
+    if not data["episodes"]:
+        raise EpisodeError(f"{path}: holds no episodes (the episode list is empty)")
     try:
         episodes = [episode_from_dict(record, where=f"episode #{i}") for i, record in enumerate(data["episodes"])]
         validate_episodes(episodes, sim_config=sim_config, check_poses=check_poses)
@@ -295,7 +309,7 @@ def sample_episode(
     max_goal_tries: int = 20,
     starts_per_goal: int = 8,
 ) -> Episode | None:
-    """Draw one episode of difficulty ``band`` in one scene, or ``None`` after ``max_goal_tries`` goals.
+    """Draw one episode of difficulty ``band`` in one scene; None only if the scene cannot hold the band.
 
     The goal is a random cell of the largest free region; the start is drawn among the cells whose
     geodesic distance to the goal lies in the band, read from the goal's distance field, so the goal is
@@ -305,44 +319,146 @@ def sample_episode(
     Near-straight episodes: Habitat rejects a near-straight *candidate* with probability 0.8, which in
     open scenes still leaves most of the set near-straight. Here the coin is tossed once per *episode*:
     with probability ``straight_keep_fraction`` any ratio is accepted, otherwise the episode must have
-    geodesic / Euclidean >= ``min_ratio``; so the fraction is a bound on the data set's composition.
-    """
-    from autonav.sim.geodesic import lookup
+    geodesic / Euclidean >= ``min_ratio``; so the fraction is a bound on the data set's composition (save
+    in a scene with no bent path in the band at all, where the least straight one is taken).
 
+    ``max_goal_tries`` goals with ``starts_per_goal`` starts each come first (what every seed drew before, so
+    those episodes are unchanged). In an open room nearly every short pair is near-straight and all of
+    them can miss; :func:`_thorough_draw` then searches all in-band starts of goals that the distance field
+    shows can reach the band, so changing the seed never turns a scene that holds the band into an error.
+    """
     lo, hi = BANDS[band]
     navigable = _navigable(grid)
     cells = np.argwhere(navigable)
     if len(cells) == 0:
         return None
     allow_straight = bool(rng.random() < straight_keep_fraction)
-    for _ in range(max_goal_tries):
+    need = 0.0 if allow_straight else min_ratio
+    pair = _quick_draw(grid, distance_field, rng, cells, navigable, (lo, hi), need, max_goal_tries, starts_per_goal)
+    if pair is None:
+        pair = _thorough_draw(grid, distance_field, rng, navigable, (lo, hi), need)
+    if pair is None:
+        return None
+    goal_xy, start_xy, geodesic, euclid = pair
+    return Episode(
+        episode_id=episode_id,
+        scene_id=scene_id,
+        start_position=[start_xy[0], start_xy[1], 0.0],
+        start_rotation=yaw_to_quaternion(float(rng.uniform(-math.pi, math.pi))),
+        goals=[{"position": [goal_xy[0], goal_xy[1], 0.0]}],
+        info={"geodesic_distance": geodesic, "euclidean_distance": euclid, "difficulty": band},
+        goal_image_pose={
+            "position": [goal_xy[0], goal_xy[1], 0.0],
+            "rotation": yaw_to_quaternion(float(rng.uniform(-math.pi, math.pi))),
+        },
+    )
+
+
+_Pair = tuple[tuple[float, float], tuple[float, float], float, float]
+"""goal xy, start xy, geodesic and Euclidean distance of one accepted start-goal pair."""
+
+
+def _quick_draw(
+    grid: OccupancyGrid, distance_field: Callable[[tuple[float, float]], np.ndarray], rng: np.random.Generator,
+    cells: np.ndarray, navigable: np.ndarray, band: tuple[float, float], need: float, goals: int, starts: int,
+) -> _Pair | None:
+    """Random goals, a few random in-band starts each: cheap, and right at once in most scenes."""
+    lo, hi = band
+    for _ in range(goals):
         goal_xy = _cell_xy(grid, cells[rng.integers(len(cells))])
         dist = np.asarray(distance_field(goal_xy))
         in_band = np.argwhere(np.isfinite(dist) & (dist >= lo) & (dist < hi) & navigable)
         if len(in_band) == 0:
             continue
-        for _ in range(starts_per_goal):
-            cell = in_band[rng.integers(len(in_band))]
-            start_xy = _cell_xy(grid, cell)
-            geodesic = float(lookup(dist, grid, start_xy))
-            euclid = math.hypot(goal_xy[0] - start_xy[0], goal_xy[1] - start_xy[1])
-            if not (lo <= geodesic < hi):  # bilinear lookup can differ from the cell value at the edges
-                continue
-            if not allow_straight and geodesic / max(euclid, 1e-6) < min_ratio:
-                continue
-            return Episode(
-                episode_id=episode_id,
-                scene_id=scene_id,
-                start_position=[start_xy[0], start_xy[1], 0.0],
-                start_rotation=yaw_to_quaternion(float(rng.uniform(-math.pi, math.pi))),
-                goals=[{"position": [goal_xy[0], goal_xy[1], 0.0]}],
-                info={"geodesic_distance": geodesic, "euclidean_distance": euclid, "difficulty": band},
-                goal_image_pose={
-                    "position": [goal_xy[0], goal_xy[1], 0.0],
-                    "rotation": yaw_to_quaternion(float(rng.uniform(-math.pi, math.pi))),
-                },
-            )
+        for _ in range(starts):
+            pair = _checked_pair(grid, dist, goal_xy, in_band[rng.integers(len(in_band))], band)
+            if pair is not None and pair[2] / max(pair[3], 1e-6) >= need:
+                return pair
     return None
+
+
+def _thorough_draw(
+    grid: OccupancyGrid, distance_field: Callable[[tuple[float, float]], np.ndarray], rng: np.random.Generator,
+    navigable: np.ndarray, band: tuple[float, float], need: float, goals: int = 32, checks: int = 8,
+) -> _Pair | None:
+    """Goals that can reach the band, every in-band start of each at once; None if no goal can reach it.
+
+    If no start of any of ``goals`` goals is bent enough (a scene that is one open room), the least
+    straight in-band pair seen is taken: a scene that holds the band must not fail for its shape.
+    """
+    lo, hi = band
+    reach_a, reach_b = _sweep(grid, distance_field, navigable)
+    goal_cells = np.argwhere(navigable & ((reach_a >= lo) | (reach_b >= lo)))
+    if len(goal_cells) == 0:
+        return None
+    best: tuple[float, _Pair] | None = None
+    for _ in range(goals):
+        goal_xy = _cell_xy(grid, goal_cells[rng.integers(len(goal_cells))])
+        dist = np.asarray(distance_field(goal_xy))
+        in_band = np.argwhere(np.isfinite(dist) & (dist >= lo) & (dist < hi) & navigable)
+        if len(in_band) == 0:
+            continue
+        ratio = _ratios(grid, dist, goal_xy, in_band)
+        for k in rng.permutation(np.flatnonzero(ratio >= need))[:checks]:
+            pair = _checked_pair(grid, dist, goal_xy, in_band[k], band)
+            if pair is not None and pair[2] / max(pair[3], 1e-6) >= need:
+                return pair
+        top = int(np.argmax(ratio))
+        pair = _checked_pair(grid, dist, goal_xy, in_band[top], band)
+        if pair is not None and (best is None or ratio[top] > best[0]):
+            best = (float(ratio[top]), pair)
+    return best[1] if best is not None else None
+
+
+def _checked_pair(
+    grid: OccupancyGrid, dist: np.ndarray, goal_xy: tuple[float, float], cell: np.ndarray, band: tuple[float, float]
+) -> _Pair | None:
+    """The pair with ``cell`` as start, unless the bilinear lookup (what the env reads) leaves the band."""
+    from autonav.sim.geodesic import lookup
+
+    start_xy = _cell_xy(grid, cell)
+    geodesic = float(lookup(dist, grid, start_xy))
+    if not band[0] <= geodesic < band[1]:  # bilinear lookup can differ from the cell value at the edges
+        return None
+    return goal_xy, start_xy, geodesic, math.hypot(goal_xy[0] - start_xy[0], goal_xy[1] - start_xy[1])
+
+
+def _ratios(grid: OccupancyGrid, dist: np.ndarray, goal_xy: tuple[float, float], cells: np.ndarray) -> np.ndarray:
+    """Geodesic / Euclidean distance from ``goal_xy`` to each of ``cells`` (cell centres)."""
+    x = grid.origin[0] + (cells[:, 1] + 0.5) * grid.resolution
+    y = grid.origin[1] + (cells[:, 0] + 0.5) * grid.resolution
+    euclid = np.maximum(np.hypot(x - goal_xy[0], y - goal_xy[1]), 1e-6)
+    return dist[cells[:, 0], cells[:, 1]] / euclid
+
+
+def _sweep(
+    grid: OccupancyGrid, distance_field: Callable[[tuple[float, float]], np.ndarray], navigable: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Distance fields (``-1`` where unreachable) of the two ends ``a``, ``b`` of the scene's longest path,
+    found by a double sweep (a: farthest from any cell, b: farthest from a).
+
+    A cell ``x`` at ``d(x, a) >= lo`` can be the goal of an episode starting ``lo`` m away or more: its own
+    field rises from 0 to ``d(x, a)`` along the path to ``a`` in steps of one grid edge (< 0.2 m), so it
+    passes through every band whose low end it reaches. That is the check "from the field".
+    """
+    def field_of(cell: np.ndarray) -> np.ndarray:
+        dist = np.asarray(distance_field(_cell_xy(grid, cell)), dtype=np.float64)
+        return np.where(np.isfinite(dist) & navigable, dist, -1.0)
+
+    start = np.argwhere(navigable)[0]
+    a = np.unravel_index(int(np.argmax(field_of(start))), navigable.shape)
+    reach_a = field_of(np.asarray(a))
+    b = np.unravel_index(int(np.argmax(reach_a)), navigable.shape)
+    return reach_a, field_of(np.asarray(b))
+
+
+def longest_geodesic(grid: OccupancyGrid, distance_field: Callable[[tuple[float, float]], np.ndarray]) -> float:
+    """The scene's longest walkable distance in metres (double-sweep estimate, exact on tree-like layouts)."""
+    navigable = _navigable(grid)
+    if not navigable.any():
+        return 0.0
+    reach_a, reach_b = _sweep(grid, distance_field, navigable)
+    return float(max(reach_a.max(), reach_b.max()))
 
 
 def generate_episodes(
@@ -350,29 +466,32 @@ def generate_episodes(
     num: int,
     seed: int = 0,
     bands: str | Sequence[str] = ("easy", "medium", "hard"),
-    episodes_per_scene: int = 50,
+    episodes_per_scene: int = 10,
     min_ratio: float = MIN_GEODESIC_RATIO,
     straight_keep_fraction: float = STRAIGHT_KEEP_FRACTION,
     sim_config: SimConfig | None = None,
     progress: Callable[[int], None] | None = None,
+    scene_offset: int = 0,
 ) -> list[Episode]:
-    """Generate ``num`` episodes over the first ``ceil(num / episodes_per_scene)`` scenes of ``split``.
+    """Generate ``num`` episodes over ``ceil(num / episodes_per_scene)`` scenes of ``split``, starting at its
+    ``scene_offset``-th scene (so a fresh test set can skip the scenes of another one).
 
-    Bands are balanced (round-robin over a shuffled order) and episodes are grouped by scene, so an
-    environment walking the list rebuilds as few scenes as possible. Deterministic in ``seed``.
-    ``progress(k)`` is called with the number of episodes added since the last call.
+    Few episodes per scene is the default because scene-to-scene variance dominates a score: 100 episodes
+    over 10 scenes say more than 200 over 4. Bands are balanced (round-robin over a shuffled order) and
+    episodes are grouped by scene, so an environment walking the list rebuilds as few scenes as possible.
+    Deterministic in ``seed``. ``progress(k)`` is called with the number of episodes added since the last call.
     """
     from autonav.sim.geodesic import distance_field
-    from autonav.sim.splits import SPLITS, scene_id as make_scene_id, scene_seeds
+    from autonav.sim.splits import scene_id as make_scene_id
 
-    if split not in SPLITS:
-        raise EpisodeError(f"split: unknown split '{split}' (known: {', '.join(SPLITS)})")
     if num < 1:
         raise EpisodeError(f"num: expected a positive number of episodes, got {num}")
+    if episodes_per_scene < 1:
+        raise EpisodeError(f"episodes_per_scene: expected >= 1, got {episodes_per_scene}")
     band_names = parse_bands(bands)
+    seeds = scene_range(split, scene_offset, math.ceil(num / episodes_per_scene))
     rng = np.random.default_rng(seed)
-    num_scenes = min(len(SPLITS[split]), max(1, math.ceil(num / max(1, episodes_per_scene))))
-    seeds = scene_seeds(split, num_scenes)
+    num_scenes = len(seeds)
     order = [band_names[i % len(band_names)] for i in range(num)]
     rng.shuffle(order)
     per_scene = [num // num_scenes + (1 if i < num % num_scenes else 0) for i in range(num_scenes)]
@@ -384,18 +503,33 @@ def generate_episodes(
             continue
         grid = scene_grid(scene_seed, sim_config)
         sid = make_scene_id(scene_seed)
+
+        def field(goal: tuple[float, float], grid: OccupancyGrid = grid) -> np.ndarray:
+            return distance_field(grid, goal)
+
         for band in order[cursor : cursor + count]:
-            ep = sample_episode(
-                grid, lambda g: distance_field(grid, g), rng, band, str(len(episodes)), sid,
-                min_ratio=min_ratio, straight_keep_fraction=straight_keep_fraction,
-            )
+            ep = sample_episode(grid, field, rng, band, str(len(episodes)), sid, min_ratio=min_ratio,
+                                straight_keep_fraction=straight_keep_fraction)
             if ep is None:
+                lo, hi = BANDS[band]
                 raise EpisodeError(
-                    f"could not sample a '{band}' episode ({BANDS[band][0]}-{BANDS[band][1]} m) in scene {sid} "
-                    f"of split {split}; the scene is too small for this band"
+                    f"scene {sid} of split {split} cannot hold a '{band}' episode ({lo}-{hi} m): its longest "
+                    f"walkable distance is {longest_geodesic(grid, field):.1f} m; leave out --bands {band}"
                 )
             episodes.append(ep)
             if progress is not None:
                 progress(1)
         cursor += count
     return episodes
+
+
+def scene_range(split: str, offset: int, wanted: int) -> list[int]:
+    """Seeds of ``wanted`` consecutive scenes of ``split`` from its ``offset``-th (fewer if the split ends)."""
+    from autonav.sim.splits import SPLITS
+
+    if split not in SPLITS:
+        raise EpisodeError(f"split: unknown split '{split}' (known: {', '.join(SPLITS)})")
+    seeds = SPLITS[split]
+    if not 0 <= offset < len(seeds):
+        raise EpisodeError(f"scene offset {offset}: expected 0 <= offset < {len(seeds)} (the scenes of split {split})")
+    return list(seeds[offset : offset + max(1, wanted)])

@@ -26,3 +26,7 @@ class ArchitectureError(AutonavError):
 
 class CheckpointError(AutonavError):
     """A checkpoint is missing, corrupt, or does not match the model it is loaded into."""
+
+
+class RunFolderError(AutonavError):
+    """An output folder is in use by another run, or holds something other than the run asked for."""

@@ -28,6 +28,7 @@ from autonav.episodes import Episode
 from autonav.metrics import EpisodeMetrics, aggregate
 from autonav.sim.agent import AgentState
 from autonav.sim.simulator import Simulator
+from autonav.utils.workers import ignore_sigint
 
 Task = Literal["pointnav", "imagenav"]
 
@@ -117,7 +118,8 @@ def evaluate(
     else:
         chunks = [list(c) for c in np.array_split(np.arange(len(episodes)), min(num_workers, len(episodes)))]
         records, trajectories = [], {}
-        with ProcessPoolExecutor(max_workers=len(chunks), mp_context=mp.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(max_workers=len(chunks), mp_context=mp.get_context("spawn"),
+                                 initializer=ignore_sigint) as pool:
             futures = [
                 pool.submit(_run_chunk, policy, [episodes[i] for i in c], task, config, split, record_trajectories, None)
                 for c in chunks

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import NamedTuple
 
 import torch
@@ -36,3 +37,22 @@ TINY_SEARCH: dict = {
     "demos": {"episodes": 6, "scenes": 2, "workers": 1, "max_steps": 60, "bands": ["easy"]},
 }
 """A search config small enough for a test: 32x32 images, a handful of frames, episodes and steps."""
+
+
+def save_tiny_agent(path: Path, max_steps: int = 10) -> Path:
+    """An untrained 32x32 GRU agent.pt (baseline encoder, feature 16), as `autonav eval` loads it."""
+    from autonav.config import to_dict
+    from autonav.retrain.agent import TrainedAgent, new_policy, save_agent
+    from autonav.search.config import SearchConfig
+    from autonav.search_space import baseline_architecture, build_encoder
+    from autonav.sim.simulator import SimConfig
+
+    config = SearchConfig(sim=SimConfig(width=32, height=32))
+    config.retrain.max_steps = max_steps
+    arch = baseline_architecture(4, 32)
+    torch.manual_seed(0)
+    agent = TrainedAgent(arch=arch, feature_dim=16, encoder=build_encoder(arch, 16), policy=new_policy(16, 8, seed=0),
+                         stage="bc", config=to_dict(config))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_agent(path, agent)
+    return path

@@ -4,6 +4,7 @@ episode selection errors, and SB3's SubprocVecEnv with its same-step autoreset."
 from __future__ import annotations
 
 import math
+import re
 import warnings
 
 import gymnasium as gym
@@ -81,21 +82,57 @@ def test_optional_sensors_and_panorama(episodes: list[Episode]) -> None:
         ImageNavConfig(sim=SimConfig(hfov=70.0), panorama=True)
 
 
-@pytest.mark.filterwarnings("ignore::UserWarning")
-def test_env_checkers(episodes: list[Episode]) -> None:
+SB3_IMAGE_CAVEATS = (
+    r"your observation (space )?(depth|normals) is an image but "
+    r"(its `dtype` is \(float32\)|the upper and lower bounds)",
+)
+"""The SB3 checker's only expected words: it takes every (H, W, C) Box for an image meant for its own CNN,
+which wants uint8 in [0, 255]. Depth in [0, 1] and unit normals are float by design (autonav's encoders read
+them as they are, SB3's CnnPolicy is never used), so these two caveats are expected; any other is a failure."""
+
+
+def checker_warnings(env: gym.Env) -> list[str]:
+    """Every warning of gymnasium's and SB3's env checkers on ``env``, less the expected SB3 image caveats."""
     from gymnasium.utils.env_checker import check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
+    found: list[str] = []
+    checks = (("gymnasium", lambda: check_env(env, skip_render_check=True)), ("sb3", lambda: sb3_check_env(env)))
+    for name, check in checks:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            check()
+        for w in caught:
+            text = str(w.message)
+            if name == "sb3" and any(re.search(p, text) for p in SB3_IMAGE_CAVEATS):
+                continue
+            found.append(f"{name}: {w.category.__name__}: {text}")
+    return found
+
+
+def test_env_checkers_raise_no_warning(episodes: list[Episode]) -> None:
     sensors = SensorConfig(normals=True, prev_action=True)
     for env in (
         PointNavEnv(PointNavConfig(sensors=sensors), "val"),  # self-sampled episodes
         ImageNavEnv(ImageNavConfig(sim=SimConfig(width=48, height=48)), "val", episodes),
     ):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            check_env(env, skip_render_check=True)
-            sb3_check_env(env)
+        assert checker_warnings(env) == [], type(env).__name__
         env.close()
+
+
+class _SeededByDefault(PointNavEnv):
+    """A PointNav env whose reset seeds itself by default: every unseeded reset replays the same episode
+    stream, the kind of slip gymnasium's checker reports only as a warning."""
+
+    def reset(self, *, seed: int | None = 0, options: dict | None = None):  # noqa: ANN201 - gymnasium's return
+        return super().reset(seed=seed, options=options)
+
+
+def test_checker_warnings_are_not_swallowed(episodes: list[Episode]) -> None:
+    env = _SeededByDefault(PointNavConfig(sim=SMALL), "val", episodes)
+    found = checker_warnings(env)
+    env.close()
+    assert any(w.startswith("gymnasium") and "default seed argument" in w for w in found), found
 
 
 def test_reward_is_eq1(episodes: list[Episode]) -> None:

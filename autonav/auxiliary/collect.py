@@ -46,6 +46,7 @@ from autonav.sim.normals import normals_from_depth
 from autonav.sim.simulator import SimConfig, Simulator
 from autonav.sim.worker_cache import close_worker_simulator, worker_simulator
 from autonav.sim.splits import SPLITS, scene_seeds
+from autonav.utils.workers import ignore_sigint
 
 COLLECTION_VERSION = 1
 RANDOM_WALK_PROBS = (0.5, 0.25, 0.25)
@@ -263,7 +264,7 @@ def collect_frames(
     try:
         if workers > 1 and len(jobs) > 1:
             ctx = mp.get_context("spawn")  # no fork after torch / PyBullet state exists in the parent
-            with ctx.Pool(min(workers, len(jobs))) as pool:
+            with ctx.Pool(min(workers, len(jobs)), initializer=ignore_sigint) as pool:
                 for entry in pool.imap_unordered(_collect_shard, jobs):
                     entries[entry["shard"]] = entry
                     bar.update(entry["frames"])

@@ -75,7 +75,9 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     map_path = save_png(out / "map.png", canvas[0].draw(trajectory, episode.start_xy, episode.goal_xy, config.success_distance))
     video_path = write_video(out / "episode.mp4", frames, fps=args.fps)
-    save_episodes(out / "episode.json.gz", [episode])
+    source = {"episodes_file": str(args.episodes)} if args.episodes is not None else \
+        {"split": args.split, "seed": args.seed, "bands": [args.band]}
+    save_episodes(out / "episode.json.gz", [episode], generator=source)
     record_dict = metrics.as_dict()
     (out / "metrics.json").write_text(json.dumps(record_dict, indent=2) + "\n")
     print(

@@ -1,7 +1,11 @@
 """``autonav episodes``: generate a PointNav/ImageNav episode file, or check one.
 
     autonav episodes --split val --num 500 --out episodes/val.json.gz [--seed 0] [--bands easy,medium,hard]
+    autonav episodes --split test --num 100 --scene-offset 500 --out episodes/fresh_test.json.gz
     autonav episodes --check episodes/val.json.gz
+
+The file records the scenes it uses (``scenes``) and how it was generated (``generator``), so that a
+held-out set can be checked against another; ``--scene-offset`` starts past the scenes another set used.
 """
 
 from __future__ import annotations
@@ -12,8 +16,21 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from autonav.episodes import BANDS, MIN_GEODESIC_RATIO, STRAIGHT_KEEP_FRACTION, generate_episodes, load_episodes, parse_bands, save_episodes
+from autonav.episodes import (
+    BANDS,
+    MIN_GEODESIC_RATIO,
+    STRAIGHT_KEEP_FRACTION,
+    Episode,
+    generate_episodes,
+    load_episodes,
+    parse_bands,
+    save_episodes,
+    scene_ids_of,
+    scene_range,
+)
 from autonav.errors import EpisodeError
+
+EPISODES_PER_SCENE = 10
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,7 +42,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--num", type=int, default=500, help="number of episodes (default: 500)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     p.add_argument("--bands", default=",".join(BANDS), help=f"comma-separated difficulty bands (default: {','.join(BANDS)})")
-    p.add_argument("--episodes-per-scene", type=int, default=50, help="episodes drawn per scene (default: 50)")
+    p.add_argument("--episodes-per-scene", type=int, default=EPISODES_PER_SCENE,
+                   help=f"episodes drawn per scene; few, since scene-to-scene variance dominates a score "
+                   f"(default: {EPISODES_PER_SCENE})")
+    p.add_argument("--scene-offset", type=int, default=0, metavar="K",
+                   help="skip the split's first K scenes, e.g. to hold out a test set disjoint from another "
+                   "(default: 0)")
     p.add_argument(
         "--straight-fraction", type=float, default=STRAIGHT_KEEP_FRACTION,
         help=f"fraction of episodes allowed to be near-straight, geodesic/Euclidean < {MIN_GEODESIC_RATIO} "
@@ -43,23 +65,31 @@ def run(args: argparse.Namespace) -> int:
         raise EpisodeError(f"--out {args.out}: expected a .json.gz file name")
     if not 0.0 <= args.straight_fraction <= 1.0:
         raise EpisodeError(f"--straight-fraction: expected a value in [0, 1], got {args.straight_fraction}")
+    for flag, value, low in (("--num", args.num, 1), ("--episodes-per-scene", args.episodes_per_scene, 1),
+                             ("--scene-offset", args.scene_offset, 0)):
+        if value < low:
+            raise EpisodeError(f"{flag}: expected >= {low}, got {value}")
     bands = parse_bands(args.bands)
+    scene_range(args.split, args.scene_offset, 1)  # the split and offset, before the progress bar
     with tqdm(total=args.num, desc=f"episodes {args.split}", unit="ep") as bar:
         episodes = generate_episodes(
             args.split, args.num, seed=args.seed, bands=bands, episodes_per_scene=args.episodes_per_scene,
-            straight_keep_fraction=args.straight_fraction, progress=bar.update,
+            straight_keep_fraction=args.straight_fraction, progress=bar.update, scene_offset=args.scene_offset,
         )
-    save_episodes(args.out, episodes)
+    generator = {"split": args.split, "seed": args.seed, "bands": bands, "episodes_per_scene": args.episodes_per_scene,
+                 "scene_offset": args.scene_offset, "straight_fraction": args.straight_fraction}
+    save_episodes(args.out, episodes, generator=generator)
     print(f"wrote {args.out}: {len(episodes)} episodes; {_describe(episodes)}")
     return 0
 
 
-def _describe(episodes: list) -> str:
+def _describe(episodes: list[Episode]) -> str:
     bands = Counter(str(ep.info.get("difficulty", "?")) for ep in episodes)
-    scenes = len({ep.scene_id for ep in episodes})
     straight = sum(
         1 for ep in episodes
         if ep.info.get("euclidean_distance") and ep.info["geodesic_distance"] / ep.info["euclidean_distance"] < MIN_GEODESIC_RATIO
     )
     band_text = ", ".join(f"{k} {v}" for k, v in sorted(bands.items()))
-    return f"{scenes} scenes; {band_text}; near-straight {straight}"
+    ids = scene_ids_of(episodes)
+    span = f"{ids[0]} ... {ids[-1]}" if len(ids) > 1 else ids[0]
+    return f"{len(ids)} scenes ({span}); {band_text}; near-straight {straight}"

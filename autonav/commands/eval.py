@@ -12,7 +12,15 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from autonav.episodes import Episode
+
+EPISODES_PER_SCENE = 5
+"""Generated evaluation episodes per scene (the score's variance is mostly between scenes)."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -27,6 +35,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="number of episodes (default 100; with --episodes-file: the first N, default all)")
     parser.add_argument("--episodes-file", default=None, help="Habitat-format .json.gz episodes instead of generated ones")
     parser.add_argument("--episode-seed", type=int, default=0, help="seed of the generated episodes (default 0)")
+    parser.add_argument("--episodes-per-scene", type=int, default=None,
+                        help="generated episodes per scene; few, since scene-to-scene variance dominates a score "
+                             f"(default {EPISODES_PER_SCENE}: 100 episodes over {100 // EPISODES_PER_SCENE} scenes)")
+    parser.add_argument("--scene-offset", type=int, default=None, metavar="K",
+                        help="generated episodes start at the split's K-th scene, to score on scenes another "
+                             "evaluation did not use (default 0)")
     parser.add_argument("--out", required=True, help="results JSON file")
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--deterministic", dest="deterministic", action="store_true", default=True,
@@ -48,7 +62,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from autonav.episodes import load_episodes
+    from autonav.episodes import BANDS, generate_episodes, load_episodes
     from autonav.errors import ConfigError
     from autonav.retrain.agent import load_agent
     from autonav.retrain.evaluate import (
@@ -57,15 +71,13 @@ def run(args: argparse.Namespace) -> int:
         evaluate_agent,
         format_table,
         json_safe,
-        make_episodes,
         summarize,
         task_config,
     )
     from autonav.retrain.plots import plot_spl_vs_distance, save_trajectory_maps
     from autonav.utils.checkpoint import atomic_write_json
 
-    if args.episodes is not None and args.episodes < 1:
-        raise ConfigError(f"--episodes: expected >= 1, got {args.episodes}")
+    check_episode_options(args)
     if args.workers < 0 or args.maps < 0:
         raise ConfigError("--workers and --maps: expected >= 0")
     out = Path(args.out)
@@ -90,7 +102,9 @@ def run(args: argparse.Namespace) -> int:
         episodes = episodes[: args.episodes] if args.episodes is not None else episodes
         check_split(episodes, args.split, args.episodes_file)
     else:
-        episodes = make_episodes(args.split, args.episodes or 100, args.episode_seed, config)
+        episodes = generate_episodes(args.split, args.episodes or 100, seed=args.episode_seed, bands=list(BANDS),
+                                     episodes_per_scene=args.episodes_per_scene, sim_config=config.sim,
+                                     scene_offset=args.scene_offset)
 
     start, load = time.perf_counter(), _load_average()
     with tqdm(total=len(episodes), desc=f"eval {args.split}", unit="ep", disable=args.no_progress) as bar:
@@ -108,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
         "checkpoint": str(args.checkpoint), "arch_string": agent.arch.to_string(), "stage": agent.stage,
         "blind": agent.blind, "split": args.split, "mode": "deterministic" if args.deterministic else "sampled",
         "seed": args.seed, "episodes_file": args.episodes_file, "episode_seed": args.episode_seed,
+        **scene_record(args, episodes),
         "num_episodes": len(episodes), "workers": args.workers, "seconds": round(seconds, 2),
         "load_average": load, **report, "files": {"spl_vs_distance": str(plot), "maps": [str(p) for p in maps]},
     }
@@ -118,6 +133,35 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(report))
     print(f"results {out}\nplot    {plot}\nmaps    {out.with_name(f'{out.stem}_maps')}")
     return 0
+
+
+def check_episode_options(args: argparse.Namespace) -> None:
+    """The episode-set options of both agents' evaluations; fills in the defaults of generated sets."""
+    from autonav.errors import ConfigError
+
+    if args.episodes is not None and args.episodes < 1:
+        raise ConfigError(f"--episodes: expected >= 1, got {args.episodes}")
+    if args.episodes_file is not None:
+        if args.scene_offset is not None or args.episodes_per_scene is not None:
+            raise ConfigError("--scene-offset and --episodes-per-scene: only for generated episodes, "
+                              "not with --episodes-file")
+        return
+    if args.episodes_per_scene is None:
+        args.episodes_per_scene = EPISODES_PER_SCENE
+    if args.scene_offset is None:
+        args.scene_offset = 0
+    if args.episodes_per_scene < 1:
+        raise ConfigError(f"--episodes-per-scene: expected >= 1, got {args.episodes_per_scene}")
+    if args.scene_offset < 0:
+        raise ConfigError(f"--scene-offset: expected >= 0, got {args.scene_offset}")
+
+
+def scene_record(args: argparse.Namespace, episodes: Sequence[Episode]) -> dict[str, object]:
+    """What results.json says about the scenes behind the score: which, and how they were chosen."""
+    from autonav.episodes import scene_ids_of
+
+    return {"scenes": scene_ids_of(episodes), "scene_offset": args.scene_offset,
+            "episodes_per_scene": args.episodes_per_scene}
 
 
 def _load_average() -> list[float] | None:

@@ -18,6 +18,8 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from autonav.retrain.stages import RetrainOutcome
+    from autonav.search.config import SearchConfig
+    from autonav.search_space import Architecture
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -61,27 +63,42 @@ def run(args: argparse.Namespace) -> int:
     from autonav.retrain.stages import parse_stages, run_retrain
     from autonav.search.config import load_search_config
     from autonav.search_space import load_architecture
+    from autonav.utils.run_folder import claim_run_folder
 
     arch = load_architecture(args.arch)
     config = load_search_config(args.config)
     if args.seed is not None:
         config = dataclasses.replace(config, seed=args.seed)
+    _check_architecture_file(arch, config, args.arch)
     if args.agent == "topological":
         return _run_topological(args, arch, config)
     if args.no_memory or args.loc_arch or args.vis_from or args.loc_from:
         raise ConfigError("--no-memory, --loc-arch, --vis-from and --loc-from: only with --agent topological")
     stages = parse_stages(args.stages, args.blind, args.inherit_supernet is not None)
-    outcome = run_retrain(arch, config, args.out, stages=stages, blind=args.blind,
-                          inherit_supernet=args.inherit_supernet, data_dir=args.data_dir, resume=args.resume,
-                          progress=not args.no_progress)
+    with claim_run_folder(args.out, "retrain"):
+        outcome = run_retrain(arch, config, args.out, stages=stages, blind=args.blind,
+                              inherit_supernet=args.inherit_supernet, data_dir=args.data_dir, resume=args.resume,
+                              progress=not args.no_progress)
     print(format_summary(outcome))
     return 0
 
 
-def _run_topological(args: argparse.Namespace, arch: object, config: object) -> int:
+def _check_architecture_file(arch: Architecture, config: SearchConfig, path: str) -> None:
+    """The retrain's input checks, with the file named: "in_channels: ..." alone does not say which file."""
+    from autonav.errors import ArchitectureError
+    from autonav.retrain.stages import check_architecture
+
+    try:
+        check_architecture(arch, config)
+    except ArchitectureError as err:
+        raise ArchitectureError(f"{path}: {err}") from None
+
+
+def _run_topological(args: argparse.Namespace, arch: Architecture, config: SearchConfig) -> int:
     from autonav.errors import ConfigError
     from autonav.search_space import load_architecture
     from autonav.topological.stages import parse_topological_stages, run_topological_retrain
+    from autonav.utils.run_folder import claim_run_folder
 
     if args.blind or args.inherit_supernet:
         raise ConfigError("--blind and --inherit-supernet: only for the GRU agent (--agent gru)")
@@ -89,11 +106,13 @@ def _run_topological(args: argparse.Namespace, arch: object, config: object) -> 
     if args.loc_arch and not memory:
         raise ConfigError("--loc-arch: the memory-less agent (--no-memory) has no localisation network")
     loc_arch = load_architecture(args.loc_arch) if args.loc_arch else None
+    if loc_arch is not None:
+        _check_architecture_file(loc_arch, config, args.loc_arch)
     stages = parse_topological_stages(args.stages, memory)
-    outcome = run_topological_retrain(arch, config, args.out, stages=stages, memory=memory,  # type: ignore[arg-type]
-                                      loc_arch=loc_arch, data_dir=args.data_dir, vis_from=args.vis_from,
-                                      loc_from=args.loc_from, resume=args.resume,
-                                      progress=not args.no_progress)
+    with claim_run_folder(args.out, "retrain-topological"):
+        outcome = run_topological_retrain(arch, config, args.out, stages=stages, memory=memory, loc_arch=loc_arch,
+                                          data_dir=args.data_dir, vis_from=args.vis_from, loc_from=args.loc_from,
+                                          resume=args.resume, progress=not args.no_progress)
     print(format_summary(outcome))
     return 0
 

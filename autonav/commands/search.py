@@ -22,12 +22,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from autonav.search.pipeline import run_search
+    from autonav.utils.run_folder import claim_run_folder
 
     config = load_search_config(args.config)
     if args.seed is not None:
         config = dataclasses.replace(config, seed=args.seed)
-    outcome = run_search(config, args.out, resume=args.resume, progress=not args.no_progress)
+    with claim_run_folder(args.out, "search"):  # before the heavy imports, so a refusal is instant
+        from autonav.search.pipeline import run_search
+
+        outcome = run_search(config, args.out, resume=args.resume, progress=not args.no_progress)
     print(format_summary(outcome))
     return 0
 

@@ -117,6 +117,19 @@ class RetrainPPOConfig(PPOConfig):
 
     total_steps: int = 16384
     """Environment steps in total over all envs (rounded up to whole rollouts)."""
+    # Fine-tuning an imitation policy, not learning from scratch: a smaller step, a smaller trust region and
+    # almost no entropy bonus (which would only flatten the imitated action distribution), a critic fitted
+    # before the first policy update, and an unclipped value loss (returns of 4-12 against a clip of 0.1).
+    lr: float = 1e-4
+    """Adam learning rate (PPOConfig's 2.5e-4 is for a policy trained from scratch)."""
+    clip_coef: float = 0.1
+    """Clipping range of the probability ratio."""
+    entropy_coef: float = 0.001
+    """Weight of the entropy bonus."""
+    clip_value_loss: bool = False
+    """Clip the value update too (off: the critic must be free to reach returns far from its start)."""
+    critic_warmup_updates: int = 4
+    """Value-only rollouts before the first policy update."""
     num_envs: int = 2
     """Parallel PointNav environments (one ``SubprocVecEnv`` worker process each; the seed uses 16)."""
     scenes: int = 0

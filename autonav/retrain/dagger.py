@@ -45,6 +45,7 @@ import torch
 from autonav.config import to_dict
 from autonav.data.shards import read_index, write_index
 from autonav.utils.files import atomic_write_bytes
+from autonav.utils.workers import ignore_sigint
 from autonav.episodes import Episode, episode_from_dict, generate_episodes
 from autonav.errors import ConfigError
 from autonav.policy import Demonstration, NO_ACTION, observations_to_image, pointgoal_from_observations
@@ -180,13 +181,6 @@ def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
-def _ignore_sigint() -> None:
-    """Pool initializer: Ctrl-C is the parent's to report; workers just stop with it."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 # ------------------------------------------------------------------------------------------------ a round
 @dataclass(frozen=True)
 class RoundSpec:
@@ -245,7 +239,7 @@ def collect_round(
     if todo:
         if spec.workers > 1 and len(todo) > 1:
             ctx = mp.get_context("spawn")
-            with ctx.Pool(min(spec.workers, len(todo)), initializer=_ignore_sigint) as pool:
+            with ctx.Pool(min(spec.workers, len(todo)), initializer=ignore_sigint) as pool:
                 for _ in pool.imap_unordered(_collect_shard, todo):
                     done += 1
                     if progress:

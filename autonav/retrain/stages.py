@@ -71,7 +71,7 @@ from autonav.retrain.evaluate import (
     make_episodes,
     task_config,
 )
-from autonav.search.config import SearchConfig, same_config
+from autonav.search.config import SearchConfig, config_difference
 from autonav.search.demos import DemoSet
 from autonav.search_space import (
     Architecture,
@@ -165,8 +165,11 @@ def _check_out_dir(layout: _Layout, config: SearchConfig, run_info: dict[str, An
     out = layout.out
     saved_cfg, saved_run = out / "config.yaml", out / "run.json"
     if saved_cfg.is_file():
-        if not same_config(yaml.safe_load(saved_cfg.read_text()), config):
-            raise ConfigError(f"{saved_cfg}: this retrain folder was started with another config; use another --out")
+        diff = config_difference(yaml.safe_load(saved_cfg.read_text()), config)
+        if diff is not None:
+            key, before_value, now = diff
+            raise ConfigError(f"{saved_cfg}: this retrain folder was started with another config ({key}: "
+                              f"{before_value!r} there, {now!r} now); use another --out")
         before = json.loads(saved_run.read_text()) if saved_run.is_file() else {}
         if before.get("agent") != run_info.get("agent"):
             raise ConfigError(f"{saved_run}: this folder holds a {before.get('agent') or 'gru'} agent's retrain, not a "

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from autonav.auxiliary.config import AuxiliaryConfig
 from autonav.config import load_config
@@ -154,25 +154,37 @@ class SearchConfig:
         self.auxiliary = dataclasses.replace(self.auxiliary, seed=self.seed)
 
 
-def same_config(saved: object, config: SearchConfig) -> bool:
-    """Whether a run folder's saved ``config.yaml`` (plain data) describes ``config``.
+def config_difference(saved: object, config: SearchConfig) -> tuple[str, Any, Any] | None:
+    """The first dotted key on which a run folder's saved ``config.yaml`` (plain data) and ``config`` differ,
+    with the saved and the current value; None when the saved document describes ``config``.
 
     The saved document is read back through the schema first, so a field added to autonav after the folder
-    was made compares at its default instead of making every older folder unresumable.
+    was made compares at its default instead of making every older folder unresumable. A document the
+    schema refuses is compared as it is, so the answer still names a key.
     """
-    import json
-
-    from autonav.config import from_dict, to_dict
+    from autonav.config import first_difference, from_dict, to_dict
     from autonav.errors import ConfigError
 
-    def plain(c: SearchConfig) -> object:
-        return json.loads(json.dumps(to_dict(c)))
-
+    current = _plain(to_dict(config))
     try:
-        before = from_dict(SearchConfig, saved)  # type: ignore[arg-type]
+        before = _plain(to_dict(from_dict(SearchConfig, saved)))
     except (ConfigError, TypeError, ValueError):
-        return False
-    return plain(before) == plain(config)
+        before = _plain(saved) if isinstance(saved, dict) else saved
+    if not isinstance(before, dict):
+        return ("<root>", before, current)
+    return first_difference(before, current)
+
+
+def same_config(saved: object, config: SearchConfig) -> bool:
+    """Whether a run folder's saved ``config.yaml`` (plain data) describes ``config``."""
+    return config_difference(saved, config) is None
+
+
+def _plain(obj: Any) -> Any:
+    """JSON round trip: tuples become lists, as YAML reads them back."""
+    import json
+
+    return json.loads(json.dumps(obj, default=str))
 
 
 def load_search_config(path: str | Path) -> SearchConfig:

@@ -31,6 +31,7 @@ from autonav.errors import ConfigError, EpisodeError
 from autonav.policy.bc import Demonstration
 from autonav.sim.simulator import SimConfig
 from autonav.sim.splits import parse_scene_id
+from autonav.utils.workers import ignore_sigint
 
 NUM_MOTION_ACTIONS = 3
 EPISODES_PER_SHARD = 8
@@ -134,7 +135,7 @@ def collect_demonstrations(
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="demonstrations", unit="shard", disable=not progress)
     if todo:
         if workers > 1 and len(todo) > 1:
-            with mp.get_context("spawn").Pool(min(workers, len(todo))) as pool:
+            with mp.get_context("spawn").Pool(min(workers, len(todo)), initializer=ignore_sigint) as pool:
                 for _ in pool.imap_unordered(_demonstrate_shard, todo):
                     bar.update(1)
         else:

@@ -31,11 +31,12 @@ from autonav.auxiliary.trainer import train_auxiliary
 from autonav.config import to_dict
 from autonav.errors import ConfigError
 from autonav.search.bc_search import BCSearch, RandomComparison, compare_with_random
-from autonav.search.config import SearchConfig, same_config
+from autonav.search.config import SearchConfig, config_difference
 from autonav.search.demos import collect_demonstrations, load_demonstrations, split_demonstrations
 from autonav.search.plots import plot_beta_history
 from autonav.search_space import build_supernet, save_architecture
 from autonav.utils.checkpoint import atomic_write_bytes, atomic_write_json, load_checkpoint
+from autonav.utils.run_folder import check_kind, is_empty, record_kind
 
 IN_CHANNELS = 4  # RGB-D, the seed's input
 
@@ -55,17 +56,22 @@ class SearchOutcome:
 
 
 def _check_out_dir(out_dir: Path, config: SearchConfig, resume: bool) -> None:
-    """A fresh search needs an empty folder; a resumed one needs the same config it started with."""
+    """A fresh search needs an empty folder; a resumed one a search folder with the config it started with."""
+    check_kind(out_dir, "search")
     saved = out_dir / "config.yaml"
     resolved = json.loads(json.dumps(to_dict(config)))  # tuples -> lists, as YAML reads them back
     if saved.is_file():
         if not resume:
             raise ConfigError(f"{out_dir}: holds an earlier search; pass --resume to continue it or choose another --out")
-        if not same_config(yaml.safe_load(saved.read_text()), config):
-            raise ConfigError(f"{saved}: the search in this folder was started with another config; use another --out")
-    elif out_dir.exists() and any(out_dir.iterdir()) and not resume:
-        raise ConfigError(f"{out_dir}: folder is not empty; choose another --out")
+        difference = config_difference(yaml.safe_load(saved.read_text()), config)
+        if difference is not None:
+            key, before, now = difference
+            raise ConfigError(f"{saved}: the search in this folder was started with another config ({key}: "
+                              f"{before!r} there, {now!r} now); use another --out")
+    elif not is_empty(out_dir):
+        raise ConfigError(f"{out_dir}: folder is not empty and holds no search; choose another --out")
     out_dir.mkdir(parents=True, exist_ok=True)
+    record_kind(out_dir, "search")
     atomic_write_bytes(saved, yaml.safe_dump(resolved, sort_keys=False).encode())
 
 

@@ -36,6 +36,12 @@ BASELINE_OPS: tuple[str, ...] = ("conv7x7", "conv3x3", "conv3x3", "conv3x3")
 
 PAPER_IMAGE_SIZE = 256
 
+DOCUMENT_FIELDS: tuple[str, ...] = (
+    "format", "format_version", "arch_string", "space", "ops", "in_channels", "image_size", "params", "macs",
+    "flops", "complexity", "layers", "beta", "provenance",
+)
+"""Top-level fields of an architecture file (:func:`architecture_to_dict`); any other is refused."""
+
 
 @dataclass(frozen=True)
 class Architecture:
@@ -269,10 +275,48 @@ def architecture_from_dict(data: object, source: str = "<architecture>") -> Arch
         provenance = data.get("provenance") or {}
         if not isinstance(provenance, dict):
             raise ArchitectureError(f"provenance: expected an object, got {type(provenance).__name__}")
-        return Architecture(data["space"], tuple(data["ops"]), data["in_channels"], data["image_size"],
+        unknown = sorted(str(k) for k in data if k not in DOCUMENT_FIELDS)
+        if unknown:
+            raise ArchitectureError(f"{unknown[0]}: unknown field (known: {', '.join(DOCUMENT_FIELDS)})")
+        arch = Architecture(data["space"], tuple(data["ops"]), data["in_channels"], data["image_size"],
                             beta, provenance)
+        _check_consistent(arch, data)
+        return arch
     except ArchitectureError as err:
         raise ArchitectureError(f"{source}: {err}") from None
+
+
+def _check_consistent(arch: Architecture, data: dict[str, Any]) -> None:
+    """``arch_string`` and ``layers`` restate ``ops``; a hand edit of one of them alone must not be ignored."""
+    text = data.get("arch_string")
+    if text is not None:
+        if not isinstance(text, str):
+            raise ArchitectureError(f"arch_string: expected a string, got {text!r:.80}")
+        try:
+            stated = Architecture.from_string(text, arch.in_channels, arch.image_size)
+        except ArchitectureError as err:
+            raise ArchitectureError(f"arch_string: {err}") from None
+        if (stated.space, stated.ops) != (arch.space, arch.ops):
+            raise ArchitectureError(f"arch_string: {text!r} contradicts space and ops ({arch.to_string()}); "
+                                    "fix one of them")
+    layers = data.get("layers")
+    if layers is None:
+        return
+    space = get_space(arch.space)
+    expected = [(slot.name, op) for slot, op in zip(space.slots, space.full_ops(arch.ops))]
+    if not isinstance(layers, list) or not all(isinstance(row, dict) for row in layers):
+        raise ArchitectureError("layers: expected a list of {\"slot\": ..., \"op\": ...} per layer")
+    found = [(row.get("slot"), row.get("op")) for row in layers]
+    for i in range(max(len(found), len(expected))):
+        got = found[i] if i < len(found) else None
+        want = expected[i] if i < len(expected) else None
+        if got != want:
+            raise ArchitectureError(f"layers[{i}]: {_layer_text(got)} contradicts space and ops, which give "
+                                    f"{_layer_text(want)}; fix one of them")
+
+
+def _layer_text(layer: tuple[Any, Any] | None) -> str:
+    return "no layer" if layer is None else f"{layer[0]}={layer[1]}"
 
 
 def load_architecture(path: str | Path) -> Architecture:
@@ -288,6 +332,8 @@ def load_architecture(path: str | Path) -> Architecture:
         raise ArchitectureError(f"{path}: not valid JSON (line {err.lineno}, column {err.colno})") from None
     except ValueError:  # not UTF-8 text, e.g. a pickle or checkpoint passed by mistake
         raise ArchitectureError(f"{path}: not valid JSON (not UTF-8 text)") from None
+    except RecursionError:
+        raise ArchitectureError(f"{path}: JSON nested too deeply to be an architecture file") from None
     return architecture_from_dict(data, str(path))
 
 

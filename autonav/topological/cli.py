@@ -15,7 +15,7 @@ from typing import Any
 
 from autonav.config import from_dict
 from autonav.errors import CheckpointError, ConfigError
-from autonav.episodes import BANDS, load_episodes
+from autonav.episodes import BANDS, generate_episodes, load_episodes
 
 
 def parse_max_nodes(text: str | None, max_steps: int) -> int | None:
@@ -50,8 +50,8 @@ def run_topological_eval(args: argparse.Namespace, state: dict[str, Any]) -> int
     from autonav.retrain.plots import plot_spl_vs_distance
     from autonav.search.config import SearchConfig
     from autonav.topological.checkpoint import load_topological_agent
+    from autonav.commands.eval import scene_record
     from autonav.topological.evaluate import (
-        episodes_for,
         evaluate_topological,
         node_statistics,
         record_graph_episodes,
@@ -80,7 +80,9 @@ def run_topological_eval(args: argparse.Namespace, state: dict[str, Any]) -> int
         if any(ep.goal_image_pose is None for ep in episodes):
             raise ConfigError(f"{args.episodes_file}: ImageNav needs goal_image_pose in every episode")
     else:
-        episodes = episodes_for(topo, config.sim, args.split, args.episodes or 100, args.episode_seed, bands)
+        episodes = generate_episodes(args.split, args.episodes or 100, seed=args.episode_seed,
+                                     bands=list(bands or topo.task.bands), episodes_per_scene=args.episodes_per_scene,
+                                     sim_config=config.sim, scene_offset=args.scene_offset)
 
     out = Path(args.out)
     start = time.perf_counter()
@@ -105,6 +107,7 @@ def run_topological_eval(args: argparse.Namespace, state: dict[str, Any]) -> int
         "max_nodes": agent.policy.capacity if agent.use_memory else 0, "threshold": agent.threshold,
         "split": args.split, "mode": "deterministic" if args.deterministic else "sampled", "seed": args.seed,
         "episodes_file": args.episodes_file, "episode_seed": args.episode_seed, "bands": bands or topo.task.bands,
+        **scene_record(args, episodes),
         "num_episodes": len(episodes), "workers": args.workers, "seconds": round(seconds, 2),
         "load_average": [round(v, 2) for v in os.getloadavg()], **report, "nodes": nodes,
         "files": {"spl_vs_distance": str(plot), "graphs": [str(p) for p in pictures]},

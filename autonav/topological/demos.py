@@ -70,6 +70,7 @@ from autonav.sim.geodesic import lookup
 from autonav.sim.simulator import SimConfig, Simulator
 from autonav.sim.worker_cache import close_worker_simulator, worker_simulator
 from autonav.sim.splits import SPLITS, scene_seeds
+from autonav.utils.workers import ignore_sigint
 
 KIND = "multigoal-demonstrations"
 VERSION = 1
@@ -393,7 +394,7 @@ def collect_multigoal_demos(
                disable=not progress)
     try:
         if config.workers > 1 and len(todo) > 1:
-            with mp.get_context("spawn").Pool(min(config.workers, len(todo))) as pool:
+            with mp.get_context("spawn").Pool(min(config.workers, len(todo)), initializer=ignore_sigint) as pool:
                 for entry in pool.imap_unordered(_demonstrate_shard, todo):
                     entries[entry["shard"]] = entry
                     bar.update(1)

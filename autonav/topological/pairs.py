@@ -54,6 +54,7 @@ from autonav.sim.occupancy import OccupancyGrid
 from autonav.sim.simulator import SimConfig, Simulator
 from autonav.sim.worker_cache import close_worker_simulator, worker_simulator
 from autonav.sim.splits import SPLITS, scene_seeds
+from autonav.utils.workers import ignore_sigint
 
 TRIPLET_VERSION = 1
 ROLES = ("anchor", "positive", "negative")
@@ -296,7 +297,7 @@ def collect_triplets(
     try:
         if config.workers > 1 and len(jobs) > 1:
             ctx = mp.get_context("spawn")  # no fork after torch / PyBullet state exists in the parent
-            with ctx.Pool(min(config.workers, len(jobs))) as pool:
+            with ctx.Pool(min(config.workers, len(jobs)), initializer=ignore_sigint) as pool:
                 for entry in pool.imap_unordered(_collect_shard, jobs):
                     entries[entry["shard"]] = entry
                     bar.update(entry["frames"])

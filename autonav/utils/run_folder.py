@@ -1,0 +1,182 @@
+"""Run folders: one run at a time per folder, and a record of what kind of run a folder holds.
+
+Two ``autonav search --resume`` (or ``retrain --resume``) on one ``--out`` would duplicate the work and race
+on every file, and ``--resume`` into a folder of another kind would write a search over a retrain. So the
+commands claim their folder before they start::
+
+    with claim_run_folder(out, "search"):
+        run_search(config, out, resume=True)
+
+The lock is ``fcntl.flock`` on ``OUT/.lock``, which holds the owner's PID for the refusal message. The
+kernel drops a flock when its process dies, however it dies, so a killed run never blocks the next one and
+there is no stale-lock clean-up to get wrong. The kind is ``OUT/run_kind.json``; folders written before it
+existed are recognised from the files their run writes (:func:`folder_kind`).
+
+No torch import here: the commands call this before they load the heavy modules, so a refusal is instant.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from autonav import __version__
+from autonav.errors import RunFolderError
+from autonav.utils.files import atomic_write_json
+
+LOCK_NAME = ".lock"
+KIND_NAME = "run_kind.json"
+BOOKKEEPING: frozenset[str] = frozenset({LOCK_NAME, KIND_NAME})
+"""Files the claim itself writes; a folder holding only these is still empty for a new run."""
+RUN_KINDS: tuple[str, ...] = ("search", "retrain", "retrain-topological")
+
+
+def is_empty(out: str | Path) -> bool:
+    """True when ``out`` is missing or holds nothing but the claim's own files (a new run may start there)."""
+    out = Path(out)
+    if not out.is_dir():
+        return not out.exists()
+    return all(entry.name in BOOKKEEPING for entry in out.iterdir())
+
+
+def folder_kind(out: str | Path) -> str | None:
+    """The kind of run ``out`` holds (one of :data:`RUN_KINDS`), or None if it holds none."""
+    out = Path(out)
+    record = out / KIND_NAME
+    if record.is_file():
+        return _read_kind(record)
+    return _kind_from_files(out)
+
+
+def check_kind(out: str | Path, kind: str) -> None:
+    """Refuse a folder that holds another kind of run, or files that are no run at all."""
+    if kind not in RUN_KINDS:
+        raise ValueError(f"unknown run kind {kind!r} (known: {', '.join(RUN_KINDS)})")
+    if is_empty(out):
+        return
+    found = folder_kind(out)
+    if found is None:
+        raise RunFolderError(f"{out}: folder is not empty and holds no autonav run; choose another --out")
+    if found != kind:
+        raise RunFolderError(f"{out}: holds a {found} run, not a {kind} run; choose another --out")
+
+
+def record_kind(out: str | Path, kind: str) -> None:
+    """Write ``out/run_kind.json`` unless the folder already has one (a run never changes kind)."""
+    if kind not in RUN_KINDS:
+        raise ValueError(f"unknown run kind {kind!r} (known: {', '.join(RUN_KINDS)})")
+    record = Path(out) / KIND_NAME
+    if not record.is_file():
+        atomic_write_json(record, {"kind": kind, "autonav_version": __version__})
+
+
+@contextmanager
+def claim_run_folder(out: str | Path, kind: str) -> Iterator[Path]:
+    """Hold ``out`` exclusively for the body, after checking that it is empty or holds a ``kind`` run.
+
+    A refused or failed start that wrote nothing leaves the folder as it was (no lock file, no record).
+    """
+    out = Path(out)
+    created = not out.exists()
+    if not created and not out.is_dir():
+        raise RunFolderError(f"{out}: exists and is not a folder; choose another --out")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise RunFolderError(f"{out}: cannot create the folder ({err.strerror}); choose another --out") from None
+    had = {name for name in BOOKKEEPING if (out / name).exists()}
+    fd = _lock(out)
+    try:
+        try:
+            check_kind(out, kind)
+        except RunFolderError:
+            _forget(out, BOOKKEEPING - had, created=False)
+            raise
+        record_kind(out, kind)
+        yield out
+    finally:
+        if is_empty(out):  # the run stopped before writing anything: undo the claim's own files
+            _forget(out, BOOKKEEPING - had, created=created)
+        os.close(fd)
+
+
+def _read_kind(record: Path) -> str:
+    try:
+        kind = json.loads(record.read_text()).get("kind")
+    except (OSError, ValueError, AttributeError):
+        kind = None
+    if kind not in RUN_KINDS:
+        raise RunFolderError(f"{record}: not a run-kind record (expected {{\"kind\": one of {list(RUN_KINDS)}}})")
+    return str(kind)
+
+
+def _kind_from_files(out: Path) -> str | None:
+    """Folders from before ``run_kind.json``: a retrain has config.yaml + run.json, a search config.yaml and
+    its first stage's files, or a finished search architecture.json + search_summary.json."""
+    if (out / "config.yaml").is_file() and (out / "run.json").is_file():
+        try:
+            agent = json.loads((out / "run.json").read_text()).get("agent")
+        except (OSError, ValueError, AttributeError):
+            raise RunFolderError(f"{out / 'run.json'}: unreadable run record; choose another --out") from None
+        return "retrain-topological" if agent == "topological" else "retrain"
+    if (out / "config.yaml").is_file() and ((out / "stage1").is_dir() or (out / "data" / "frames_train").is_dir()):
+        return "search"
+    if (out / "architecture.json").is_file() and (out / "search_summary.json").is_file():
+        return "search"
+    return None
+
+
+def _lock(out: Path) -> int:
+    """An fd holding the flock on ``out/.lock``; refuses at once (no waiting) when another process holds it.
+
+    After locking, the path must still name the locked file: a run that gave its claim back unlinks the
+    file, and a lock on the orphaned inode would exclude nobody.
+    """
+    path = out / LOCK_NAME
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _read_pid(fd)
+            os.close(fd)
+            raise RunFolderError(f"{out}: in use by another autonav run (PID {holder}); wait for it to finish "
+                                 "or choose another --out") from None
+        if _same_file(fd, path):
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())
+            return fd
+        os.close(fd)
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    try:
+        return os.fstat(fd).st_ino == os.stat(path).st_ino
+    except FileNotFoundError:
+        return False
+
+
+def _read_pid(fd: int) -> str:
+    text = os.pread(fd, 32, 0).decode(errors="replace").strip()
+    return text if text.isdigit() else "unknown"
+
+
+def _forget(out: Path, names: frozenset[str] | set[str], created: bool) -> None:
+    for name in names:
+        try:
+            (out / name).unlink()
+        except FileNotFoundError:
+            pass
+    if created:
+        try:
+            out.rmdir()
+        except OSError:
+            pass
+
+
+__all__ = ["BOOKKEEPING", "KIND_NAME", "LOCK_NAME", "RUN_KINDS", "check_kind", "claim_run_folder", "folder_kind",
+           "is_empty", "record_kind"]
