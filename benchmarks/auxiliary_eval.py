@@ -8,11 +8,17 @@ several uniformly sampled supernet paths and for the baseline. Prints a table an
 
     python benchmarks/auxiliary_eval.py                 # quick CPU budget, 64x64 RGB-D
     python benchmarks/auxiliary_eval.py --budget large  # more scenes, frames and steps
+
+Variants of Stage 1 are compared on the same frames and budget by running it once per variant, e.g.
+``--precision fp32 --decoder-bilinear-levels 0`` against ``--precision bf16 --decoder-bilinear-levels 1``
+(``--skip-supernet --iterations 300`` for a short baseline-only comparison); each variant trains into
+its own folder, so the runs do not resume each other.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -49,7 +55,7 @@ BUDGETS = {
 def _row(name: str, arch: str, m: dict[str, float], seconds: float) -> str:
     return (f"{name:<10} {arch:<40} {m['depth_l1_m']:>8.3f} {m['depth_l1_const_m']:>8.3f} "
             f"{100 * m['depth_gain']:>6.1f}% {m['normals_deg']:>8.1f} {m['egomotion_acc']:>7.3f} "
-            f"{m['reconstruction_l1']:>7.3f} {seconds:>7.0f}")
+            f"{m['reconstruction_l1']:>7.3f} {m['train_loss']:>7.3f} {seconds:>7.0f}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -64,6 +70,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--feature-dim", type=int, default=256)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--skip-baseline", action="store_true")
+    parser.add_argument("--skip-supernet", action="store_true")
+    parser.add_argument("--train-seed", type=int, default=None,
+                        help="seed of training only (default --seed): same frames, another run, for the noise")
+    parser.add_argument("--precision", choices=("auto", "bf16", "fp32"), default=AuxiliaryConfig.precision)
+    parser.add_argument("--decoder-bilinear-levels", type=int, default=AuxiliaryConfig.decoder_bilinear_levels)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     budget = BUDGETS[args.budget]
@@ -77,47 +88,54 @@ def main(argv: list[str] | None = None) -> int:
                                      args.image_size, args.workers, args.seed + 1))
     collect_s = time.time() - t0
     mean_depth = training_mean_depth(train)
+    train_seed = args.seed if args.train_seed is None else args.train_seed
     config = AuxiliaryConfig(iterations=iterations, checkpoint_every=max(100, iterations // 5), log_every=20,
-                             seed=args.seed)
+                             seed=train_seed, precision=args.precision,
+                             decoder_bilinear_levels=args.decoder_bilinear_levels)
+    variant = f"{args.precision}-bl{args.decoder_bilinear_levels}-it{iterations}"
+    variant += f"-s{train_seed}" if train_seed != args.seed else ""
     eval_kw: dict[str, Any] = dict(mean_depth=mean_depth, max_frames=None, batch_size=64,
                                    mask_collisions=config.mask_collisions, grid_frames=6)
     rows: list[dict[str, Any]] = []
 
-    torch.manual_seed(args.seed)
-    supernet = build_supernet("S", 4, args.feature_dim, args.image_size)
-    t = time.time()
-    sup = train_auxiliary(supernet, config, train, root / "supernet", resume=True)
-    sup_s = time.time() - t
-    for j, path in enumerate(distinct_paths(supernet, args.paths, args.seed + 17)):
-        metrics = evaluate_auxiliary(sup.model, sup.heads, val, arch=path, calibration=train,
-                                     calibration_batches=config.bn_calibration_batches,
-                                     grid_path=root / "supernet" / f"val_grid_path{j}.png", **eval_kw)
-        ops = "-".join(supernet.space.ops_of(path))
-        rows.append({"model": "supernet", "arch": ops, "indices": path, "train_s": sup_s, **metrics})
+    if not args.skip_supernet:
+        torch.manual_seed(train_seed)
+        supernet = build_supernet("S", 4, args.feature_dim, args.image_size)
+        t = time.time()
+        sup = train_auxiliary(supernet, config, train, root / f"supernet-{variant}", resume=True)
+        sup_s = time.time() - t
+        for j, path in enumerate(distinct_paths(supernet, args.paths, train_seed + 17)):
+            metrics = evaluate_auxiliary(sup.model, sup.heads, val, arch=path, calibration=train,
+                                         calibration_batches=config.bn_calibration_batches,
+                                         grid_path=root / f"supernet-{variant}" / f"val_grid_path{j}.png", **eval_kw)
+            ops = "-".join(supernet.space.ops_of(path))
+            rows.append({"model": "supernet", "arch": ops, "indices": path, "train_s": sup_s,
+                         "train_loss": sup.losses["total"], **metrics})
 
     if not args.skip_baseline:
-        torch.manual_seed(args.seed)
+        torch.manual_seed(train_seed)
         arch = baseline_architecture(4, args.image_size)
         encoder = build_encoder(arch, args.feature_dim)
         t = time.time()
-        base = train_auxiliary(encoder, config, train, root / "baseline", resume=True)
+        base = train_auxiliary(encoder, config, train, root / f"baseline-{variant}", resume=True)
         base_s = time.time() - t
-        metrics = evaluate_auxiliary(base.model, base.heads, val, grid_path=root / "baseline" / "val_grid.png",
-                                     **eval_kw)
+        grid = root / f"baseline-{variant}" / "val_grid.png"
+        metrics = evaluate_auxiliary(base.model, base.heads, val, grid_path=grid, **eval_kw)
         rows.append({"model": "baseline", "arch": "-".join(arch.ops), "indices": list(arch.indices),
-                     "train_s": base_s, **metrics})
+                     "train_s": base_s, "train_loss": base.losses["total"], **metrics})
 
     print(f"\nauxiliary_eval ({args.budget}): {budget.train_frames} train frames from {budget.train_scenes} scenes, "
           f"{val.num_frames} val frames from {budget.val_scenes} held-out scenes, {args.image_size}x"
           f"{args.image_size} RGB-D, {iterations} steps x {config.batch_size} pairs, collection {collect_s:.0f}s, "
-          f"train mean depth {mean_depth:.3f} m")
+          f"train mean depth {mean_depth:.3f} m; precision {args.precision}, decoder bilinear levels "
+          f"{args.decoder_bilinear_levels}, {args.threads} threads, load avg {os.getloadavg()[0]:.2f}")
     print(f"{'model':<10} {'architecture':<40} {'depthL1':>8} {'constL1':>8} {'gain':>7} {'normals°':>8} "
-          f"{'ego acc':>7} {'recon':>7} {'train s':>7}")
+          f"{'ego acc':>7} {'recon':>7} {'loss':>7} {'train s':>7}")
     for r in rows:
         print(_row(r["model"], r["arch"], r, r["train_s"]))
     ok = all(r["depth_gain"] >= 0.3 and r["egomotion_acc"] >= 0.8 for r in rows)
     print(f"goals (depth gain >= 30 %, egomotion acc >= 0.8) met by every row: {ok}")
-    atomic_write_json(root / "results.json", {"budget": args.budget, "config": to_dict(config),
+    atomic_write_json(root / f"results-{variant}.json", {"budget": args.budget, "config": to_dict(config),
                                               "collect_s": collect_s, "rows": rows})
     return 0
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from autonav.utils.precision import check_precision
+
 TASKS = ("depth", "normals", "reconstruction", "egomotion", "prediction")
 """The five decoders of §3.2: D, S, R, E, P (Eq. 4-8)."""
 
@@ -28,6 +30,8 @@ class AuxiliaryConfig:
     """lambda per task (Eq. 9); a task that is absent or has weight 0 gets no decoder at all."""
     decoder_width: int = 32
     """Channels of the first decoder block; halved at each upsampling, never below 8."""
+    decoder_bilinear_levels: int = 0
+    """Last 2x upsamplings of D, S, R replaced by a bilinear finish (1: a 27 % faster step, worse normals)."""
     head_hidden: int = 128
     """Hidden width of the egomotion and feature-prediction MLPs."""
     center_prediction: bool = True
@@ -56,6 +60,10 @@ class AuxiliaryConfig:
     """Training batches used to re-estimate BatchNorm statistics of a supernet path before evaluating it."""
     grid_frames: int = 6
     """Rows in the PNG prediction grid."""
+    precision: str = "auto"
+    """Arithmetic of the forward/backward: ``bf16`` autocast, ``fp32``, or ``auto`` (bf16 where native).
+
+    Losses and GroupNorm stay fp32 either way (:mod:`autonav.utils.precision`)."""
     progress: bool = True
     """Show a tqdm progress bar."""
 
@@ -64,9 +72,11 @@ class AuxiliaryConfig:
                      "checkpoint_every", "log_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
-        for name in ("eval_every", "eval_frames", "eval_paths", "bn_calibration_batches", "grid_frames"):
+        for name in ("eval_every", "eval_frames", "eval_paths", "bn_calibration_batches", "grid_frames",
+                     "decoder_bilinear_levels"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)}")
+        check_precision(self.precision)
         if self.lr <= 0:
             raise ValueError(f"lr: expected > 0, got {self.lr}")
         if self.color_jitter < 0:

@@ -30,7 +30,7 @@ from torch import Tensor, nn
 
 from autonav.auxiliary.batch import PairBatch, pairs_from_numpy
 from autonav.auxiliary.heads import AuxiliaryHeads
-from autonav.auxiliary.losses import angular_error_deg
+from autonav.auxiliary.losses import angular_error_deg, cosine
 from autonav.data.shards import FrameShards, ShardStream
 from autonav.errors import ConfigError
 
@@ -173,7 +173,7 @@ def _accumulate(model: nn.Module, heads: AuxiliaryHeads, batch: PairBatch, arch:
         sums["ego_ok"] += float(((pred == batch.action) & valid_pairs).sum())
     if "prediction" in heads.decoders:
         p = heads.decoders["prediction"](f_prev, batch.action)
-        cos = torch.nn.functional.cosine_similarity(p, f_t, dim=1)
+        cos = cosine(p, f_t)
         sums["pred_cos"] += float((cos * valid_pairs).sum())
     return dense
 

@@ -3,7 +3,11 @@
 Dense decoders follow SplitNet's shallow hourglass decoder: from the encoder's feature map, blocks of
 (3x3 conv, BatchNorm, ELU) alternate with 2x nearest upsampling until the input resolution is reached, then
 a 3x3 conv gives the output channels. Widths start at ``width`` and halve per upsampling (never below 8):
-the decoders exist to shape the encoder, and must stay cheap on a 2-core CPU.
+the decoders exist to shape the encoder, and must stay cheap on a 2-core CPU. With ``bilinear_levels``
+the last upsampling blocks are left out and the output is finished by bilinear interpolation, since
+the full-resolution 8-channel layers are about half of a Stage 1 step (issue 12). One level saves 27 %
+of a step at 1 thread, but at the quick budget of benchmarks/auxiliary_eval.py the normals error rose
+(24.8 deg at both seeds against 21.9 / 24.3), so it is off by default.
 
 The pair heads: E classifies the action from the two frames' feature maps, P predicts the flat feature
 f(o_t) from f(o_{t-1}) and the one-hot action.
@@ -39,11 +43,11 @@ class DenseDecoder(nn.Module):
     """Feature map (B, C, h, w) -> (B, out_channels, H, W) by conv + 2x upsampling blocks."""
 
     def __init__(self, in_channels: int, out_channels: int, in_size: Sequence[int], out_size: Sequence[int],
-                 width: int = 32) -> None:
+                 width: int = 32, bilinear_levels: int = 0) -> None:
         super().__init__()
         self.out_size = (int(out_size[0]), int(out_size[1]))
         ratio = max(self.out_size[0] / in_size[0], self.out_size[1] / in_size[1])
-        num_up = max(0, math.ceil(math.log2(ratio) - 1e-9))
+        num_up = max(0, math.ceil(math.log2(ratio) - 1e-9) - bilinear_levels)
         layers: list[nn.Module] = [_conv_block(in_channels, width)]
         ch = width
         for _ in range(num_up):
@@ -55,7 +59,7 @@ class DenseDecoder(nn.Module):
 
     def forward(self, feature_map: Tensor) -> Tensor:
         out = self.body(feature_map)
-        if tuple(out.shape[-2:]) != self.out_size:  # sizes that are not a power-of-two multiple
+        if tuple(out.shape[-2:]) != self.out_size:  # bilinear finish, or sizes not a power-of-two multiple
             out = F.interpolate(out, size=self.out_size, mode="bilinear", align_corners=False)
         return out
 
@@ -107,7 +111,7 @@ class AuxiliaryHeads(nn.Module):
 
     def __init__(self, tasks: Sequence[str], feature_channels: int, feature_size: Sequence[int],
                  feature_dim: int, image_size: Sequence[int], width: int = 32, hidden: int = 128,
-                 center_prediction: bool = True) -> None:
+                 center_prediction: bool = True, bilinear_levels: int = 0) -> None:
         super().__init__()
         self.center_prediction = center_prediction
         unknown = [t for t in tasks if t not in TASKS]
@@ -118,7 +122,7 @@ class AuxiliaryHeads(nn.Module):
         for task in self.tasks:
             if task in DENSE_CHANNELS:
                 self.decoders[task] = DenseDecoder(feature_channels, DENSE_CHANNELS[task], feature_size,
-                                                   image_size, width)
+                                                   image_size, width, bilinear_levels)
             elif task == "egomotion":
                 self.decoders[task] = EgomotionHead(feature_channels, feature_size, hidden)
             else:

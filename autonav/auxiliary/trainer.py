@@ -4,7 +4,8 @@ Each iteration:
 
 1. take the next batch of frame pairs from the shard stream and augment it (flip / colour jitter);
 2. supernet: sample one path uniformly, a_i ~ U (Eq. 10); standalone encoder: its only path;
-3. encode both frames of every pair, compute the enabled losses (Eq. 4-8) and their weighted sum (Eq. 9);
+3. encode both frames of every pair, compute the enabled losses (Eq. 4-8) and their weighted sum (Eq. 9),
+   in bf16 autocast where ``config.precision`` resolves to it (losses and GroupNorm stay fp32);
 4. ``zero_grad(set_to_none=True)``, backward, Adam step. Ops off the sampled path keep ``grad = None``,
    and Adam skips such parameters entirely, so momentum and weight decay do not drift them (SPOS).
 
@@ -48,11 +49,15 @@ from autonav.data.shards import FrameShards
 from autonav.errors import ArchitectureError, CheckpointError, ConfigError
 from autonav.search_space.strategies import UniformPath
 from autonav.utils.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
+from autonav.utils.precision import autocast_context, fp32_modules, resolve_precision
 
 CHECKPOINT = "checkpoint.pt"
 # Settings that change what a step computes: a resumed run must use the values it was started with.
-_RESUME_KEYS = ("batch_size", "lr", "weight_decay", "weights", "decoder_width", "head_hidden", "center_prediction", "hflip",
-                "color_jitter", "mask_collisions", "buffer_shards", "seed")
+_RESUME_KEYS = ("batch_size", "lr", "weight_decay", "weights", "decoder_width", "decoder_bilinear_levels",
+                "head_hidden", "center_prediction", "hflip", "color_jitter", "mask_collisions", "buffer_shards", "seed",
+                "precision")
+_BEFORE_KEY = {"decoder_bilinear_levels": 0, "precision": "fp32"}
+"""What a checkpoint written before a key existed computed with."""
 
 StepCallback = Callable[[int, dict[str, float]], None]
 
@@ -70,6 +75,8 @@ class AuxiliaryResult:
     encoder_path: Path
     """``encoder.pt``: ``{"model": state_dict, "kind", "iterations", "config"}``."""
     heads_path: Path
+    precision: str
+    """``bf16`` or ``fp32``: what ``config.precision`` resolved to on this machine."""
     losses: dict[str, float]
     """Mean of each loss (and ``total``) over the last ``log_every`` steps."""
     history: list[dict[str, float]] = field(default_factory=list)
@@ -129,7 +136,7 @@ def build_heads(model: nn.Module, config: AuxiliaryConfig, image_size: Sequence[
     with torch.random.fork_rng():
         torch.manual_seed(config.seed)
         return AuxiliaryHeads(config.tasks, channels, fsize, dim, image_size, config.decoder_width, config.head_hidden,
-                              config.center_prediction)
+                              config.center_prediction, config.decoder_bilinear_levels)
 
 
 def _rng_state(generator: torch.Generator) -> dict[str, Any]:
@@ -157,8 +164,9 @@ def _check_resume(state: dict[str, Any], config: AuxiliaryConfig, kind: str, dat
     saved = state.get("config", {})
     now = to_dict(config)
     for key in _RESUME_KEYS:
-        if saved.get(key) != now[key]:
-            raise CheckpointError(f"{path}: config.{key} was {saved.get(key)!r} when this run started, now "
+        before = saved.get(key, _BEFORE_KEY.get(key))
+        if before != now[key]:
+            raise CheckpointError(f"{path}: config.{key} was {before!r} when this run started, now "
                                   f"{now[key]!r} (use the original value or a fresh out_dir)")
     if state.get("kind") != kind:
         raise CheckpointError(f"{path}: checkpoint holds a {state.get('kind')}, but a {kind} was passed")
@@ -205,6 +213,8 @@ def train_auxiliary(
     kind = "supernet" if supernet else "encoder"
 
     heads = build_heads(model, config, image_size)
+    device = next(heads.parameters()).device
+    precision = resolve_precision(config.precision, device)
     model.train()
     heads.train()
     # The supernet's architecture logits (beta) belong to the search stage, not to Eq. 10.
@@ -272,8 +282,9 @@ def train_auxiliary(
             batch = augment(batch, generator, flip=config.hflip, jitter=config.color_jitter)
             arch = sample_path(model, generator) if supernet else None  # a_i ~ U (Eq. 10)
             optimizer.zero_grad(set_to_none=True)  # unsampled ops keep grad None: no Adam step for them
-            out = encode(model, batch.encoder_input(), arch)
-            losses = heads.losses(out.feature_map, out.feature, batch)  # Eq. 4-8
+            with autocast_context(precision, device), fp32_modules(model, heads):
+                out = encode(model, batch.encoder_input(), arch)
+                losses = heads.losses(out.feature_map, out.feature, batch)  # Eq. 4-8, in fp32
             loss = total_loss(losses, config.weights)  # Eq. 9
             loss.backward()
             optimizer.step()
@@ -308,12 +319,13 @@ def train_auxiliary(
 
     encoder_path = out_dir / "encoder.pt"
     heads_path = out_dir / "heads.pt"
-    meta = {"kind": kind, "iterations": config.iterations, "config": to_dict(config)}
+    meta = {"kind": kind, "iterations": config.iterations, "config": to_dict(config), "precision": precision}
     save_checkpoint(encoder_path, {"model": model.state_dict(), **meta})
     save_checkpoint(heads_path, {"heads": heads.state_dict(), "tasks": heads.tasks, **meta})
     last = history[-1] if history else {}
     return AuxiliaryResult(
         model=model, heads=heads, iterations=config.iterations, out_dir=out_dir, checkpoint=ckpt_path,
+        precision=precision,
         encoder_path=encoder_path, heads_path=heads_path,
         losses={k: v for k, v in last.items() if k != "iteration"}, history=history, evaluations=evaluations,
     )

@@ -192,7 +192,7 @@ class ValidationConfig:
 
 @dataclass
 class RetrainConfig:
-    """Retraining a fixed architecture with the three-stage protocol of §3.1 (auxiliary -> BC -> PPO)."""
+    """Retraining a fixed architecture: §3.1's protocol (auxiliary -> BC -> PPO) with DAgger between BC and PPO."""
 
     hidden_size: int = 256
     """GRU state size of the policy (SplitNet uses 256)."""

@@ -1,4 +1,4 @@
-"""`autonav retrain` end to end: the three-stage protocol of seed §3.1 for one fixed architecture.
+"""`autonav retrain` end to end: seed §3.1's protocol, with DAgger between BC and PPO, for one fixed architecture.
 
 1. ``aux``: the standalone encoder on the auxiliary tasks (Eq. 4-10) over frames from ``collect_frames``;
 2. ``bc``: the GRU policy by behavioural cloning of shortest paths, encoder frozen (features precomputed);
@@ -110,7 +110,7 @@ class RetrainOutcome:
 
 
 def parse_stages(text: str | None, blind: bool = False, inherit: bool = False) -> list[str]:
-    """``"aux,bc,ppo"`` -> the stages in protocol order; None: all that apply (no aux if blind / inheriting)."""
+    """``"aux,bc,dagger,ppo"`` -> the stages in protocol order; None: all that apply (no aux if blind / inheriting)."""
     if text is None:
         return [s for s in STAGES if not (s == "aux" and (blind or inherit))]
     names = [s.strip() for s in text.split(",") if s.strip()]
@@ -203,7 +203,7 @@ def _freeze(encoder: nn.Module) -> nn.Module:
 
 
 class Retrain:
-    """One retrain folder and the three stages (see the module docstring); :func:`run_retrain` drives it."""
+    """One retrain folder and its stages (see the module docstring); :func:`run_retrain` drives it."""
 
     def __init__(self, arch: Architecture, config: SearchConfig, out_dir: str | Path, *, blind: bool = False,
                  inherit_supernet: str | Path | None = None, data_dir: str | Path | None = None,
