@@ -8,7 +8,7 @@ import torch
 
 from autonav.errors import EpisodeError
 from autonav.policy.bc import Demonstration
-from autonav.search.bc_search import BCSearch, bc_validation_loss
+from autonav.search.bc_search import BCSearch, MaskedAdam, bc_validation_loss
 from autonav.search.config import BCSearchConfig
 from autonav.search.demos import DemoSet, split_demonstrations
 from autonav.search_space import build_supernet
@@ -96,6 +96,59 @@ def test_arch_step_moves_exactly_two_logits_per_layer(tmp_path) -> None:
     for b0, b1 in zip(before, search.supernet.arch_parameters()):
         moved = (b0 != b1.detach()).sum().item()
         assert moved == 2  # Eq. 11 with N = 2: only the drawn logits get gradient
+
+
+def test_undrawn_logits_are_bitwise_unchanged_by_an_arch_step(tmp_path) -> None:
+    """Eq. 11-12 update the drawn paths "as if the others did not exist": no momentum, no decay for the rest."""
+    search = make_search(tmp_path, small_config(arch_weight_decay=1e-2))
+    for _ in range(4):  # every logit gets drawn at some point, so Adam has momentum everywhere
+        search.policy_step()
+        search.arch_step()
+    beta = search.supernet.arch_parameters()
+    before = [b.detach().clone() for b in beta]
+    state = [{k: v.clone() for k, v in search.arch_optimizer.state[b].items()} for b in beta]
+    assert any(bool((s["exp_avg"] != 0).any()) for s in state)
+    search.arch_step()
+    for layer, (b0, b1, s0, choice) in enumerate(zip(before, beta, state, search.two_path.last_paths)):
+        drawn = torch.zeros(b0.shape, dtype=torch.bool)
+        drawn[list(choice.indices)] = True
+        assert drawn.sum() == 2
+        assert torch.equal(b1.detach()[~drawn], b0[~drawn]), f"layer {layer}: an undrawn logit moved"
+        s1 = search.arch_optimizer.state[b1]
+        for key in ("exp_avg", "exp_avg_sq", "step"):
+            assert torch.equal(s1[key][~drawn], s0[key][~drawn]), f"layer {layer}: undrawn {key} changed"
+        assert bool((b1.detach()[drawn] != b0[drawn]).all())
+        assert torch.equal(s1["step"][drawn], s0["step"][drawn] + 1)
+
+
+def test_masked_adam_is_adam_on_the_masked_entries() -> None:
+    """All-True masks: torch.optim.Adam. A first draw after k steps elsewhere: Adam's own first step."""
+    gen = torch.Generator().manual_seed(0)
+    grads = [torch.randn(5, generator=gen) for _ in range(6)]
+    ours, ref = torch.zeros(5, requires_grad=True), torch.zeros(5, requires_grad=True)
+    masked = MaskedAdam([ours], lr=0.05, betas=(0.5, 0.999), weight_decay=1e-2)
+    adam = torch.optim.Adam([ref], lr=0.05, betas=(0.5, 0.999), weight_decay=1e-2)
+    for g in grads:
+        ours.grad, ref.grad = g.clone(), g.clone()
+        masked.step([torch.ones(5, dtype=torch.bool)])
+        adam.step()
+    torch.testing.assert_close(ours, ref, rtol=1e-6, atol=1e-7)
+
+    late = torch.zeros(5, requires_grad=True)
+    masked = MaskedAdam([late], lr=0.05, betas=(0.5, 0.999))
+    only_first = torch.tensor([True, False, False, False, False])
+    for g in grads[:3]:
+        late.grad = g.clone()
+        masked.step([only_first])
+    late.grad = grads[3].clone()
+    masked.step([~only_first])  # entries 1-4 are drawn for the first time: bias correction of step 1
+    fresh = torch.zeros(5, requires_grad=True)
+    first = torch.optim.Adam([fresh], lr=0.05, betas=(0.5, 0.999))
+    fresh.grad = grads[3].clone()
+    first.step()
+    torch.testing.assert_close(late.detach()[1:], fresh.detach()[1:], rtol=1e-6, atol=1e-7)
+    with pytest.raises(ValueError, match="2 masks for 1 parameters"):
+        masked.step([only_first, only_first])
 
 
 def test_derivation_is_argmax_of_beta(tmp_path) -> None:

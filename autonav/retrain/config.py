@@ -136,15 +136,19 @@ class RetrainPPOConfig(PPOConfig):
     """Self-sampled training episodes come from the first this many ``train`` scenes (0: all of them)."""
     episodes_per_scene: int = 10
     """Episodes an env draws in a scene before it builds another (scene builds cost ~0.2 s)."""
-    vec_env: Literal["subproc", "dummy"] = "subproc"
-    """``subproc``: SB3 ``SubprocVecEnv`` (one process per env); ``dummy``: all envs in this process."""
+    vec_env: Literal["shared", "subproc", "dummy"] = "shared"
+    """``shared``: :class:`autonav.envs.vector.SharedMemoryVecEnv` (``env_workers`` processes, several envs each,
+    observations in shared memory); ``subproc``: SB3 ``SubprocVecEnv`` (one process per env); ``dummy``: all
+    envs in this process."""
+    env_workers: int = 2
+    """Worker processes of the ``shared`` vector env (at most ``num_envs``); 2 was the best on 2 cores."""
     keep: Literal["best", "last"] = "best"
     """Which PPO agent becomes ``ppo/agent.pt``: the best by validation SPL (the starting policy, validated
     before the first update, included) or the last. Both are kept under ``ppo/best`` and ``ppo/last``."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for name in ("total_steps", "num_envs", "episodes_per_scene"):
+        for name in ("total_steps", "num_envs", "episodes_per_scene", "env_workers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
         if self.scenes < 0:

@@ -181,6 +181,14 @@ def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
+def _worker_init() -> None:
+    """Pool initializer: one torch thread, no spinning, and Ctrl-C left to the parent to report."""
+    from autonav.utils.threads import configure_worker
+
+    configure_worker()
+    ignore_sigint()
+
+
 # ------------------------------------------------------------------------------------------------ a round
 @dataclass(frozen=True)
 class RoundSpec:
@@ -239,7 +247,7 @@ def collect_round(
     if todo:
         if spec.workers > 1 and len(todo) > 1:
             ctx = mp.get_context("spawn")
-            with ctx.Pool(min(spec.workers, len(todo)), initializer=ignore_sigint) as pool:
+            with ctx.Pool(min(spec.workers, len(todo)), initializer=_worker_init) as pool:
                 for _ in pool.imap_unordered(_collect_shard, todo):
                     done += 1
                     if progress:

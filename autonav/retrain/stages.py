@@ -364,13 +364,20 @@ class Retrain:
         from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
         from autonav.envs import PointNavEnv
+        from autonav.envs.vector import make_vec_env
+        from autonav.utils.threads import configure_threads
 
         ppo = self.config.retrain.ppo
         cfg = dataclasses.replace(self.task, num_scenes=ppo.scenes, episodes_per_scene=ppo.episodes_per_scene)
         fns = [partial(PointNavEnv, cfg, "train") for _ in range(ppo.num_envs)]
         if ppo.vec_env == "dummy":
             return DummyVecEnv(fns)
-        return SubprocVecEnv(fns, start_method="spawn")
+        if ppo.vec_env == "subproc":
+            configure_threads(processes=1 + ppo.num_envs)
+            return SubprocVecEnv(fns, start_method="spawn")
+        workers = min(ppo.env_workers, ppo.num_envs)
+        configure_threads(processes=1 + workers)  # the learner beside its env workers: threads x processes <= cores
+        return make_vec_env(fns, num_workers=workers, start_method="spawn")
 
     def _start_agent(self, stage: str) -> TrainedAgent:
         """The agent a later stage starts from: DAgger's if that stage is done (PPO only), else BC's."""
@@ -449,13 +456,20 @@ class Retrain:
         from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
         from autonav.envs import PointNavEnv
+        from autonav.envs.vector import make_vec_env
+        from autonav.utils.threads import configure_threads
 
         ppo = self.config.retrain.ppo
         cfg = dataclasses.replace(self.task, num_scenes=ppo.scenes, episodes_per_scene=ppo.episodes_per_scene)
         fns = [partial(PointNavEnv, cfg, "train") for _ in range(ppo.num_envs)]
         if ppo.vec_env == "dummy":
             return DummyVecEnv(fns)
-        return SubprocVecEnv(fns, start_method="spawn")
+        if ppo.vec_env == "subproc":
+            configure_threads(processes=1 + ppo.num_envs)
+            return SubprocVecEnv(fns, start_method="spawn")
+        workers = min(ppo.env_workers, ppo.num_envs)
+        configure_threads(processes=1 + workers)  # the learner beside its env workers: threads x processes <= cores
+        return make_vec_env(fns, num_workers=workers, start_method="spawn")
 
     def stage_ppo(self) -> dict[str, Any]:
         """Stage 3: PPO fine-tuning from the DAgger (or BC) agent, encoder frozen, validated in a callback.

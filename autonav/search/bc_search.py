@@ -11,9 +11,13 @@ Read top to bottom:
 3. derive α* = argmax β per layer (Eq. 14).
 
 Step (a) runs only after ``warmup_iterations`` policy updates and then once every ``arch_every`` policy
-updates. Both splits are walked in truncated-BPTT chunks (:func:`autonav.policy.bc.plan_chunks`); each
-split carries its own detached GRU state from chunk to chunk of the same lanes, so long episodes keep
-their context. The carried state was computed under the previous update's path: that is inherent to
+updates. Its optimiser is :class:`MaskedAdam`: Eq. 11-12 update the two drawn logits of a layer "as if
+the others did not exist", so an undrawn logit keeps its value, its Adam moments and its step count
+bitwise (plain Adam would still move it by momentum and weight decay: 30 % of all β motion, issue 11).
+
+Both splits are walked in truncated-BPTT chunks (:func:`autonav.policy.bc.plan_chunks`); each split
+carries its own detached GRU state from chunk to chunk of the same lanes, so long episodes keep their
+context. The carried state was computed under the previous update's path: that is inherent to
 re-sampling the path at every update (Eq. 13), and the hidden state is detached anyway.
 
 The whole loop state (iteration, policy, β, both optimisers, the path generator, each split's position
@@ -24,7 +28,7 @@ the result an uninterrupted one gets.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,7 +43,7 @@ from autonav.policy.recurrent import POINTGOAL_DIM, RecurrentPolicy, encode_poin
 from autonav.search.config import BCSearchConfig
 from autonav.search.demos import DemoSet
 from autonav.search_space.spaces import sample_architectures
-from autonav.search_space.strategies import FixedPath, SamplingStrategy, TwoPath, UniformPath
+from autonav.search_space.strategies import FixedPath, PathChoice, SamplingStrategy, TwoPath, UniformPath
 from autonav.search_space.supernet import Supernet
 from autonav.utils.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
 
@@ -86,6 +90,68 @@ class ChunkStream:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.epoch, self.batch = int(state["epoch"]), int(state["batch"])
         self.hidden = state["hidden"].clone()
+
+
+class MaskedAdam(torch.optim.Optimizer):
+    """Adam (L2 weight decay, as ``torch.optim.Adam``) that updates only the entries a step's masks name.
+
+    Eq. 11-12 restrict the β update to the two drawn paths of each layer "as if the others did not
+    exist". With one logit vector per layer, plain Adam cannot do that: an undrawn logit has gradient 0,
+    but its momentum and the decay term still move it. Here every entry has its own first and second
+    moments *and its own step count* (the bias correction), and a step reads and writes only the masked
+    entries, so an entry's trajectory depends only on the steps where it was drawn; the others are left
+    bitwise as they were. With every mask all True it is ``torch.optim.Adam``.
+    """
+
+    def __init__(self, params: Iterable[Tensor], lr: float, betas: tuple[float, float] = (0.9, 0.999),
+                 eps: float = 1e-8, weight_decay: float = 0.0) -> None:
+        if lr <= 0 or eps <= 0 or weight_decay < 0 or not all(0.0 <= b < 1.0 for b in betas):
+            raise ValueError(f"MaskedAdam: lr {lr}, betas {betas}, eps {eps}, weight_decay {weight_decay} out of range")
+        super().__init__(params, {"lr": lr, "betas": tuple(betas), "eps": eps, "weight_decay": weight_decay})
+
+    def _state(self, p: Tensor) -> dict[str, Tensor]:
+        state = self.state[p]
+        if not state:
+            state["step"] = torch.zeros_like(p, dtype=torch.float64)
+            state["exp_avg"] = torch.zeros_like(p)
+            state["exp_avg_sq"] = torch.zeros_like(p)
+        elif state["step"].shape != p.shape:  # a torch.optim.Adam state (one step count per tensor)
+            state["step"] = torch.full_like(p, float(state["step"]), dtype=torch.float64)
+        return state
+
+    @torch.no_grad()
+    def step(self, masks: Sequence[Tensor]) -> None:  # type: ignore[override]
+        """One Adam step on the entries where ``masks`` (one bool tensor per parameter, in order) is True."""
+        params = [p for group in self.param_groups for p in group["params"]]
+        if len(masks) != len(params):
+            raise ValueError(f"MaskedAdam.step: {len(masks)} masks for {len(params)} parameters")
+        groups = [group for group in self.param_groups for _ in group["params"]]
+        for p, mask, group in zip(params, masks, groups):
+            if p.grad is None or not bool(mask.any()):
+                continue
+            beta1, beta2 = group["betas"]
+            state = self._state(p)
+            grad = p.grad[mask] + group["weight_decay"] * p[mask]
+            step = state["step"][mask] + 1.0
+            exp_avg = state["exp_avg"][mask].lerp(grad, 1.0 - beta1)
+            exp_avg_sq = state["exp_avg_sq"][mask].mul(beta2).addcmul(grad, grad, value=1.0 - beta2)
+            step_size = (group["lr"] / (1.0 - beta1 ** step)).to(p.dtype)
+            bias_correction2_sqrt = (1.0 - beta2 ** step).sqrt().to(p.dtype)
+            denom = (exp_avg_sq.sqrt() / bias_correction2_sqrt).add(group["eps"])
+            p[mask] = p[mask] - step_size * (exp_avg / denom)
+            state["step"][mask] = step
+            state["exp_avg"][mask] = exp_avg
+            state["exp_avg_sq"][mask] = exp_avg_sq
+
+
+def drawn_masks(paths: Sequence[PathChoice], logits: Sequence[Tensor]) -> list[Tensor]:
+    """One bool mask per layer's β vector: True at the candidates ``paths`` ran (Eq. 11's drawn paths)."""
+    masks = []
+    for choice, beta in zip(paths, logits, strict=True):
+        mask = torch.zeros(beta.shape, dtype=torch.bool, device=beta.device)
+        mask[list(choice.indices)] = True
+        masks.append(mask)
+    return masks
 
 
 def batch_images(batch: SequenceBatch) -> Tensor:
@@ -143,7 +209,8 @@ class BCSearch:
         self.policy_optimizer = torch.optim.Adam(
             self.policy.parameters(), lr=config.policy_lr, betas=config.policy_betas
         )
-        self.arch_optimizer = torch.optim.Adam(
+        # Adam on the drawn logits only (Eq. 11-12): undrawn ones keep value, moments and step count.
+        self.arch_optimizer = MaskedAdam(
             supernet.arch_parameters(), lr=config.arch_lr, betas=config.arch_betas,
             weight_decay=config.arch_weight_decay,
         )
@@ -166,7 +233,9 @@ class BCSearch:
             )
             self.arch_optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            self.arch_optimizer.step()
+            # Eq. 12 on the two drawn logits per layer only, "as if the others did not exist" (Eq. 11)
+            beta = self.supernet.arch_parameters()
+            self.arch_optimizer.step(drawn_masks(self.two_path.last_paths, beta))
         return float(loss.detach())
 
     def policy_step(self) -> tuple[float, float]:

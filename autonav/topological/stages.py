@@ -313,12 +313,20 @@ class TopologicalRetrain:
         from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
         from autonav.envs import ImageNavEnv
+        from autonav.envs.vector import make_vec_env
+        from autonav.utils.threads import configure_threads
 
         ppo = self.topo.ppo
         cfg = dataclasses.replace(self.topo.task.env_config(self.config.sim), num_scenes=ppo.scenes,
                                   episodes_per_scene=ppo.episodes_per_scene)
         fns = [partial(ImageNavEnv, cfg, "train") for _ in range(ppo.num_envs)]
-        return DummyVecEnv(fns) if ppo.vec_env == "dummy" else SubprocVecEnv(fns, start_method="spawn")
+        if ppo.vec_env == "dummy":
+            return DummyVecEnv(fns)
+        if ppo.vec_env == "subproc":
+            return SubprocVecEnv(fns, start_method="spawn")
+        workers = min(ppo.env_workers, ppo.num_envs)
+        configure_threads(processes=1 + workers)
+        return make_vec_env(fns, num_workers=workers, start_method="spawn")
 
     def stage_ppo(self) -> dict[str, Any]:
         """PPO fine-tuning of the imitation agent (perception frozen), validating every ``ppo_every`` updates."""
