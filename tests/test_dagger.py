@@ -86,8 +86,16 @@ def test_rounds_write_their_files_and_aggregate(run: dict[str, Path]) -> None:
         assert index["complete"] and index["provenance"]["round"] == r
         assert sum(s["episodes"] for s in index["shards"]) == EPISODES
     before, after = load_checkpoint(out / "bc" / "agent.pt"), load_checkpoint(out / "dagger" / "agent.pt")
-    assert any(not torch.equal(before["policy"][k], after["policy"][k]) for k in before["policy"])
     assert all(torch.equal(before["encoder"][k], after["encoder"][k]) for k in before["encoder"])
+    # keep: best - the agent is the round (0 = the BC agent) with the best validation SPL, earliest on ties
+    start = json.loads((out / "dagger" / "start_validation.json").read_text())
+    spls = [start["spl"], *(r["validation"]["spl"] for r in rounds)]
+    kept = int(np.argmax(spls))
+    assert after["provenance"]["dagger_kept_round"] == kept
+    source = before["policy"] if kept == 0 else load_checkpoint(out / "dagger" / f"round_{kept:02d}" / "policy.pt")["policy"]
+    assert all(torch.equal(source[k], after["policy"][k]) for k in source)
+    last = load_checkpoint(out / "dagger" / "round_02" / "policy.pt")["policy"]
+    assert any(not torch.equal(before["policy"][k], last[k]) for k in before["policy"]), "DAgger did not train"
 
 
 def test_labels_are_the_experts_at_the_poses_the_mixture_visited(run: dict[str, Path]) -> None:
@@ -175,6 +183,7 @@ def test_dagger_without_bc_is_refused(run: dict[str, Path], capsys) -> None:
     ({"workers": -1}, "workers: expected >= 0"),
     ({"bands": ["far"]}, "bands: expected a non-empty subset"),
     ({"lr": 0}, "lr: expected > 0"),
+    ({"keep": "first"}, "retrain.dagger.keep"),
 ])
 def test_dagger_settings_out_of_range_are_one_line_errors(run: dict[str, Path], capsys, change: dict,
                                                           message: str) -> None:

@@ -93,6 +93,10 @@ class RetrainDaggerConfig:
     """Collection worker processes (one torch thread each; 0 or 1: in the training process)."""
     bands: list[str] = field(default_factory=lambda: list(BANDS))
     """Difficulty bands of the rolled-out episodes."""
+    keep: Literal["best", "last"] = "best"
+    """Which policy becomes ``dagger/agent.pt``: the best by validation SPL over the rounds (the BC agent,
+    validated first, included) or the last round's. Every round still collects with the latest policy.
+    Measured: 6 rounds ended far below round 3 on test scenes (SPL 0.40 against 0.68), so "last" is unsafe."""
 
     def __post_init__(self) -> None:
         for name in ("rounds", "episodes", "episodes_per_scene", "iterations"):

@@ -402,6 +402,10 @@ class Retrain:
         retrain = self.config.retrain
         cfg = retrain.dagger
         sets = [self._features(agent.view)]
+        start_path = self.layout.dagger / "start_validation.json"
+        if cfg.keep == "best" and not start_path.is_file():  # the BC agent is a candidate too (round 0)
+            atomic_write_json(start_path, json_safe(self.validate(agent)))
+        start_policy = {k: v.clone() for k, v in agent.policy.state_dict().items()}
         task = dagger.task_fields(self.task)
         rounds: list[dict[str, Any]] = []
         writer = SummaryWriter(str(self.layout.dagger / "tb"))
@@ -444,12 +448,19 @@ class Retrain:
                 atomic_write_json(self.layout.dagger / "validation.json", json_safe(rounds))
         finally:
             writer.close()
+        kept, validation = cfg.rounds, rounds[-1]["validation"]
+        if cfg.keep == "best":
+            candidates = [(0, json.loads(start_path.read_text())), *((r["round"], r["validation"]) for r in rounds)]
+            kept, validation = max(candidates, key=lambda c: (c[1]["spl"], -c[0]))
+            policy_state = start_policy if kept == 0 else load_checkpoint(
+                self.layout.dagger / f"round_{kept:02d}" / "policy.pt")["policy"]
+            agent.policy.load_state_dict(policy_state)
         agent.stage = "dagger"
-        agent.provenance.update({"dagger_rounds": cfg.rounds, "dagger": json_safe(rounds),
-                                 "validation": rounds[-1]["validation"] if rounds else None})
+        agent.provenance.update({"dagger_rounds": cfg.rounds, "dagger": json_safe(rounds), "dagger_kept_round": kept,
+                                 "validation": validation})
         save_agent(self.layout.dagger / "agent.pt", agent)
         shutil.copyfile(self.layout.dagger / "agent.pt", self.layout.agent)
-        return {"rounds": json_safe(rounds), "validation": rounds[-1]["validation"] if rounds else None}
+        return {"rounds": json_safe(rounds), "kept_round": kept, "validation": validation}
 
     # -- stage 3 ---------------------------------------------------------------------------------------
     def _vec_env(self) -> Any:
