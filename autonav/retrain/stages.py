@@ -359,26 +359,6 @@ class Retrain:
                 "demonstrations": len(demos), "steps": steps, "encoder_source": source,
                 "validation": result.validations[-1] if result.validations else None}
 
-    # -- stage 3 ---------------------------------------------------------------------------------------
-    def _vec_env(self) -> Any:
-        from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
-
-        from autonav.envs import PointNavEnv
-        from autonav.envs.vector import make_vec_env
-        from autonav.utils.threads import configure_threads
-
-        ppo = self.config.retrain.ppo
-        cfg = dataclasses.replace(self.task, num_scenes=ppo.scenes, episodes_per_scene=ppo.episodes_per_scene)
-        fns = [partial(PointNavEnv, cfg, "train") for _ in range(ppo.num_envs)]
-        if ppo.vec_env == "dummy":
-            return DummyVecEnv(fns)
-        if ppo.vec_env == "subproc":
-            configure_threads(processes=1 + ppo.num_envs)
-            return SubprocVecEnv(fns, start_method="spawn")
-        workers = min(ppo.env_workers, ppo.num_envs)
-        configure_threads(processes=1 + workers)  # the learner beside its env workers: threads x processes <= cores
-        return make_vec_env(fns, num_workers=workers, start_method="spawn")
-
     def _start_agent(self, stage: str) -> TrainedAgent:
         """The agent a later stage starts from: DAgger's if that stage is done (PPO only), else BC's."""
         dagger_path, bc_path = self.layout.dagger / "agent.pt", self.layout.bc / "agent.pt"
