@@ -117,7 +117,8 @@ def run_entry(entry: Entry, config: SearchConfig, seeds: list[int], episodes: li
               ) -> dict[str, Any]:
     """Retrain ``entry`` once per seed and evaluate after BC and after PPO; per-seed records per stage."""
     task = task_config(config)
-    key = {"episodes": len(episodes), "episode_seed": args.episode_seed, "split": "test"}
+    key = {"episodes": len(episodes), "episode_seed": args.episode_seed, "split": "test",
+           "temperature": config.retrain.temperature}
     stages: dict[str, dict[int, list[dict[str, Any]]]] = {}
     if not entry.trained:
         for seed in seeds:
@@ -139,7 +140,8 @@ def run_entry(entry: Entry, config: SearchConfig, seeds: list[int], episodes: li
                 continue
             agent = load_agent(run_dir / stage / "agent.pt")
             records = _evaluate_cached(run_dir / f"eval_{stage}.json", lambda a=agent: evaluate_agent(
-                a, episodes, task, deterministic=True, workers=args.workers, split="test"), key)
+                a, episodes, task, deterministic=config.retrain.temperature == 0,
+                temperature=config.retrain.temperature or 1.0, workers=args.workers, split="test"), key)
             stages.setdefault(stage, {})[seed] = records
     return stages
 

@@ -6,8 +6,9 @@
 For each agent (the SplitNet baseline encoder, the blind agent, and a searched architecture if given) and
 each seed, `autonav retrain` runs its stages (aux -> bc -> dagger -> ppo, at the config's budget) in
 ``OUT/runs/<agent>/seed<k>`` and the agent after each of BC, DAgger and PPO is scored on the same ``test``
-episodes (unseen scenes, all three bands, argmax actions, the config's step limit). Everything resumes:
-retrains continue from their checkpoints and every evaluation is cached.
+episodes (unseen scenes, all three bands, the config's step limit, actions as ``retrain.temperature``
+says: sampled by default, seeded per episode). Everything resumes: retrains continue from their
+checkpoints and every evaluation is cached.
 
 Prints and writes ``OUT/table.md``: per agent and stage, Success / SPL (mean ± 95% CI over seeds of the
 per-seed means), collisions and steps per episode, and the wall time of each stage; then the paired
@@ -103,8 +104,9 @@ def evaluate_cached(run_dir: Path, stage: str, episodes: list, config: SearchCon
         if cached.get("key") == stamp:
             return cached["episodes"]
     started = time.perf_counter()
-    result = evaluate_agent(load_agent(agent_path), episodes, task_config(config), deterministic=True,
-                            workers=workers, split="test")
+    temperature = config.retrain.temperature
+    result = evaluate_agent(load_agent(agent_path), episodes, task_config(config), deterministic=temperature == 0,
+                            temperature=temperature or 1.0, workers=workers, split="test")
     records = [r.as_dict() for r in result.records]
     atomic_write_json(path, json_safe({"key": stamp, "seconds": time.perf_counter() - started, "episodes": records}))
     return records
@@ -189,7 +191,8 @@ def run(args: argparse.Namespace) -> int:
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     args.out.mkdir(parents=True, exist_ok=True)
     episodes = make_episodes("test", args.episodes, args.episode_seed, config)
-    key = {"episodes": len(episodes), "episode_seed": args.episode_seed, "max_steps": config.retrain.max_steps}
+    key = {"episodes": len(episodes), "episode_seed": args.episode_seed, "max_steps": config.retrain.max_steps,
+           "temperature": config.retrain.temperature}
     results: dict[str, dict[str, dict[int, list[dict]]]] = {}
     timings: dict[str, dict[int, dict[str, float]]] = {}
     for slug, arch, blind in agents(args, size):
@@ -208,7 +211,7 @@ def run(args: argparse.Namespace) -> int:
     load = [round(v, 2) for v in os.getloadavg()]
     header = (f"# Navigation quality ({args.config}{'; ' + ', '.join(args.overrides) if args.overrides else ''})\n\n"
               f"{len(episodes)} `test` episodes (unseen scenes, bands {sorted({e.info.get('difficulty') for e in episodes})}), "
-              f"argmax actions, {config.retrain.max_steps}-step cap; seeds {seeds}. Wall time of this invocation "
+              f"{_actions(config.retrain.temperature)}, {config.retrain.max_steps}-step cap; seeds {seeds}. Wall time of this invocation "
               f"{time.perf_counter() - started:.0f} s, load average {load}.")
     table = report(results, timings, header)
     atomic_write_bytes(args.out / "table.md", table.encode())
@@ -221,6 +224,10 @@ def run(args: argparse.Namespace) -> int:
     print(table)
     print(f"wrote {args.out / 'table.md'}, {curve}, {args.out / 'results.json'}")
     return 0
+
+
+def _actions(temperature: float) -> str:
+    return "argmax actions" if temperature == 0 else f"actions sampled at temperature {temperature:g}"
 
 
 def _plain(config: SearchConfig) -> dict[str, Any]:

@@ -192,3 +192,36 @@ def test_dagger_settings_out_of_range_are_one_line_errors(run: dict[str, Path], 
                                                        "dagger": {**TINY["retrain"]["dagger"], **change}}}))
     assert retrain(bad, run["arch"], run["root"] / "never") == 2
     assert message in one_line_error(capsys)
+
+
+def test_the_learner_acts_as_it_is_evaluated_and_collection_is_reproducible(run: dict[str, Path],
+                                                                            tmp_path: Path) -> None:
+    from autonav.config import from_dict
+    from autonav.retrain.evaluate import task_config
+    from autonav.search.config import SearchConfig
+
+    agent = load_agent(run["out"] / "bc" / "agent.pt")
+    collector = tmp_path / "collector.pt"
+    digest = dagger.save_collector(collector, agent)
+    config = from_dict(SearchConfig, TINY)
+    task = dagger.task_fields(task_config(config))
+
+    def collect(name: str, temperature: float) -> dict[str, np.ndarray]:
+        spec = dagger.RoundSpec(1, 2, 2, ("easy",), 0.0, 0, 0, temperature)
+        dagger.collect_round(tmp_path / name, spec, collector, digest, task, config.sim)
+        return dict(np.load(tmp_path / name / "shard_00000.npz"))
+
+    first, again, argmax = collect("a", 1.0), collect("b", 1.0), collect("c", 0.0)
+    for key in first:  # sampled actions come from a generator seeded per episode
+        np.testing.assert_array_equal(first[key], again[key])
+    assert json.loads((tmp_path / "a" / "index.json").read_text())["provenance"]["temperature"] == 1.0
+    n = min(len(first["learner"]), len(argmax["learner"]))
+    assert not np.array_equal(first["learner"][:n], argmax["learner"][:n]), "temperature 1 did not sample"
+    # the greedy learner's first action is its argmax at the start pose
+    with torch.no_grad():
+        from autonav.policy import NO_ACTION, encode_pointgoal
+        goal = encode_pointgoal(torch.from_numpy(argmax["pointgoal"][:1]))
+        out = agent.policy.act(torch.from_numpy(argmax["feature"][:1]), goal,
+                               torch.tensor([NO_ACTION]), agent.policy.initial_hidden(1), torch.zeros(1),
+                               deterministic=True)
+    assert int(out.action) == int(argmax["learner"][0])

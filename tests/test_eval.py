@@ -93,7 +93,9 @@ def test_eval_command_end_to_end_parallel_equals_serial(tmp_path: Path, capsys) 
     printed = capsys.readouterr().out
     assert "3 test episodes" in printed and "spl" in printed
     doc = json.loads(out.read_text())
-    assert doc["mode"] == "deterministic" and doc["num_episodes"] == 3 and len(doc["episodes"]) == 3
+    # an agent acts as it was validated: its retrain.temperature (1, sampled) unless a flag says otherwise
+    assert doc["mode"] == "sampled" and doc["temperature"] == 1.0
+    assert doc["num_episodes"] == 3 and len(doc["episodes"]) == 3
     assert set(doc["summary"]) >= {"success", "spl", "soft_spl", "distance_to_goal", "path_length", "collisions"}
     assert all(r["steps"] <= 30 for r in doc["episodes"])
     assert (tmp_path / "res" / "results_spl_vs_distance.png").is_file()
@@ -102,12 +104,32 @@ def test_eval_command_end_to_end_parallel_equals_serial(tmp_path: Path, capsys) 
     agent = load_agent(path)
     config = tiny_config()
     episodes = make_episodes("test", 3, 0, config)
-    serial = evaluate_agent(agent, episodes, task_config(config), workers=0)
+    serial = evaluate_agent(agent, episodes, task_config(config), deterministic=False, workers=0)
     assert [r.as_dict() for r in serial.records] == doc["episodes"]
 
     twice = [episodes[0], episodes[0]]
     sampled = evaluate_agent(agent, twice, task_config(config), deterministic=False, seed=1).records
     assert sampled[0] == sampled[1]  # seeded per (seed, episode), whatever the worker layout
+
+
+def test_eval_action_rule_flags(tmp_path: Path, capsys) -> None:
+    from argparse import Namespace
+
+    from autonav.commands.eval import acting_temperature
+
+    def rule(deterministic: bool | None, temperature: float | None, trained: dict | None) -> float:
+        return acting_temperature(Namespace(deterministic=deterministic, temperature=temperature), trained)
+
+    assert rule(None, None, {"retrain": {"temperature": 0.7}}) == 0.7  # as validated
+    assert rule(None, None, {"retrain": {}}) == 0.0  # written before the setting: validated argmax
+    assert rule(True, None, {"retrain": {"temperature": 0.7}}) == 0.0
+    assert rule(False, None, None) == 1.0 and rule(False, 0.5, None) == 0.5 and rule(None, 0.0, None) == 0.0
+    path = tiny_agent(tmp_path)
+    for flags, message in ((["--deterministic", "--temperature", "0.5"], "--temperature: not with --deterministic"),
+                           (["--temperature", "-1"], "--temperature: expected 0 (argmax) or a value in (0, 10]")):
+        assert main(["eval", "--checkpoint", str(path), "--out", str(tmp_path / "r.json"), *flags]) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and len(err.splitlines()) == 1
 
 
 def test_eval_rejects_weights_that_do_not_match_the_architecture(tmp_path: Path, capsys) -> None:

@@ -202,6 +202,26 @@ def test_act_and_evaluate_actions_agree() -> None:
     assert torch.equal(det.action, logits.argmax(-1))
 
 
+def test_temperature_sharpens_sampling_but_reports_the_policys_log_prob() -> None:
+    policy = make_policy(dtype=torch.float32)
+    gen = torch.Generator().manual_seed(3)
+    feats, goal, prev, hidden0 = random_inputs(1, 64, gen, dtype=torch.float32)
+    masks = torch.ones(64)
+    with torch.no_grad():
+        policy.actor.weight.mul_(20.0)  # a peaked policy, so the argmax is clear
+        logits = policy.forward_step(feats[0], goal[0], prev[0], hidden0, masks).logits
+
+    def act(temperature: float):
+        return policy.act(feats[0], goal[0], prev[0], hidden0, masks, generator=torch.Generator().manual_seed(5),
+                          temperature=temperature)
+
+    cold, warm = act(1e-4), act(1.0)
+    assert torch.equal(cold.action, logits.argmax(-1))  # temperature -> 0 is the argmax
+    assert not torch.equal(warm.action, cold.action)
+    own = torch.log_softmax(logits, -1).gather(-1, cold.action.unsqueeze(-1)).squeeze(-1)
+    torch.testing.assert_close(cold.log_prob, own)  # the untempered policy's, as PPO needs
+
+
 def test_fresh_policy_is_near_uniform() -> None:
     policy = RecurrentPolicy(D, G, A, hidden_size=32)
     res = policy.act(torch.randn(4, D), torch.randn(4, G), torch.zeros(4), policy.initial_hidden(4), torch.zeros(4))

@@ -102,6 +102,16 @@ def test_encoder_stays_bitwise_frozen_through_bc_and_ppo(trained: dict[str, Path
     assert not same_state(after_bc["policy"], after_ppo["policy"]), "PPO did not update the policy"
 
 
+def test_a_second_retrain_with_the_same_config_and_seed_is_bitwise_equal(trained: dict[str, Path]) -> None:
+    out = trained["root"] / "again"
+    assert retrain(trained["config"], trained["arch"], out, "--stages", "aux,bc") == 0
+    assert retrain(trained["config"], trained["arch"], out, "--stages", "ppo") == 0
+    for name in ("aux/encoder.pt", "bc/agent.pt", "ppo/last/agent.pt", "agent.pt"):
+        first, second = load_checkpoint(trained["out"] / name), load_checkpoint(out / name)
+        for part in ("model",) if name.startswith("aux") else ("encoder", "policy"):
+            assert same_state(first[part], second[part]), f"{name}: {part} differs between two identical retrains"
+
+
 def test_complete_stages_need_resume_and_are_then_skipped(trained: dict[str, Path], capsys) -> None:
     files = trained
     assert retrain(files["config"], files["arch"], files["out"]) == 2
@@ -200,6 +210,7 @@ def test_bc_resume_is_exact(tmp_path: Path) -> None:
         ({"retrain": {"ppo": {"num_envs": 0}}}, "num_envs: expected >= 1"),
         ({"retrain": {"ppo": {"clip_coef": "wide"}}}, "retrain.ppo.clip_coef: expected float"),
         ({"retrain": {"validation": {"bands": ["extreme"]}}}, "bands: expected a non-empty subset"),
+        ({"retrain": {"temperature": -0.5}}, "temperature: expected 0 (argmax) or a value in (0, 10]"),
     ],
 )
 def test_config_errors_are_one_line(files: dict[str, Path], capsys, change: dict, message: str) -> None:

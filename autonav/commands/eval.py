@@ -43,9 +43,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "evaluation did not use (default 0)")
     parser.add_argument("--out", required=True, help="results JSON file")
     mode = parser.add_mutually_exclusive_group()
-    mode.add_argument("--deterministic", dest="deterministic", action="store_true", default=True,
-                      help="argmax actions (default)")
-    mode.add_argument("--sampled", dest="deterministic", action="store_false", help="sample actions from the policy")
+    mode.add_argument("--deterministic", dest="deterministic", action="store_true", default=None,
+                      help="argmax actions")
+    mode.add_argument("--sampled", dest="deterministic", action="store_false",
+                      help="sample actions from the policy (at --temperature)")
+    parser.add_argument("--temperature", type=float, default=None,
+                        help="sample from softmax(logits / T) (default: as the agent was validated, its "
+                             "retrain.temperature; 0 = argmax). GRU agents only")
     parser.add_argument("--seed", type=int, default=0, help="seed of sampled actions (default 0)")
     parser.add_argument("--workers", type=int, default=2, help="worker processes (0: this process; default 2)")
     parser.add_argument("--maps", type=int, default=4, help="trajectory maps to draw (default 4)")
@@ -95,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
     if args.bands is not None or args.max_nodes is not None:
         raise ConfigError("--bands and --max-nodes: only for topological agents")
     agent = load_agent(args.checkpoint)
+    temperature = acting_temperature(args, agent.config)
     config = agent_search_config(agent, args.checkpoint)
     task = task_config(config)
     if args.episodes_file is not None:
@@ -108,9 +113,9 @@ def run(args: argparse.Namespace) -> int:
 
     start, load = time.perf_counter(), _load_average()
     with tqdm(total=len(episodes), desc=f"eval {args.split}", unit="ep", disable=args.no_progress) as bar:
-        result = evaluate_agent(agent, episodes, task, deterministic=args.deterministic, workers=args.workers,
-                                seed=args.seed, split=args.split, record_trajectories=args.maps > 0,
-                                progress=bar.update)
+        result = evaluate_agent(agent, episodes, task, deterministic=temperature == 0, temperature=temperature or 1.0,
+                                workers=args.workers, seed=args.seed, split=args.split,
+                                record_trajectories=args.maps > 0, progress=bar.update)
     seconds = time.perf_counter() - start
 
     report = summarize(result.records)
@@ -120,8 +125,8 @@ def run(args: argparse.Namespace) -> int:
                                 out.with_name(f"{out.stem}_maps"), args.maps, task.success_distance)
     document = {
         "checkpoint": str(args.checkpoint), "arch_string": agent.arch.to_string(), "stage": agent.stage,
-        "blind": agent.blind, "split": args.split, "mode": "deterministic" if args.deterministic else "sampled",
-        "seed": args.seed, "episodes_file": args.episodes_file, "episode_seed": args.episode_seed,
+        "blind": agent.blind, "split": args.split, "mode": "deterministic" if temperature == 0 else "sampled",
+        "temperature": temperature, "seed": args.seed, "episodes_file": args.episodes_file, "episode_seed": args.episode_seed,
         **scene_record(args, episodes),
         "num_episodes": len(episodes), "workers": args.workers, "seconds": round(seconds, 2),
         "load_average": load, **report, "files": {"spl_vs_distance": str(plot), "maps": [str(p) for p in maps]},
@@ -133,6 +138,28 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(report))
     print(f"results {out}\nplot    {plot}\nmaps    {out.with_name(f'{out.stem}_maps')}")
     return 0
+
+
+def acting_temperature(args: argparse.Namespace, agent_config: dict | None) -> float:
+    """The evaluation's action rule: 0 (argmax) or a sampling temperature.
+
+    ``--deterministic`` is 0, ``--sampled`` is ``--temperature`` or 1; with neither, ``--temperature`` or the
+    agent's own ``retrain.temperature`` (agents written before that setting existed were validated argmax).
+    """
+    from autonav.errors import ConfigError
+
+    if args.temperature is not None:
+        if args.deterministic:
+            raise ConfigError("--temperature: not with --deterministic (argmax)")
+        if not 0.0 <= args.temperature <= 10.0:
+            raise ConfigError(f"--temperature: expected 0 (argmax) or a value in (0, 10], got {args.temperature}")
+        return float(args.temperature)
+    if args.deterministic is True:
+        return 0.0
+    if args.deterministic is False:
+        return 1.0
+    retrain = (agent_config or {}).get("retrain") or {}
+    return float(retrain.get("temperature", 0.0))
 
 
 def check_episode_options(args: argparse.Namespace) -> None:

@@ -88,14 +88,22 @@ class ActorCriticMixin:
         masks: Tensor,
         deterministic: bool = False,
         generator: torch.Generator | None = None,
+        temperature: float = 1.0,
     ) -> ActResult:
-        """Choose one action per env (sampled with ``generator``, or argmax if ``deterministic``)."""
+        """Choose one action per env (sampled with ``generator``, or argmax if ``deterministic``).
+
+        ``temperature`` < 1 samples from ``softmax(logits / temperature)``, sharper than the policy; the
+        returned log-probability and entropy are the policy's own (temperature 1), which is what PPO needs.
+        """
         logits, value, h = self.forward_step(features, goal, prev_action, hidden, masks)  # type: ignore[attr-defined]
         log_probs = torch.log_softmax(logits, dim=-1)
         if deterministic:
             action = logits.argmax(dim=-1)
-        else:
+        elif temperature == 1.0:
             action = torch.multinomial(log_probs.exp(), 1, generator=generator).squeeze(-1)
+        else:
+            tempered = torch.softmax(logits / temperature, dim=-1)
+            action = torch.multinomial(tempered, 1, generator=generator).squeeze(-1)
         log_prob = log_probs.gather(-1, action.unsqueeze(-1)).squeeze(-1)
         return ActResult(action, log_prob, value, _entropy(log_probs), h)
 

@@ -250,24 +250,28 @@ class AgentPolicy:
 
     The GRU state, the episode's action generator and the previous action live in ``state.memory``, so
     one object serves every episode. ``deterministic`` takes the argmax action; otherwise actions are
-    sampled from a generator seeded by ``(seed, episode_id)``, so a sampled evaluation gives the same
-    result whatever the number of workers. Unpickled in a worker it runs one torch thread: the workers
+    sampled from a generator seeded by ``(seed, episode_id)`` at ``temperature``, so a sampled evaluation
+    gives the same result whatever the number of workers. Unpickled in a worker it runs one torch thread: the workers
     are the parallelism.
     """
 
     def __init__(self, encoder: nn.Module, policy: RecurrentPolicy, channels: Sequence[str] = RGBD,
                  blind: bool = False, deterministic: bool = True, seed: int = 0,
-                 feature_source: str = "projection") -> None:
+                 feature_source: str = "projection", temperature: float = 1.0) -> None:
+        if not temperature > 0:
+            raise ValueError(f"temperature must be > 0, got {temperature}")
         self.view = frozen_view(encoder, blind, feature_source)
         self.policy = policy
         self.channels = tuple(channels)
         self.deterministic = deterministic
         self.seed = seed
+        self.temperature = float(temperature)
 
     @classmethod
-    def from_agent(cls, agent: TrainedAgent, deterministic: bool = True, seed: int = 0) -> AgentPolicy:
+    def from_agent(cls, agent: TrainedAgent, deterministic: bool = True, seed: int = 0,
+                   temperature: float = 1.0) -> AgentPolicy:
         return cls(agent.encoder, agent.policy, agent.channels, agent.blind, deterministic, seed,
-                   agent.feature_source)
+                   agent.feature_source, temperature)
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
@@ -287,7 +291,7 @@ class AgentPolicy:
         prev = torch.tensor([NO_ACTION if state.prev_action is None else int(state.prev_action)])
         mask = torch.tensor([0.0 if state.step == 0 else 1.0])
         out = self.policy.act(feature, goal, prev, memory["hidden"], mask, deterministic=self.deterministic,
-                              generator=memory["generator"])
+                              generator=memory["generator"], temperature=getattr(self, "temperature", 1.0))
         memory["hidden"] = out.hidden
         return int(out.action.item())
 

@@ -4,7 +4,8 @@ Behavioural cloning only ever sees the expert's states, so the first mistake of 
 it has no data (the agent pinned against a wall beside a doorway). DAgger closes that gap. Round ``i``:
 
 1. roll out the mixture ``pi_i = beta_i * expert + (1 - beta_i) * learner`` (per step: with probability
-   ``beta_i`` the expert's action is executed, otherwise the learner's argmax), with
+   ``beta_i`` the expert's action is executed, otherwise the learner's own: sampled at the retrain's
+   ``temperature``, the way it will act when evaluated, or its argmax at temperature 0), with
    ``beta_i = beta * beta_decay ** (i - 1)``;
 2. label *every* visited state with the expert's soft label (:class:`~autonav.sim.expert.ShortestPathExpert`
    works from any free pose, so it needs no stored plan);
@@ -116,6 +117,8 @@ class ShardJob:
     beta: float
     seed: int
     threads: int = 1
+    temperature: float = 0.0
+    """The learner's action rule: 0 its argmax, otherwise sampled at this temperature."""
 
 
 def _collect_shard(job: ShardJob) -> tuple[int, list[dict[str, float]]]:
@@ -134,6 +137,7 @@ def _collect_shard(job: ShardJob) -> tuple[int, list[dict[str, float]]]:
             episode = episode_from_dict(record)
             index = job.first_index + k
             rng = np.random.default_rng([job.seed, index])
+            sampler = torch.Generator().manual_seed(int(rng.integers(2**62)))
             obs, _ = env.reset(options={"episode": episode})
             expert = ShortestPathExpert(env.sim, episode.goal_xy, env.config.success_distance, with_stop=False)
             hidden = policy.initial_hidden(1)
@@ -145,7 +149,9 @@ def _collect_shard(job: ShardJob) -> tuple[int, list[dict[str, float]]]:
                 state = env.sim.state
                 label = np.asarray(expert.action_probs(state), dtype=np.float32)
                 feature = view(observations_to_image(obs, agent.channels)).feature
-                out = policy.act(feature, pointgoal_from_observations(obs), prev, hidden, mask, deterministic=True)
+                out = policy.act(feature, pointgoal_from_observations(obs), prev, hidden, mask,
+                                 deterministic=job.temperature == 0, generator=sampler,
+                                 temperature=job.temperature or 1.0)
                 hidden = out.hidden
                 action = learner = int(out.action.item())
                 if job.beta > 0 and rng.random() < job.beta:
@@ -201,6 +207,8 @@ class RoundSpec:
     beta: float
     seed: int
     workers: int
+    temperature: float = 0.0
+    """The learner's action rule while collecting (0: argmax)."""
 
 
 def round_episodes(spec: RoundSpec, sim: Any) -> list[Episode]:
@@ -219,6 +227,7 @@ def collect_round(
     ``digest`` names the collecting agent's weights (:func:`agent_digest`); ``collector_path`` holds them.
     """
     provenance = {"kind": "dagger", "round": spec.round_index, "collector_digest": digest, "beta": spec.beta,
+                  "temperature": spec.temperature,
                   "seed": spec.seed, "num_episodes": spec.num_episodes,
                   "episodes_per_scene": spec.episodes_per_scene, "bands": list(spec.bands), "task": task}
     if (data_dir / "index.json").is_file():
@@ -237,7 +246,8 @@ def collect_round(
     data_dir.mkdir(parents=True, exist_ok=True)
     episodes = round_episodes(spec, sim)
     jobs = [ShardJob(str(data_dir / f"shard_{n:05d}.npz"), [ep.to_dict() for ep in episodes[lo:lo + EPISODES_PER_SHARD]],
-                     lo, str(collector_path), digest, task, spec.beta, spec.seed * 1000 + spec.round_index)
+                     lo, str(collector_path), digest, task, spec.beta, spec.seed * 1000 + spec.round_index,
+                     temperature=spec.temperature)
             for n, lo in enumerate(range(0, len(episodes), EPISODES_PER_SHARD))]
     write_index(data_dir, shards=[], fields={}, image_size=None, provenance=provenance, complete=False)
     todo = [j for j in jobs if not Path(j.path).is_file()]

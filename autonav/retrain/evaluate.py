@@ -68,9 +68,10 @@ def evaluate_agent(
     split: str = "test",
     record_trajectories: bool = False,
     progress: Callable[[int], None] | None = None,
+    temperature: float = 1.0,
 ) -> EvalResult:
-    """Run ``agent`` on ``episodes`` (argmax or sampled actions), in ``workers`` processes."""
-    policy = AgentPolicy.from_agent(agent, deterministic=deterministic, seed=seed)
+    """Run ``agent`` on ``episodes`` (argmax, or actions sampled at ``temperature``), in ``workers`` processes."""
+    policy = AgentPolicy.from_agent(agent, deterministic=deterministic, seed=seed, temperature=temperature)
     return evaluate(policy, episodes, "pointnav", task, split=split, num_workers=workers,
                     record_trajectories=record_trajectories, progress=progress)
 

@@ -46,6 +46,12 @@ def parse_bands(text: str | None) -> list[str] | None:
 def run_topological_eval(args: argparse.Namespace, state: dict[str, Any]) -> int:
     from tqdm import tqdm
 
+    from autonav.errors import ConfigError
+
+    if getattr(args, "temperature", None) is not None:
+        raise ConfigError("--temperature: only for GRU agents (a topological agent is argmax or --sampled)")
+    args.deterministic = args.deterministic is not False  # argmax unless --sampled
+
     from autonav.retrain.evaluate import check_split, format_table, json_safe, summarize
     from autonav.retrain.plots import plot_spl_vs_distance
     from autonav.search.config import SearchConfig
