@@ -35,3 +35,31 @@ search:
   checkpoint_every: 100
   log_every: 20
   eval_random_archs: 20
+# The retrain protocol: the compare.yaml settings (500-step episodes, BC, three DAgger rounds, PPO 16k steps)
+# on this file's Stage 1 and demonstration budget; Stage 1 (3,000 steps) dominates, about 10 minutes for S,
+# so one agent's retrain is sized for at most 30 minutes on a quiet 2-core CPU.
+retrain:
+  max_steps: 500
+  bc:
+    iterations: 4000
+    lanes: 16
+    lr: 0.001
+    checkpoint_every: 500
+    log_every: 50
+  dagger:
+    rounds: 3
+    episodes: 96
+    episodes_per_scene: 4
+    iterations: 1000
+    workers: 2
+  ppo:
+    total_steps: 16384
+    num_envs: 4
+    num_minibatches: 2
+    checkpoint_interval: 4
+  validation:
+    episodes: 30
+    episodes_per_scene: 3
+    every: 2000
+    ppo_every: 8
+    workers: 2

@@ -38,3 +38,32 @@ search:
   checkpoint_every: 50
   log_every: 10
   eval_random_archs: 20
+# The retrain protocol (autonav retrain --config searches/quick.yaml): 500-step episodes as in the seed,
+# BC on this file's 160 demonstrations, three DAgger rounds of the agent's own rollouts, then PPO; sized for
+# about 20 minutes on a quiet 2-core CPU (stage times measured at the compare.yaml budget: aux 150 s,
+# BC 240 s per 4,000 updates, DAgger 400 s, PPO 270 s).
+retrain:
+  max_steps: 500
+  bc:
+    iterations: 2000
+    lanes: 16
+    lr: 0.001
+    checkpoint_every: 500
+    log_every: 50
+  dagger:
+    rounds: 3
+    episodes: 96
+    episodes_per_scene: 4
+    iterations: 1000
+    workers: 2
+  ppo:
+    total_steps: 16384
+    num_envs: 4
+    num_minibatches: 2
+    checkpoint_interval: 4
+  validation:
+    episodes: 30
+    episodes_per_scene: 3
+    every: 2000
+    ppo_every: 8
+    workers: 2

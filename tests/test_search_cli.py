@@ -38,6 +38,18 @@ def test_every_named_search_config_is_valid() -> None:
         load_search_config(ROOT / "searches" / name)
 
 
+def test_a_search_folder_ignores_the_retrain_section_but_not_search_keys() -> None:
+    from autonav.config import from_dict
+    from autonav.search.config import SearchConfig
+    from autonav.search.pipeline import search_config_difference
+
+    saved = {**TINY, "retrain": {"bc": {"iterations": 5}}}
+    resized = from_dict(SearchConfig, {**TINY, "retrain": {"bc": {"iterations": 4000}, "temperature": 0.5}})
+    assert search_config_difference(saved, resized) is None  # a retrain resized after the search ran
+    changed = from_dict(SearchConfig, {**TINY, "search": {**TINY["search"], "iterations": 9}})
+    assert search_config_difference(saved, changed) == ("search.iterations", 8, 9)
+
+
 @pytest.mark.parametrize(
     ("change", "message"),
     [

@@ -55,6 +55,16 @@ class SearchOutcome:
     comparison: RandomComparison
 
 
+def search_config_difference(saved: object, config: SearchConfig) -> tuple[str, object, object] | None:
+    """:func:`config_difference` over what a search uses: the ``retrain:`` section is left out, so resizing
+    the retrain of a named search does not make its finished search folders unresumable."""
+    from autonav.retrain.config import RetrainConfig
+
+    if isinstance(saved, dict):
+        saved = {k: v for k, v in saved.items() if k != "retrain"}
+    return config_difference(saved, dataclasses.replace(config, retrain=RetrainConfig()))
+
+
 def _check_out_dir(out_dir: Path, config: SearchConfig, resume: bool) -> None:
     """A fresh search needs an empty folder; a resumed one a search folder with the config it started with."""
     check_kind(out_dir, "search")
@@ -63,7 +73,7 @@ def _check_out_dir(out_dir: Path, config: SearchConfig, resume: bool) -> None:
     if saved.is_file():
         if not resume:
             raise ConfigError(f"{out_dir}: holds an earlier search; pass --resume to continue it or choose another --out")
-        difference = config_difference(yaml.safe_load(saved.read_text()), config)
+        difference = search_config_difference(yaml.safe_load(saved.read_text()), config)
         if difference is not None:
             key, before, now = difference
             raise ConfigError(f"{saved}: the search in this folder was started with another config ({key}: "
