@@ -371,6 +371,7 @@ class Retrain:
         if agent.arch.ops != self.arch.ops or agent.blind != self.blind:
             raise ConfigError(f"{path}: holds another architecture or blind flag than this run; use another --out")
         _freeze(agent.encoder)
+        agent.config = _plain(to_dict(self.config))  # what this stage runs under (e.g. its retrain.temperature)
         return agent
 
     # -- DAgger ----------------------------------------------------------------------------------------
