@@ -336,6 +336,24 @@ def _reward_rate(agent: Agent, seed: int) -> float:
     return float(rollout.rewards.mean())
 
 
+class _CountingVecEnv(VecEnvWrapper):
+    """Counts resets and the steps on which some env was truncated (each costs one terminal-frame encode)."""
+
+    def __init__(self, venv: VecEnv) -> None:
+        super().__init__(venv)
+        self.resets = 0
+        self.truncated_steps = 0
+
+    def reset(self) -> Any:
+        self.resets += 1
+        return self.venv.reset()
+
+    def step_wait(self) -> Any:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self.truncated_steps += int(any(d and i.get("TimeLimit.truncated", False) for d, i in zip(dones, infos)))
+        return obs, rewards, dones, infos
+
+
 def test_frozen_encoder_stays_bitwise_and_cnn_runs_only_in_rollouts(tmp_path: Path) -> None:
     agent = make_agent()
     agent.encoder.train()  # train() mode would update BatchNorm statistics if the trainer let it
@@ -349,7 +367,7 @@ def test_frozen_encoder_stays_bitwise_and_cnn_runs_only_in_rollouts(tmp_path: Pa
 
     config = PPOConfig(num_steps=5, num_epochs=2, num_minibatches=2, lr=1e-2)
     writer = RecordingWriter()
-    venv = _corridor_venv(2)
+    venv = _CountingVecEnv(_corridor_venv(2))
     result = train_ppo(agent, venv, config, total_steps=20, out_dir=tmp_path, writer=writer, progress=False)
     assert result["updates"] == 2 and result["global_step"] == 20
     for tag in ("losses/policy_loss", "losses/value_loss", "losses/entropy", "ppo/approx_kl", "ppo/clip_fraction",
@@ -360,9 +378,10 @@ def test_frozen_encoder_stays_bitwise_and_cnn_runs_only_in_rollouts(tmp_path: Pa
     assert all(p.grad is None for p in agent.encoder.parameters())
     assert agent.encoder.training  # mode restored
     assert any(not torch.equal(a, b) for a, b in zip(policy_before, agent.policy.parameters()))
-    # Each observation is encoded once: 1 at reset + 5 per update (the last one also serves the bootstrap
+    # Each observation is encoded once: 1 per reset + 5 per update (the last one also serves the bootstrap
     # value and the next rollout), + 1 per step where some env was truncated; never in the update.
-    assert 1 + 2 * 5 <= calls["n"] <= 1 + 2 * 5 + 10
+    assert venv.resets >= 1
+    assert calls["n"] == venv.resets + 2 * 5 + venv.truncated_steps
 
 
 def test_ppo_learns_corridor(tmp_path: Path) -> None:

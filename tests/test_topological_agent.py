@@ -144,8 +144,11 @@ def test_eval_reports_nodes_and_draws_the_graph(trained: dict[str, Path], tmp_pa
     assert code == 0
     doc = json.loads(out.read_text())
     assert doc["agent"] == "topological" and doc["memory"] and doc["num_episodes"] == 2
-    assert 1 <= doc["nodes"]["mean_nodes"] <= doc["nodes"]["max_nodes"] <= 8
     assert all("nodes" in row and "nodes_added" in row for row in doc["episodes"])
+    nodes = [row["nodes"] for row in doc["episodes"]]
+    # every episode holds its start node and never more than the memory's capacity (memory.max_nodes: 8)
+    assert all(1 <= n <= TINY_TOPOLOGICAL["topological"]["memory"]["max_nodes"] for n in nodes), nodes
+    assert doc["nodes"]["max_nodes"] == max(nodes) and doc["nodes"]["mean_nodes"] == pytest.approx(sum(nodes) / 2)
     assert len(doc["files"]["graphs"]) == 1 and Path(doc["files"]["graphs"][0]).is_file()
     assert {"success", "spl"} <= set(doc["summary"])
 

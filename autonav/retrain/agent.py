@@ -291,7 +291,7 @@ class AgentPolicy:
         prev = torch.tensor([NO_ACTION if state.prev_action is None else int(state.prev_action)])
         mask = torch.tensor([0.0 if state.step == 0 else 1.0])
         out = self.policy.act(feature, goal, prev, memory["hidden"], mask, deterministic=self.deterministic,
-                              generator=memory["generator"], temperature=getattr(self, "temperature", 1.0))
+                              generator=memory["generator"], temperature=self.temperature)
         memory["hidden"] = out.hidden
         return int(out.action.item())
 
