@@ -10,22 +10,29 @@ one policy object serve many episodes and worker processes without bookkeeping.
 With ``num_workers > 0`` the episodes are split into contiguous chunks (episode files are grouped by
 scene, so each worker builds few scenes) and run in ``spawn`` worker processes; the policy and the
 environment settings must then be picklable. Records come back in the order of the episode list.
+
+:func:`evaluate_batched` is the fast path for learned policies: the envs step in a vector env
+(``SharedMemoryVecEnv``: worker processes that only render and step, observations in shared memory) and
+the policy makes one batched forward for all of them per step (a :class:`BatchPolicy`). Episodes go to
+the envs as they free up (:class:`~autonav.envs.episode_queue.EpisodeQueueEnv`), so one long episode does
+not hold up a whole chunk.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import multiprocessing as mp
+from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
 from autonav.envs import ImageNavConfig, ImageNavEnv, NavEnv, NavTaskConfig, PointNavConfig, PointNavEnv
 from autonav.episodes import Episode
-from autonav.metrics import EpisodeMetrics, aggregate
+from autonav.metrics import EpisodeMetrics, aggregate, metrics_from_info
 from autonav.sim.agent import AgentState
 from autonav.sim.simulator import Simulator
 from autonav.utils.workers import ignore_sigint
@@ -155,6 +162,117 @@ def _run_chunk(
     finally:
         env.close()
     return records, trajectories
+
+
+class BatchPolicy(Protocol):
+    """A policy acting for ``N`` env slots at once (:func:`evaluate_batched`, DAgger collection).
+
+    ``begin(N)`` is called once, ``start_episode(slot, episode)`` whenever a slot starts an episode (its
+    recurrent state and action sampler restart there), and ``act(obs)`` gets the stacked observations of
+    all slots (idle ones included, whose actions are ignored) and returns ``N`` actions.
+    """
+
+    def begin(self, num_envs: int) -> None: ...
+
+    def start_episode(self, slot: int, episode: Episode) -> None: ...
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray: ...
+
+
+def _queue_env(task: Task, config: NavTaskConfig | None, split: str) -> Any:
+    from autonav.envs.episode_queue import EpisodeQueueEnv
+
+    return EpisodeQueueEnv(make_env(task, config, split))
+
+
+def evaluate_batched(
+    policy: BatchPolicy,
+    episodes: Sequence[Episode],
+    task: Task = "pointnav",
+    config: NavTaskConfig | None = None,
+    split: str = "val",
+    num_envs: int = 8,
+    num_workers: int = 2,
+    record_trajectories: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> EvalResult:
+    """Score a :class:`BatchPolicy` on ``episodes`` with ``num_envs`` envs in ``num_workers`` processes.
+
+    ``num_workers=0`` steps the envs in this process (SB3's ``DummyVecEnv``). Records come back in the
+    order of ``episodes``. For a given ``num_envs`` the result is reproducible; across ``num_envs`` the
+    batched forward rounds differently in the last float bits, which can (rarely) flip a sampled action.
+    """
+    from functools import partial
+
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from autonav.envs.vector import SharedMemoryVecEnv
+
+    episodes = list(episodes)
+    if num_envs < 1 or num_workers < 0:
+        raise ValueError(f"num_envs must be >= 1 and num_workers >= 0, got {num_envs} and {num_workers}")
+    num_envs = max(1, min(num_envs, len(episodes)))
+    records: list[EpisodeMetrics | None] = [None] * len(episodes)
+    trajectories: dict[str, list[tuple[float, float, float]]] = {}
+    if not episodes:
+        return EvalResult([], aggregate([]), {} if record_trajectories else None)
+    factory = partial(_queue_env, task, config, split)
+    vec = (SharedMemoryVecEnv([factory] * num_envs, min(num_workers, num_envs)) if num_workers > 0
+           else DummyVecEnv([factory] * num_envs))
+    queues = _SlotQueues(len(episodes), num_envs)
+    try:
+        playing: list[int | None] = [queues.next(slot) for slot in range(num_envs)]  # episode index per slot
+        for slot, index in enumerate(playing):
+            vec.env_method("assign", episodes[index] if index is not None else None, indices=[slot])
+        obs = vec.reset()
+        policy.begin(num_envs)
+        pending: list[int | None] = []
+        for slot, index in enumerate(playing):
+            if index is not None:
+                policy.start_episode(slot, episodes[index])
+            pending.append(_assign_next(vec, queues, episodes, slot))  # started by the autoreset ending this one
+        while any(index is not None for index in playing):
+            actions = np.asarray(policy.act(obs))
+            obs, _, dones, infos = vec.step(actions)
+            for slot in map(int, np.flatnonzero(dones)):
+                index = playing[slot]
+                assert index is not None
+                records[index] = metrics_from_info(infos[slot])
+                if record_trajectories:
+                    trajectories[episodes[index].episode_id] = [tuple(p) for p in infos[slot]["trajectory"]]
+                if progress is not None:
+                    progress(1)
+                playing[slot] = pending[slot]
+                if playing[slot] is not None:
+                    policy.start_episode(slot, episodes[playing[slot]])
+                    pending[slot] = _assign_next(vec, queues, episodes, slot)
+    finally:
+        vec.close()
+    done = [r for r in records if r is not None]
+    assert len(done) == len(episodes)
+    return EvalResult(done, aggregate(done), trajectories if record_trajectories else None)
+
+
+class _SlotQueues:
+    """Which episode each env slot plays next: contiguous runs of the list per slot (episode lists are
+    grouped by scene, so a slot builds few scenes), and a slot whose run is used up takes the last
+    episode of the longest remaining run, so no slot idles while work is left."""
+
+    def __init__(self, num_episodes: int, num_slots: int) -> None:
+        self.runs = [deque(int(i) for i in chunk) for chunk in np.array_split(np.arange(num_episodes), num_slots)]
+
+    def next(self, slot: int) -> int | None:
+        if self.runs[slot]:
+            return self.runs[slot].popleft()
+        longest = max(self.runs, key=len)
+        return longest.pop() if longest else None
+
+
+def _assign_next(vec: Any, queues: _SlotQueues, episodes: Sequence[Episode], slot: int) -> int | None:
+    """Hand ``slot``'s env the episode it starts after the current one; returns its index (None: idle)."""
+    index = queues.next(slot)
+    vec.env_method("assign", episodes[index] if index is not None else None, indices=[slot])
+    return index
 
 
 class ExpertPolicy:

@@ -84,6 +84,14 @@ class EpisodeMetrics:
 _FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(EpisodeMetrics) if f.name != "extra")
 
 
+def metrics_from_info(info: Mapping[str, Any]) -> EpisodeMetrics:
+    """The :class:`EpisodeMetrics` an env's step ``info`` carries (every env puts its tracker's result there)."""
+    missing = [name for name in _FIELD_NAMES if name not in info]
+    if missing:
+        raise KeyError(f"info has no episode metrics ({missing[0]!r} missing)")
+    return EpisodeMetrics(**{name: info[name] for name in _FIELD_NAMES})
+
+
 class MetricTracker:
     """Running episode metrics, updated once per environment step.
 

@@ -40,6 +40,7 @@ from autonav.errors import AutonavError
 from autonav.evaluation import EvalState, evaluate
 from autonav.metrics import aggregate, mean_ci95
 from autonav.retrain.agent import load_agent
+from autonav.utils.threads import EVAL_ENVS
 from autonav.retrain.evaluate import (
     evaluate_agent,
     json_safe,
@@ -140,8 +141,8 @@ def run_entry(entry: Entry, config: SearchConfig, seeds: list[int], episodes: li
                 continue
             agent = load_agent(run_dir / stage / "agent.pt")
             records = _evaluate_cached(run_dir / f"eval_{stage}.json", lambda a=agent: evaluate_agent(
-                a, episodes, task, deterministic=config.retrain.temperature == 0,
-                temperature=config.retrain.temperature or 1.0, workers=args.workers, split="test"), key)
+                a, episodes, task, temperature=config.retrain.temperature, workers=args.workers, envs=EVAL_ENVS,
+                split="test"), key)
             stages.setdefault(stage, {})[seed] = records
     return stages
 

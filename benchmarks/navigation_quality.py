@@ -37,6 +37,7 @@ from autonav.errors import AutonavError, ConfigError
 from autonav.metrics import mean_ci95
 from autonav.retrain.agent import load_agent
 from autonav.retrain.evaluate import evaluate_agent, json_safe, make_episodes, task_config
+from autonav.utils.threads import EVAL_ENVS
 from autonav.retrain.plots import plot_spl_vs_distance
 from autonav.retrain.stages import parse_stages, run_retrain
 from autonav.search.config import SearchConfig
@@ -104,9 +105,8 @@ def evaluate_cached(run_dir: Path, stage: str, episodes: list, config: SearchCon
         if cached.get("key") == stamp:
             return cached["episodes"]
     started = time.perf_counter()
-    temperature = config.retrain.temperature
-    result = evaluate_agent(load_agent(agent_path), episodes, task_config(config), deterministic=temperature == 0,
-                            temperature=temperature or 1.0, workers=workers, split="test")
+    result = evaluate_agent(load_agent(agent_path), episodes, task_config(config), temperature=config.retrain.temperature,
+                            workers=workers, envs=EVAL_ENVS, split="test")
     records = [r.as_dict() for r in result.records]
     atomic_write_json(path, json_safe({"key": stamp, "seconds": time.perf_counter() - started, "episodes": records}))
     return records

@@ -180,7 +180,8 @@ def test_dagger_without_bc_is_refused(run: dict[str, Path], capsys) -> None:
     ({"rounds": 0}, "rounds: expected >= 1"),
     ({"beta": 1.5}, "beta: expected a value in [0, 1]"),
     ({"beta_decay": -0.1}, "beta_decay: expected a value in [0, 1]"),
-    ({"workers": -1}, "workers: expected >= 0"),
+    ({"workers": -1}, "workers and envs: expected >= 0"),
+    ({"envs": -2}, "workers and envs: expected >= 0"),
     ({"bands": ["far"]}, "bands: expected a non-empty subset"),
     ({"lr": 0}, "lr: expected > 0"),
     ({"keep": "first"}, "retrain.dagger.keep"),
@@ -225,3 +226,33 @@ def test_the_learner_acts_as_it_is_evaluated_and_collection_is_reproducible(run:
                                torch.tensor([NO_ACTION]), agent.policy.initial_hidden(1), torch.zeros(1),
                                deterministic=True)
     assert int(out.action) == int(argmax["learner"][0])
+
+
+def test_batched_collection_gives_the_per_shard_collectors_data(run: dict[str, Path], tmp_path: Path) -> None:
+    """The vector-env collector (envs side by side, one batched forward) keeps every episode's RNG streams,
+    so labels, poses, learner and executed actions match the one-env-per-worker collector exactly."""
+    from autonav.config import from_dict
+    from autonav.retrain.evaluate import task_config
+    from autonav.search.config import SearchConfig
+
+    agent = load_agent(run["out"] / "bc" / "agent.pt")
+    collector = tmp_path / "collector.pt"
+    digest = dagger.save_collector(collector, agent)
+    config = from_dict(SearchConfig, TINY)
+    task = dagger.task_fields(task_config(config))
+
+    def collect(name: str, envs: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        spec = dagger.RoundSpec(1, 10, 5, ("easy",), 0.5, 0, 0, 1.0, envs)  # 2 shards, expert mixed in, sampled
+        dagger.collect_round(tmp_path / name, spec, collector, digest, task, config.sim)
+        files = sorted((tmp_path / name).glob("shard_*.npz"))
+        parts = [dict(np.load(f)) for f in files]
+        return ({k: np.concatenate([q[k] for q in parts]) for k in parts[0] if k != "outcomes"},
+                np.concatenate([q["outcomes"] for q in parts]))
+
+    (serial, serial_outcomes), (batched, batched_outcomes) = collect("serial", 0), collect("batched", 3)
+    assert len(serial_outcomes) == 10
+    for key in ("action", "label", "learner", "pose", "episode", "step", "scene", "pointgoal"):
+        np.testing.assert_array_equal(serial[key], batched[key], err_msg=key)
+    np.testing.assert_allclose(serial["feature"], batched["feature"], atol=1e-5)
+    np.testing.assert_array_equal(serial_outcomes, batched_outcomes)
+    assert 0.0 < batched_outcomes[:, 4].mean() < 1.0  # both the expert and the learner acted

@@ -104,11 +104,11 @@ def test_eval_command_end_to_end_parallel_equals_serial(tmp_path: Path, capsys) 
     agent = load_agent(path)
     config = tiny_config()
     episodes = make_episodes("test", 3, 0, config)
-    serial = evaluate_agent(agent, episodes, task_config(config), deterministic=False, workers=0)
-    assert [r.as_dict() for r in serial.records] == doc["episodes"]
+    serial = evaluate_agent(agent, episodes, task_config(config), temperature=1.0, workers=0)
+    assert [r.as_dict() for r in serial.records] == doc["episodes"]  # batched vector env == one env at a time
 
     twice = [episodes[0], episodes[0]]
-    sampled = evaluate_agent(agent, twice, task_config(config), deterministic=False, seed=1).records
+    sampled = evaluate_agent(agent, twice, task_config(config), temperature=1.0, seed=1).records
     assert sampled[0] == sampled[1]  # seeded per (seed, episode), whatever the worker layout
 
 

@@ -24,6 +24,8 @@ EPISODES_PER_SCENE = 5
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    from autonav.utils.threads import EVAL_ENVS
+
     parser = subparsers.add_parser("eval", help="evaluate agent.pt on unseen episodes; write results.json and plots",
                                    description=__doc__.splitlines()[0],
                                    formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -52,6 +54,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "retrain.temperature; 0 = argmax). GRU agents only")
     parser.add_argument("--seed", type=int, default=0, help="seed of sampled actions (default 0)")
     parser.add_argument("--workers", type=int, default=2, help="worker processes (0: this process; default 2)")
+    parser.add_argument("--envs", type=int, default=EVAL_ENVS,
+                        help="GRU agents: envs stepped side by side by the workers, with one batched forward per "
+                             f"step (default {EVAL_ENVS}; 0: each worker plays whole episodes one at a time)")
     parser.add_argument("--maps", type=int, default=4, help="trajectory maps to draw (default 4)")
     parser.add_argument("--bands", default=None,
                         help="topological agent: comma-separated difficulty bands of generated episodes "
@@ -82,8 +87,8 @@ def run(args: argparse.Namespace) -> int:
     from autonav.utils.checkpoint import atomic_write_json
 
     check_episode_options(args)
-    if args.workers < 0 or args.maps < 0:
-        raise ConfigError("--workers and --maps: expected >= 0")
+    if args.workers < 0 or args.maps < 0 or args.envs < 0:
+        raise ConfigError("--workers, --envs and --maps: expected >= 0")
     out = Path(args.out)
     if out.suffix != ".json":
         raise ConfigError(f"--out {out}: expected a .json file name")
@@ -113,8 +118,8 @@ def run(args: argparse.Namespace) -> int:
 
     start, load = time.perf_counter(), _load_average()
     with tqdm(total=len(episodes), desc=f"eval {args.split}", unit="ep", disable=args.no_progress) as bar:
-        result = evaluate_agent(agent, episodes, task, deterministic=temperature == 0, temperature=temperature or 1.0,
-                                workers=args.workers, seed=args.seed, split=args.split,
+        result = evaluate_agent(agent, episodes, task, temperature=temperature, workers=args.workers,
+                                envs=args.envs, seed=args.seed, split=args.split,
                                 record_trajectories=args.maps > 0, progress=bar.update)
     seconds = time.perf_counter() - start
 

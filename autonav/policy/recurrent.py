@@ -92,12 +92,13 @@ class ActorCriticMixin:
     ) -> ActResult:
         """Choose one action per env (sampled with ``generator``, or argmax if ``deterministic``).
 
-        ``temperature`` < 1 samples from ``softmax(logits / temperature)``, sharper than the policy; the
-        returned log-probability and entropy are the policy's own (temperature 1), which is what PPO needs.
+        ``temperature`` < 1 samples from ``softmax(logits / temperature)``, sharper than the policy, and 0
+        takes the argmax; the returned log-probability and entropy are the policy's own (temperature 1),
+        which is what PPO needs.
         """
         logits, value, h = self.forward_step(features, goal, prev_action, hidden, masks)  # type: ignore[attr-defined]
         log_probs = torch.log_softmax(logits, dim=-1)
-        if deterministic:
+        if deterministic or temperature == 0:
             action = logits.argmax(dim=-1)
         elif temperature == 1.0:
             action = torch.multinomial(log_probs.exp(), 1, generator=generator).squeeze(-1)

@@ -33,9 +33,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
+from autonav.episodes import Episode
 from autonav.errors import AutonavError, CheckpointError
 from autonav.evaluation import EvalState
 from autonav.policy import (
@@ -245,33 +247,37 @@ def load_agent(path: str | Path) -> TrainedAgent:
                         feature_source=source)
 
 
+def _episode_generator(episode_id: str, seed: int) -> torch.Generator:
+    """The action sampler of one episode: a function of ``(seed, episode id)`` alone, so a sampled
+    evaluation does not depend on how episodes are spread over workers or env slots."""
+    key = zlib.crc32(episode_id.encode()) ^ (seed * 0x9E3779B1 & 0xFFFFFFFF)
+    return torch.Generator().manual_seed(int(key))
+
+
 class AgentPolicy:
     """A trained agent as an :func:`autonav.evaluation.evaluate` policy (picklable for worker processes).
 
     The GRU state, the episode's action generator and the previous action live in ``state.memory``, so
-    one object serves every episode. ``deterministic`` takes the argmax action; otherwise actions are
-    sampled from a generator seeded by ``(seed, episode_id)`` at ``temperature``, so a sampled evaluation
-    gives the same result whatever the number of workers. Unpickled in a worker it runs one torch thread: the workers
-    are the parallelism.
+    one object serves every episode. ``temperature`` 0 takes the argmax action; otherwise actions are
+    sampled from ``softmax(logits / temperature)`` with a generator seeded by ``(seed, episode_id)``, so a
+    sampled evaluation gives the same result whatever the number of workers. Unpickled in a worker it
+    runs one torch thread: the workers are the parallelism.
     """
 
     def __init__(self, encoder: nn.Module, policy: RecurrentPolicy, channels: Sequence[str] = RGBD,
-                 blind: bool = False, deterministic: bool = True, seed: int = 0,
-                 feature_source: str = "projection", temperature: float = 1.0) -> None:
-        if not temperature > 0:
-            raise ValueError(f"temperature must be > 0, got {temperature}")
+                 blind: bool = False, temperature: float = 0.0, seed: int = 0,
+                 feature_source: str = "projection") -> None:
+        if not temperature >= 0:
+            raise ValueError(f"temperature must be >= 0 (0: argmax), got {temperature}")
         self.view = frozen_view(encoder, blind, feature_source)
         self.policy = policy
         self.channels = tuple(channels)
-        self.deterministic = deterministic
         self.seed = seed
         self.temperature = float(temperature)
 
     @classmethod
-    def from_agent(cls, agent: TrainedAgent, deterministic: bool = True, seed: int = 0,
-                   temperature: float = 1.0) -> AgentPolicy:
-        return cls(agent.encoder, agent.policy, agent.channels, agent.blind, deterministic, seed,
-                   agent.feature_source, temperature)
+    def from_agent(cls, agent: TrainedAgent, temperature: float = 0.0, seed: int = 0) -> AgentPolicy:
+        return cls(agent.encoder, agent.policy, agent.channels, agent.blind, temperature, seed, agent.feature_source)
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
@@ -284,16 +290,77 @@ class AgentPolicy:
             self.view.eval()
             self.policy.eval()
             memory["hidden"] = self.policy.initial_hidden(1)
-            key = zlib.crc32(state.episode.episode_id.encode()) ^ (self.seed * 0x9E3779B1 & 0xFFFFFFFF)
-            memory["generator"] = torch.Generator().manual_seed(int(key))
+            memory["generator"] = _episode_generator(state.episode.episode_id, self.seed)
         feature = self.view(observations_to_image(obs, self.channels)).feature
         goal = pointgoal_from_observations(obs)
         prev = torch.tensor([NO_ACTION if state.prev_action is None else int(state.prev_action)])
         mask = torch.tensor([0.0 if state.step == 0 else 1.0])
-        out = self.policy.act(feature, goal, prev, memory["hidden"], mask, deterministic=self.deterministic,
-                              generator=memory["generator"], temperature=self.temperature)
+        out = self.policy.act(feature, goal, prev, memory["hidden"], mask, generator=memory["generator"],
+                              temperature=self.temperature)
         memory["hidden"] = out.hidden
         return int(out.action.item())
+
+
+class BatchedAgentPolicy:
+    """A trained agent acting for ``N`` env slots at once: one batched encoder + GRU forward per step
+    (an :class:`autonav.evaluation.BatchPolicy`, for :func:`autonav.evaluation.evaluate_batched`).
+
+    Each slot keeps its own GRU state, previous action and per-episode sampler, seeded as
+    :class:`AgentPolicy` seeds it, so both give the same actions up to the float rounding of a batch.
+    After each :meth:`act`, ``last_features`` holds what the policy read (DAgger stores it).
+    """
+
+    def __init__(self, agent: TrainedAgent, temperature: float = 0.0, seed: int = 0) -> None:
+        if not temperature >= 0:
+            raise ValueError(f"temperature must be >= 0 (0: argmax), got {temperature}")
+        self.view = frozen_view(agent.encoder, agent.blind, agent.feature_source)
+        self.policy = agent.policy
+        self.channels = tuple(agent.channels)
+        self.temperature = float(temperature)
+        self.seed = seed
+        self.last_features: Tensor | None = None
+        self.begin(1)
+
+    def begin(self, num_envs: int) -> None:
+        self.view.eval()
+        self.policy.eval()
+        self.hidden = self.policy.initial_hidden(num_envs)
+        self.prev = torch.full((num_envs,), NO_ACTION, dtype=torch.long)
+        self.masks = torch.zeros(num_envs)
+        self.generators: list[torch.Generator | None] = [None] * num_envs
+
+    def start_episode(self, slot: int, episode: Episode, generator: torch.Generator | None = None) -> None:
+        """``slot`` starts ``episode``: its GRU state and previous action restart at the next step, and its
+        actions are drawn from ``generator`` (default: the per-episode sampler :class:`AgentPolicy` uses)."""
+        self.masks[slot] = 0.0
+        self.prev[slot] = NO_ACTION
+        self.generators[slot] = generator if generator is not None else _episode_generator(episode.episode_id, self.seed)
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        feature = self.view(observations_to_image(obs, self.channels)).feature
+        self.last_features = feature
+        logits, _, self.hidden = self.policy.forward_step(feature, pointgoal_from_observations(obs), self.prev,
+                                                           self.hidden, self.masks)
+        actions = choose_actions(logits, self.temperature, self.generators)
+        self.prev = torch.as_tensor(actions, dtype=torch.long)
+        self.masks = torch.ones_like(self.masks)
+        return actions
+
+
+def choose_actions(logits: Tensor, temperature: float, generators: Sequence[torch.Generator | None]) -> np.ndarray:
+    """One action per row: the argmax at temperature 0, else a draw from ``softmax(logits / T)`` with that
+    row's own generator (rows without one, idle slots, take the argmax)."""
+    greedy = logits.argmax(dim=-1)
+    if temperature == 0:
+        return greedy.numpy()
+    # The same arithmetic as ActorCriticMixin.act, so batched and single-env sampling draw alike.
+    probs = torch.log_softmax(logits, dim=-1).exp() if temperature == 1.0 else torch.softmax(logits / temperature, dim=-1)
+    actions = greedy.clone()
+    for row, generator in enumerate(generators):
+        if generator is not None:
+            actions[row] = torch.multinomial(probs[row], 1, generator=generator)[0]
+    return actions.numpy()
 
 
 def new_policy(feature_dim: int, hidden_size: int, seed: int, action_embed_dim: int = 32) -> RecurrentPolicy:
@@ -312,6 +379,7 @@ __all__ = [
     "AGENT_FORMAT",
     "AGENT_FORMAT_VERSION",
     "AgentPolicy",
+    "BatchedAgentPolicy",
     "BlindEncoder",
     "FEATURE_SOURCES",
     "MapView",
@@ -319,6 +387,7 @@ __all__ = [
     "check_image_size",
     "check_sensors",
     "check_weights",
+    "choose_actions",
     "frozen_view",
     "load_agent",
     "new_policy",

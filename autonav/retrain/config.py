@@ -21,6 +21,7 @@ from typing import Literal
 from autonav.envs.config import RewardConfig
 from autonav.episodes import BANDS
 from autonav.rl.config import PPOConfig
+from autonav.utils.threads import EVAL_ENVS
 
 STAGES: tuple[str, ...] = ("aux", "bc", "dagger", "ppo")
 """The stages in order: §3.1's auxiliary pretraining, behavioural cloning and PPO fine-tuning, with DAgger
@@ -91,6 +92,9 @@ class RetrainDaggerConfig:
     """Adam learning rate of the retraining (None: ``bc.lr``)."""
     workers: int = 2
     """Collection worker processes (one torch thread each; 0 or 1: in the training process)."""
+    envs: int = EVAL_ENVS
+    """Envs stepped side by side by the workers, with the learner's batched forward in the training process
+    (0: each worker walks whole shards with one env and a batch-1 forward)."""
     bands: list[str] = field(default_factory=lambda: list(BANDS))
     """Difficulty bands of the rolled-out episodes."""
     keep: Literal["best", "last"] = "best"
@@ -108,8 +112,8 @@ class RetrainDaggerConfig:
             raise ValueError(f"beta_decay: expected a value in [0, 1], got {self.beta_decay}")
         if self.lr is not None and self.lr <= 0:
             raise ValueError(f"lr: expected > 0 or null, got {self.lr}")
-        if self.workers < 0:
-            raise ValueError(f"workers: expected >= 0, got {self.workers}")
+        if self.workers < 0 or self.envs < 0:
+            raise ValueError(f"workers and envs: expected >= 0, got {self.workers} and {self.envs}")
         unknown = [b for b in self.bands if b not in BANDS]
         if unknown or not self.bands:
             raise ValueError(f"bands: expected a non-empty subset of {list(BANDS)}, got {self.bands}")
@@ -184,6 +188,8 @@ class ValidationConfig:
     variance dominates small sets); the defaults spread 30 episodes over 10 scenes."""
     workers: int = 0
     """Worker processes of the validation (0: in the training process)."""
+    envs: int = EVAL_ENVS
+    """Envs played side by side, with one batched forward per step (0: one episode at a time per worker)."""
     seed: int = 0
     """Seed of the validation episodes (deliberately not the run's seed, so runs compare on one set)."""
 
@@ -191,8 +197,8 @@ class ValidationConfig:
         for name in ("episodes", "every", "ppo_every", "episodes_per_scene"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
-        if self.workers < 0:
-            raise ValueError(f"workers: expected >= 0, got {self.workers}")
+        if self.workers < 0 or self.envs < 0:
+            raise ValueError(f"workers and envs: expected >= 0, got {self.workers} and {self.envs}")
         unknown = [b for b in self.bands if b not in BANDS]
         if unknown or not self.bands:
             raise ValueError(f"bands: expected a non-empty subset of {list(BANDS)}, got {self.bands}")

@@ -149,9 +149,8 @@ def _collect_shard(job: ShardJob) -> tuple[int, list[dict[str, float]]]:
                 state = env.sim.state
                 label = np.asarray(expert.action_probs(state), dtype=np.float32)
                 feature = view(observations_to_image(obs, agent.channels)).feature
-                out = policy.act(feature, pointgoal_from_observations(obs), prev, hidden, mask,
-                                 deterministic=job.temperature == 0, generator=sampler,
-                                 temperature=job.temperature or 1.0)
+                out = policy.act(feature, pointgoal_from_observations(obs), prev, hidden, mask, generator=sampler,
+                                 temperature=job.temperature)
                 hidden = out.hidden
                 action = learner = int(out.action.item())
                 if job.beta > 0 and rng.random() < job.beta:
@@ -178,6 +177,150 @@ def _collect_shard(job: ShardJob) -> tuple[int, list[dict[str, float]]]:
     arrays["outcomes"] = np.asarray([[o[k] for k in OUTCOMES] for o in outcomes], dtype=np.float64)
     _write_npz(Path(job.path), arrays)
     return len(arrays["action"]), outcomes
+
+
+class ExpertLabeller:
+    """The expert's soft label and the true pose of an env's current state, computed in the env's worker
+    (where the simulator lives) and handed back in ``info`` (an :class:`EpisodeQueueEnv` labeller)."""
+
+    def __init__(self) -> None:
+        self._episode_id: str | None = None
+        self._expert: Any = None
+
+    def __call__(self, env: Any) -> dict[str, Any]:
+        from autonav.sim.expert import ShortestPathExpert
+
+        episode = env.current_episode
+        if episode.episode_id != self._episode_id:
+            self._expert = ShortestPathExpert(env.sim, episode.goal_xy, env.config.success_distance, with_stop=False)
+            self._episode_id = episode.episode_id
+        state = env.sim.state
+        return {"expert_label": np.asarray(self._expert.action_probs(state), dtype=np.float32),
+                "pose": np.array([state.x, state.y, state.yaw], dtype=np.float64)}
+
+
+def _labelled_env(task: dict[str, Any]) -> Any:
+    from autonav.config import from_dict
+    from autonav.envs import PointNavEnv
+    from autonav.envs.config import PointNavConfig
+    from autonav.envs.episode_queue import EpisodeQueueEnv
+
+    return EpisodeQueueEnv(PointNavEnv(from_dict(PointNavConfig, task), split="train"), labeller=ExpertLabeller())
+
+
+class _EpisodeRows:
+    """One episode's collected columns (the shard layout of :func:`_collect_shard`) and its mixture RNG."""
+
+    def __init__(self, job: ShardJob, k: int) -> None:
+        self.record = job.episodes[k]
+        self.index = job.first_index + k
+        self.scene = parse_scene_id(self.record["scene_id"])
+        self.rng = np.random.default_rng([job.seed, self.index])
+        self.sampler = torch.Generator().manual_seed(int(self.rng.integers(2**62)))  # as _collect_shard draws it
+        self.columns: dict[str, list[np.ndarray]] = {k: [] for k in ("feature", "pointgoal", "action", "label",
+                                                                     "learner", "pose", "episode", "step", "scene")}
+        self.expert_steps = 0
+        self.outcome: dict[str, float] | None = None
+
+
+def _collect_batched(jobs: Sequence[ShardJob], agent: TrainedAgent, spec: RoundSpec, task: dict[str, Any],
+                     shard_written: Callable[[int], None]) -> None:
+    """Collect ``jobs`` through a vector env: ``spec.envs`` envs in ``spec.workers`` processes, the learner's
+    batched forward here. Each episode keeps the RNG streams :func:`_collect_shard` gives it, so the data
+    are the same up to the float rounding of a batch; a shard is written when its last episode ends."""
+    from functools import partial
+
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from autonav.envs.vector import SharedMemoryVecEnv
+    from autonav.evaluation import _SlotQueues
+    from autonav.retrain.agent import BatchedAgentPolicy
+
+    episodes = [_EpisodeRows(job, k) for job in jobs for k in range(len(job.episodes))]
+    shard_of = [n for n, job in enumerate(jobs) for _ in job.episodes]
+    left = [len(job.episodes) for job in jobs]
+    num_envs = max(1, min(spec.envs, len(episodes)))
+    factory = partial(_labelled_env, task)
+    vec = (SharedMemoryVecEnv([factory] * num_envs, min(spec.workers, num_envs)) if spec.workers > 0
+           else DummyVecEnv([factory] * num_envs))
+    policy = BatchedAgentPolicy(agent, temperature=spec.temperature)
+    queues = _SlotQueues(len(episodes), num_envs)
+    written = 0
+
+    def assign(slot: int) -> int | None:
+        index = queues.next(slot)
+        ep = episode_from_dict(episodes[index].record) if index is not None else None
+        vec.env_method("assign", ep, indices=[slot])
+        return index
+
+    try:
+        playing = [assign(slot) for slot in range(num_envs)]
+        obs = vec.reset()
+        infos: list[dict[str, Any]] = list(vec.reset_infos)
+        policy.begin(num_envs)
+        pending = []
+        for slot, index in enumerate(playing):
+            if index is not None:
+                policy.start_episode(slot, episode_from_dict(episodes[index].record), episodes[index].sampler)
+            pending.append(assign(slot))
+        while any(index is not None for index in playing):
+            learner = policy.act(obs)
+            features = policy.last_features
+            assert features is not None
+            executed = learner.copy()
+            for slot, index in enumerate(playing):
+                if index is None:
+                    continue
+                rows, label = episodes[index], infos[slot]["expert_label"]
+                if spec.beta > 0 and rows.rng.random() < spec.beta:
+                    executed[slot] = int(np.argmax(label))  # the expert's action (ties: forward, left, right)
+                    rows.expert_steps += 1
+                cols, t = rows.columns, len(rows.columns["action"])
+                cols["feature"].append(features[slot].float().numpy())
+                cols["pointgoal"].append(np.asarray(obs["pointgoal_with_gps_compass"][slot], dtype=np.float32))
+                cols["action"].append(np.int64(executed[slot]))
+                cols["label"].append(label)
+                cols["learner"].append(np.int64(learner[slot]))
+                cols["pose"].append(infos[slot]["pose"])
+                cols["episode"].append(np.int64(rows.index))
+                cols["step"].append(np.int64(t))
+                cols["scene"].append(np.int64(rows.scene))
+            policy.prev = torch.as_tensor(executed, dtype=torch.long)  # the GRU's previous action: the executed one
+            obs, _, dones, step_infos = vec.step(executed)
+            infos = list(step_infos)
+            for slot in map(int, np.flatnonzero(dones)):
+                index = playing[slot]
+                assert index is not None
+                rows, end = episodes[index], step_infos[slot]
+                steps = len(rows.columns["action"])
+                rows.outcome = {"success": float(end.get("success", 0.0)), "spl": float(end.get("spl", 0.0)),
+                                "steps": float(steps), "collisions": float(end.get("collisions", 0.0)),
+                                "expert_share": rows.expert_steps / max(steps, 1)}
+                infos[slot] = vec.reset_infos[slot]
+                shard = shard_of[index]
+                left[shard] -= 1
+                if left[shard] == 0:
+                    _write_rows(Path(jobs[shard].path), [e for e, n in zip(episodes, shard_of) if n == shard])
+                    written += 1
+                    shard_written(written)
+                playing[slot] = pending[slot]
+                if playing[slot] is not None:
+                    nxt = episodes[playing[slot]]
+                    policy.start_episode(slot, episode_from_dict(nxt.record), nxt.sampler)
+                    pending[slot] = assign(slot)
+    finally:
+        vec.close()
+
+
+def _write_rows(path: Path, episodes: Sequence[_EpisodeRows]) -> None:
+    """A shard from its finished episodes, in their order: the arrays :func:`_collect_shard` writes."""
+    keys = episodes[0].columns.keys()
+    arrays = {k: np.stack([v for e in episodes for v in e.columns[k]]) for k in keys}
+    arrays["outcomes"] = np.asarray([[e.outcome[k] for k in OUTCOMES] for e in episodes  # type: ignore[index]
+                                     ], dtype=np.float64)
+    _write_npz(path, arrays)
+    for e in episodes:
+        e.columns = {k: [] for k in keys}  # written: free the rows
 
 
 def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
@@ -209,6 +352,9 @@ class RoundSpec:
     workers: int
     temperature: float = 0.0
     """The learner's action rule while collecting (0: argmax)."""
+    envs: int = 0
+    """Envs stepped side by side by the workers, one batched forward per step here (0: whole shards per
+    worker, each with one env and a batch-1 forward)."""
 
 
 def round_episodes(spec: RoundSpec, sim: Any) -> list[Episode]:
@@ -254,7 +400,13 @@ def collect_round(
     done = len(jobs) - len(todo)
     if progress:
         progress(done, len(jobs))
-    if todo:
+    if todo and spec.envs > 0:
+        def shard_written(written: int) -> None:
+            if progress:
+                progress(done + written, len(jobs))
+
+        _collect_batched(todo, load_agent(collector_path), spec, task, shard_written)
+    elif todo:
         if spec.workers > 1 and len(todo) > 1:
             ctx = mp.get_context("spawn")
             with ctx.Pool(min(spec.workers, len(todo)), initializer=_worker_init) as pool:

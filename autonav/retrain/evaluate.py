@@ -16,9 +16,9 @@ from autonav.config import from_dict
 from autonav.envs import PointNavConfig
 from autonav.episodes import BANDS, Episode, generate_episodes
 from autonav.errors import CheckpointError, ConfigError, EpisodeError
-from autonav.evaluation import EvalResult, evaluate
+from autonav.evaluation import EvalResult, evaluate, evaluate_batched
 from autonav.metrics import EpisodeMetrics, aggregate, aggregate_by
-from autonav.retrain.agent import AgentPolicy, TrainedAgent, check_image_size
+from autonav.retrain.agent import AgentPolicy, BatchedAgentPolicy, TrainedAgent, check_image_size
 from autonav.search.config import SearchConfig
 from autonav.sim.splits import parse_scene_id, split_of
 
@@ -62,16 +62,25 @@ def evaluate_agent(
     episodes: Sequence[Episode],
     task: PointNavConfig,
     *,
-    deterministic: bool = True,
+    temperature: float = 0.0,
     workers: int = 0,
+    envs: int = 0,
     seed: int = 0,
     split: str = "test",
     record_trajectories: bool = False,
     progress: Callable[[int], None] | None = None,
-    temperature: float = 1.0,
 ) -> EvalResult:
-    """Run ``agent`` on ``episodes`` (argmax, or actions sampled at ``temperature``), in ``workers`` processes."""
-    policy = AgentPolicy.from_agent(agent, deterministic=deterministic, seed=seed, temperature=temperature)
+    """Run ``agent`` on ``episodes``: argmax at ``temperature`` 0, else actions sampled at that temperature.
+
+    ``envs > 0`` takes the batched path (:func:`~autonav.evaluation.evaluate_batched`): ``envs`` envs
+    stepped by ``workers`` processes (0: in this one) and one batched forward per step here. ``envs == 0``
+    plays whole episodes in ``workers`` processes, one env and one forward per step each.
+    """
+    if envs > 0:
+        batched = BatchedAgentPolicy(agent, temperature=temperature, seed=seed)
+        return evaluate_batched(batched, episodes, "pointnav", task, split=split, num_envs=envs, num_workers=workers,
+                                record_trajectories=record_trajectories, progress=progress)
+    policy = AgentPolicy.from_agent(agent, temperature=temperature, seed=seed)
     return evaluate(policy, episodes, "pointnav", task, split=split, num_workers=workers,
                     record_trajectories=record_trajectories, progress=progress)
 

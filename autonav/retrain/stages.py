@@ -289,10 +289,9 @@ class Retrain:
     def validate(self, agent: TrainedAgent) -> dict[str, float]:
         """Success / SPL / ... means of ``agent`` on the validation episodes, acting as it will be evaluated
         (``retrain.temperature``; the sampled actions are seeded per episode, so this is reproducible)."""
-        workers = self.config.retrain.validation.workers
-        temperature = self.config.retrain.temperature
-        result = evaluate_agent(agent, self.validation_episodes(), self.task, deterministic=temperature == 0,
-                                temperature=temperature or 1.0, workers=workers, split="val")
+        val = self.config.retrain.validation
+        result = evaluate_agent(agent, self.validation_episodes(), self.task, temperature=self.config.retrain.temperature,
+                                workers=val.workers, envs=val.envs, split="val")
         return headline(result.summary)
 
     def _agent(self, encoder: nn.Module, policy: Any, stage: str, provenance: dict[str, Any]) -> TrainedAgent:
@@ -405,7 +404,7 @@ class Retrain:
                 beta = dagger.mixing_rate(r, cfg.beta, cfg.beta_decay)
                 digest = dagger.save_collector(folder / "collector.pt", agent)
                 spec = dagger.RoundSpec(r, cfg.episodes, cfg.episodes_per_scene, tuple(cfg.bands), beta, self.seed,
-                                        cfg.workers, retrain.temperature)
+                                        cfg.workers, retrain.temperature, cfg.envs)
                 bar = _ShardBar(f"dagger round {r}", self.progress)
                 try:
                     dagger.collect_round(folder / "data", spec, folder / "collector.pt", digest, task,

@@ -33,6 +33,11 @@ WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", **CHILD_ENV}
 """Environment of a worker process: one thread from the start, before torch is imported."""
 
 
+EVAL_ENVS = 8
+"""Envs of a batched evaluation or DAgger collection (:func:`autonav.evaluation.evaluate_batched`), spread over
+its worker processes; the best layout of the sweep on 2 cores (benchmarks/eval_speed.py, issue 12 note)."""
+
+
 def available_cores() -> int:
     """Cores this process may run on (its affinity mask, e.g. under ``taskset`` or a container)."""
     try:

@@ -1,0 +1,103 @@
+"""Evaluation speed of a trained agent: batched vector-env layouts against one-episode-per-worker, in one run.
+
+    python benchmarks/eval_speed.py --checkpoint runs/nav2/runs/baseline/seed0/dagger/agent.pt \
+        [--episodes 40] [--layouts 2x1 2x4 2x8 1x8] [--temperature T] [--json out.json]
+
+On the same ``test`` episodes (the agent's own step limit; actions as the agent was validated unless
+``--temperature`` says otherwise) it times, side by side:
+
+* ``per-episode``: the old path, ``evaluate_agent(envs=0, workers=2)``: two processes, each playing
+  whole episodes with one env and a batch-1 forward per step;
+* every layout ``WxK``: ``evaluate_agent(envs=W*K, workers=W)``, the envs stepped by W shared-memory
+  worker processes and one batched encoder + GRU forward per step in this process;
+* the renderer's ceiling: bare ``getCameraImage`` at the agent's image size, frames/s x cores, measured
+  again just before every mode (as ``benchmarks/rollout_speed.py`` does).
+
+It prints env steps/s, the ratio to the ceiling (issue 12 asks >= 0.5), the speed-up over
+``per-episode``, seconds per 100 episodes, and whether the per-episode records equal the old path's
+(they should: the same per-episode samplers, and the batched forward agrees to float rounding).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from rollout_speed import RAW_FRAMES, raw_rate, raw_views  # noqa: E402
+
+from autonav.retrain.agent import load_agent  # noqa: E402
+from autonav.retrain.evaluate import agent_search_config, evaluate_agent, make_episodes, task_config  # noqa: E402
+from autonav.sim.simulator import Simulator  # noqa: E402
+from autonav.sim.splits import scene_seeds  # noqa: E402
+from autonav.utils.threads import available_cores, configure_threads  # noqa: E402
+
+
+def parse_layout(text: str) -> tuple[int, int]:
+    workers, sep, per_worker = text.partition("x")
+    if not sep or not workers.isdigit() or not per_worker.isdigit() or int(per_worker) < 1:
+        raise argparse.ArgumentTypeError(f"layout {text!r}: expected WxK, e.g. 2x4")
+    return int(workers), int(per_worker)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", type=Path, required=True, help="a GRU agent.pt")
+    parser.add_argument("--episodes", type=int, default=40)
+    parser.add_argument("--layouts", type=parse_layout, nargs="+", default=[(2, 1), (2, 4), (2, 8), (1, 8)])
+    parser.add_argument("--temperature", type=float, default=None, help="default: the agent's retrain.temperature")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+
+    configure_threads(processes=1, threads=1)  # the learner's forward: one thread beside the env workers
+    load_before = os.getloadavg()
+    agent = load_agent(args.checkpoint)
+    config = agent_search_config(agent, str(args.checkpoint))
+    temperature = (float(config.retrain.temperature) if args.temperature is None else args.temperature)
+    task = task_config(config)
+    episodes = make_episodes("test", args.episodes, 0, config)
+    sim = Simulator(int(scene_seeds("test", 1)[0]), config.sim)
+    views = raw_views(sim, RAW_FRAMES, seed=0)
+    raw_rate(sim, views[:20])
+    cores = available_cores()
+
+    modes: list[tuple[str, int, int]] = [("per-episode", 2, 0)] + [(f"{w}x{k}", w, w * k) for w, k in args.layouts]
+    rows, reference = [], None
+    for name, workers, envs in modes:
+        raw, _ = raw_rate(sim, views)
+        started = time.perf_counter()
+        result = evaluate_agent(agent, episodes, task, temperature=temperature, workers=workers, envs=envs, split="test")
+        seconds = time.perf_counter() - started
+        records = [r.as_dict() for r in result.records]
+        steps = sum(r["steps"] for r in records)
+        reference = records if reference is None else reference
+        row = {"mode": name, "workers": workers, "envs": envs, "seconds": seconds, "steps": steps,
+               "steps_per_s": steps / seconds, "raw_fps": raw, "ratio": steps / seconds / (raw * cores),
+               "seconds_per_100_episodes": 100 * seconds / len(episodes), "same_records": records == reference}
+        rows.append(row)
+        base = rows[0]["steps_per_s"]
+        print(f"{name:>11}: {steps} steps in {seconds:5.1f} s = {row['steps_per_s']:4.0f} steps/s | raw {raw:4.0f} fps x "
+              f"{cores} cores, ratio {row['ratio']:.3f} | x{row['steps_per_s'] / base:.2f} over per-episode | "
+              f"{row['seconds_per_100_episodes']:.0f} s per 100 episodes | same records: {row['same_records']}",
+              flush=True)
+    sim.close()
+    best = max(rows[1:], key=lambda r: r["steps_per_s"]) if len(rows) > 1 else rows[0]
+    load_after = os.getloadavg()
+    print(f"best layout {best['mode']}: ratio {best['ratio']:.3f}, x{best['steps_per_s'] / rows[0]['steps_per_s']:.2f} "
+          f"over per-episode; temperature {temperature:g}, {len(episodes)} episodes, torch threads "
+          f"{torch.get_num_threads()}; load avg {load_before[0]:.2f} -> {load_after[0]:.2f}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"checkpoint": str(args.checkpoint), "temperature": temperature,
+                                         "load_avg_1m_before_after": [load_before[0], load_after[0]], "rows": rows},
+                                        indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
