@@ -88,7 +88,7 @@ def test_eval_command_end_to_end_parallel_equals_serial(tmp_path: Path, capsys) 
     path = tiny_agent(tmp_path)
     out = tmp_path / "res" / "results.json"
     code = main(["eval", "--checkpoint", str(path), "--split", "test", "--episodes", "3", "--out", str(out),
-                 "--workers", "2", "--maps", "2", "--no-progress"])
+                 "--workers", "2", "--envs", "3", "--maps", "2", "--no-progress"])
     assert code == 0
     printed = capsys.readouterr().out
     assert "3 test episodes" in printed and "spl" in printed
