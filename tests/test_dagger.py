@@ -25,6 +25,7 @@ from autonav.utils.checkpoint import load_checkpoint
 from stand_ins import TINY_SEARCH
 
 ROUNDS, EPISODES = 2, 3
+DAGGER_STEPS = 12  # below the retrain's 30-step limit: rollouts stop here
 TINY = {
     **TINY_SEARCH,
     "retrain": {
@@ -32,7 +33,7 @@ TINY = {
         "max_steps": 30,
         "bc": {"iterations": 6, "chunk_len": 8, "lanes": 2, "checkpoint_every": 3, "log_every": 2},
         "dagger": {"rounds": ROUNDS, "episodes": EPISODES, "episodes_per_scene": 3, "iterations": 4, "workers": 0,
-                   "beta": 0.5, "beta_decay": 0.5, "bands": ["easy"]},
+                   "beta": 0.5, "beta_decay": 0.5, "bands": ["easy"], "max_steps": DAGGER_STEPS},
         "validation": {"episodes": 2, "every": 6, "bands": ["easy"]},
     },
 }
@@ -85,6 +86,8 @@ def test_rounds_write_their_files_and_aggregate(run: dict[str, Path]) -> None:
         index = json.loads((out / "dagger" / f"round_{r:02d}" / "data" / "index.json").read_text())
         assert index["complete"] and index["provenance"]["round"] == r
         assert sum(s["episodes"] for s in index["shards"]) == EPISODES
+        steps = np.bincount(shard_arrays(out / "dagger" / f"round_{r:02d}")["episode"])
+        assert steps.max() == DAGGER_STEPS  # dagger.max_steps cuts the rollouts (not the task's 30)
     before, after = load_checkpoint(out / "bc" / "agent.pt"), load_checkpoint(out / "dagger" / "agent.pt")
     assert all(torch.equal(before["encoder"][k], after["encoder"][k]) for k in before["encoder"])
     # keep: best - the agent is the round (0 = the BC agent) with the best validation SPL, earliest on ties
@@ -178,6 +181,7 @@ def test_dagger_without_bc_is_refused(run: dict[str, Path], capsys) -> None:
 
 @pytest.mark.parametrize(("change", "message"), [
     ({"rounds": 0}, "rounds: expected >= 1"),
+    ({"max_steps": 0}, "max_steps: expected >= 1"),
     ({"beta": 1.5}, "beta: expected a value in [0, 1]"),
     ({"beta_decay": -0.1}, "beta_decay: expected a value in [0, 1]"),
     ({"workers": -1}, "workers and envs: expected >= 0"),

@@ -88,6 +88,12 @@ class RetrainDaggerConfig:
     """beta_i = beta * beta_decay ** (i - 1)."""
     iterations: int = 1000
     """Policy updates on the aggregate after each round."""
+    max_steps: int = 100
+    """Step limit of a DAgger rollout (the task's own limit if that is lower). A learner that fails spends
+    hundreds of steps pushing one wall, and those near-identical states then outweigh the rest of the
+    aggregate: a policy cloned from scratch on the demonstrations plus three full-length rounds reached
+    test SPL 0.569, the same data with every rollout cut at 100 steps 0.653, the demonstrations alone
+    0.659 (seed 0, 200 test episodes; the expert's longest demonstration is 97 steps)."""
     lr: float | None = None
     """Adam learning rate of the retraining (None: ``bc.lr``)."""
     workers: int = 2
@@ -103,7 +109,7 @@ class RetrainDaggerConfig:
     Measured: 6 rounds ended far below round 3 on test scenes (SPL 0.40 against 0.68), so "last" is unsafe."""
 
     def __post_init__(self) -> None:
-        for name in ("rounds", "episodes", "episodes_per_scene", "iterations"):
+        for name in ("rounds", "episodes", "episodes_per_scene", "iterations", "max_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
         if not 0.0 <= self.beta <= 1.0:

@@ -388,7 +388,8 @@ class Retrain:
         if cfg.keep == "best" and not start_path.is_file():  # the BC agent is a candidate too (round 0)
             atomic_write_json(start_path, json_safe(self.validate(agent)))
         start_policy = {k: v.clone() for k, v in agent.policy.state_dict().items()}
-        task = dagger.task_fields(self.task)
+        # Rollouts end at dagger.max_steps (Ross et al. roll out T steps; our T is shorter than the task's limit)
+        task = dagger.task_fields(dataclasses.replace(self.task, max_steps=min(cfg.max_steps, self.task.max_steps)))
         rounds: list[dict[str, Any]] = []
         writer = SummaryWriter(str(self.layout.dagger / "tb"))
         try:
