@@ -14,7 +14,11 @@ it has no data (the agent pinned against a wall beside a doorway). DAgger closes
 
 **Data.** Collection runs in worker processes (one torch thread each), one shard of episodes per job. A
 worker loads the round's collecting agent from ``round_XX/collector.pt`` and stores what the policy read -
-the frozen encoder's output, computed once while acting - so training never runs the CNN. A shard is
+the frozen encoder's output, computed once while acting - so training never runs the CNN. With
+``envs > 0`` the envs step in a shared-memory vector env instead and the learner makes one batched
+forward per step here (:func:`_collect_batched`); each episode keeps its own RNG streams, so both
+layouts collect the same data. Rollouts stop at ``dagger.max_steps``: a failing learner's hundreds of
+steps against one wall would otherwise outweigh everything else in the aggregate. A shard is
 written atomically; an interrupted round resumes shard by shard. The round's index records the digest of
 the collecting agent, so data made by another policy (a changed BC stage, another seed) is refused
 instead of silently mixed in.
