@@ -70,3 +70,13 @@ def test_batched_evaluation_in_worker_processes(tmp_path: Path) -> None:
     serial = evaluate_agent(agent, episodes, task, temperature=1.0, workers=0)
     shared = evaluate_agent(agent, episodes, task, temperature=1.0, workers=2, envs=4)
     assert [r.as_dict() for r in shared.records] == [r.as_dict() for r in serial.records]
+
+
+def test_eval_refuses_a_negative_env_count(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from autonav.cli import main
+
+    code = main(["eval", "--checkpoint", str(tiny_agent(tmp_path)), "--envs", "-1", "--out", str(tmp_path / "r.json"),
+                 "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "--envs" in err and "Traceback" not in err
+    assert not (tmp_path / "r.json").exists()
