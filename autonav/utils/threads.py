@@ -36,7 +36,7 @@ WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", **CHILD_ENV}
 EVAL_ENVS = 0
 """Default envs of a batched evaluation or DAgger collection (:func:`autonav.evaluation.evaluate_batched`);
 0 plays whole episodes per worker instead. On a 2-core CPU the per-episode layout was the faster one
-(benchmarks/eval_speed.py: 239 env steps/s against 127-182 for 2x2 to 2x8 batched layouts): each worker
+(benchmarks/eval_speed.py, quiet: 392 env steps/s against 264-330 for the 2x1 to 1x8 batched layouts): each worker
 keeps its core busy rendering and encoding, while a batched step leaves the cores idle in turn, and
 batching the CPU encoder saves little (0.97 -> 0.83 ms per frame from batch 1 to 16). Batch on a GPU,
 where one forward for all envs is what pays (``--envs``, ``validation.envs``, ``dagger.envs``)."""
