@@ -219,7 +219,7 @@ def evaluate_batched(
     factory = partial(_queue_env, task, config, split)
     vec = (SharedMemoryVecEnv([factory] * num_envs, min(num_workers, num_envs)) if num_workers > 0
            else DummyVecEnv([factory] * num_envs))
-    queues = _SlotQueues(len(episodes), num_envs)
+    queues = SlotQueues(len(episodes), num_envs)
     try:
         playing: list[int | None] = [queues.next(slot) for slot in range(num_envs)]  # episode index per slot
         for slot, index in enumerate(playing):
@@ -253,7 +253,7 @@ def evaluate_batched(
     return EvalResult(done, aggregate(done), trajectories if record_trajectories else None)
 
 
-class _SlotQueues:
+class SlotQueues:
     """Which episode each env slot plays next: contiguous runs of the list per slot (episode lists are
     grouped by scene, so a slot builds few scenes), and a slot whose run is used up takes the last
     episode of the longest remaining run, so no slot idles while work is left."""
@@ -268,7 +268,7 @@ class _SlotQueues:
         return longest.pop() if longest else None
 
 
-def _assign_next(vec: Any, queues: _SlotQueues, episodes: Sequence[Episode], slot: int) -> int | None:
+def _assign_next(vec: Any, queues: SlotQueues, episodes: Sequence[Episode], slot: int) -> int | None:
     """Hand ``slot``'s env the episode it starts after the current one; returns its index (None: idle)."""
     index = queues.next(slot)
     vec.env_method("assign", episodes[index] if index is not None else None, indices=[slot])

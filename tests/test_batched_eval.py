@@ -10,7 +10,7 @@ import pytest
 
 from autonav.envs import PointNavConfig, PointNavEnv
 from autonav.envs.episode_queue import EpisodeQueueEnv
-from autonav.evaluation import _SlotQueues
+from autonav.evaluation import SlotQueues
 from autonav.retrain.agent import load_agent
 from autonav.retrain.evaluate import evaluate_agent, make_episodes, task_config
 from autonav.sim.simulator import SimConfig
@@ -42,7 +42,7 @@ def test_queue_env_plays_the_assigned_episode_then_idles() -> None:
 
 
 def test_slot_queues_keep_runs_contiguous_and_steal_from_the_longest() -> None:
-    queues = _SlotQueues(7, 2)  # runs [0, 1, 2, 3] and [4, 5, 6]
+    queues = SlotQueues(7, 2)  # runs [0, 1, 2, 3] and [4, 5, 6]
     assert [queues.next(0), queues.next(1)] == [0, 4]
     assert [queues.next(1), queues.next(1), queues.next(1)] == [5, 6, 3]  # run 1 used up: the end of run 0
     assert [queues.next(0), queues.next(0), queues.next(0)] == [1, 2, None]

@@ -237,7 +237,7 @@ def _collect_batched(jobs: Sequence[ShardJob], agent: TrainedAgent, spec: RoundS
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from autonav.envs.vector import SharedMemoryVecEnv
-    from autonav.evaluation import _SlotQueues
+    from autonav.evaluation import SlotQueues
     from autonav.retrain.agent import BatchedAgentPolicy
 
     episodes = [_EpisodeRows(job, k) for job in jobs for k in range(len(job.episodes))]
@@ -248,7 +248,7 @@ def _collect_batched(jobs: Sequence[ShardJob], agent: TrainedAgent, spec: RoundS
     vec = (SharedMemoryVecEnv([factory] * num_envs, min(spec.workers, num_envs)) if spec.workers > 0
            else DummyVecEnv([factory] * num_envs))
     policy = BatchedAgentPolicy(agent, temperature=spec.temperature)
-    queues = _SlotQueues(len(episodes), num_envs)
+    queues = SlotQueues(len(episodes), num_envs)
     written = 0
 
     def assign(slot: int) -> int | None:
