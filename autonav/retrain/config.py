@@ -91,9 +91,8 @@ class RetrainDaggerConfig:
     max_steps: int = 100
     """Step limit of a DAgger rollout (the task's own limit if that is lower). A learner that fails spends
     hundreds of steps pushing one wall, and those near-identical states then outweigh the rest of the
-    aggregate: a policy cloned from scratch on the demonstrations plus three full-length rounds reached
-    test SPL 0.569, the same data with every rollout cut at 100 steps 0.653, the demonstrations alone
-    0.659 (seed 0, 200 test episodes; the expert's longest demonstration is 97 steps)."""
+    aggregate (in one 5-round run, 19 of 192 round-3 episodes held 40% of its steps). The expert's longest
+    demonstration at the compare.yaml budget is 97 steps; the issue 11 note has the measurements."""
     lr: float | None = None
     """Adam learning rate of the retraining (None: ``bc.lr``)."""
     workers: int = 2

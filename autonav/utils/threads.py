@@ -38,7 +38,7 @@ EVAL_ENVS = 0
 0 plays whole episodes per worker instead. On a 2-core CPU the per-episode layout was the faster one
 (benchmarks/eval_speed.py, quiet: 392 env steps/s against 264-330 for the 2x1 to 1x8 batched layouts): each worker
 keeps its core busy rendering and encoding, while a batched step leaves the cores idle in turn, and
-batching the CPU encoder saves little (0.97 -> 0.83 ms per frame from batch 1 to 16). Batch on a GPU,
+batching the CPU encoder saves little per frame. Batch on a GPU,
 where one forward for all envs is what pays (``--envs``, ``validation.envs``, ``dagger.envs``)."""
 
 
