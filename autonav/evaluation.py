@@ -219,33 +219,21 @@ def evaluate_batched(
     factory = partial(_queue_env, task, config, split)
     vec = (SharedMemoryVecEnv([factory] * num_envs, min(num_workers, num_envs)) if num_workers > 0
            else DummyVecEnv([factory] * num_envs))
-    queues = SlotQueues(len(episodes), num_envs)
     try:
-        playing: list[int | None] = [queues.next(slot) for slot in range(num_envs)]  # episode index per slot
-        for slot, index in enumerate(playing):
-            vec.env_method("assign", episodes[index] if index is not None else None, indices=[slot])
+        slots = EpisodeSlots(vec, num_envs, len(episodes), lambda index: episodes[index])
         obs = vec.reset()
         policy.begin(num_envs)
-        pending: list[int | None] = []
-        for slot, index in enumerate(playing):
-            if index is not None:
-                policy.start_episode(slot, episodes[index])
-            pending.append(_assign_next(vec, queues, episodes, slot))  # started by the autoreset ending this one
-        while any(index is not None for index in playing):
+        slots.start(lambda slot, index: policy.start_episode(slot, episodes[index]))
+        while slots.active:
             actions = np.asarray(policy.act(obs))
             obs, _, dones, infos = vec.step(actions)
             for slot in map(int, np.flatnonzero(dones)):
-                index = playing[slot]
-                assert index is not None
+                index = slots.finish(slot, lambda slot, index: policy.start_episode(slot, episodes[index]))
                 records[index] = metrics_from_info(infos[slot])
                 if record_trajectories:
                     trajectories[episodes[index].episode_id] = [tuple(p) for p in infos[slot]["trajectory"]]
                 if progress is not None:
                     progress(1)
-                playing[slot] = pending[slot]
-                if playing[slot] is not None:
-                    policy.start_episode(slot, episodes[playing[slot]])
-                    pending[slot] = _assign_next(vec, queues, episodes, slot)
     finally:
         vec.close()
     done = [r for r in records if r is not None]
@@ -268,11 +256,49 @@ class SlotQueues:
         return longest.pop() if longest else None
 
 
-def _assign_next(vec: Any, queues: SlotQueues, episodes: Sequence[Episode], slot: int) -> int | None:
-    """Hand ``slot``'s env the episode it starts after the current one; returns its index (None: idle)."""
-    index = queues.next(slot)
-    vec.env_method("assign", episodes[index] if index is not None else None, indices=[slot])
-    return index
+class EpisodeSlots:
+    """The episode each env slot of a vector env of :class:`~autonav.envs.episode_queue.EpisodeQueueEnv`
+    is playing, and the one it was handed to play next.
+
+    A queue env starts its next episode at the vector env's own autoreset, so each slot is always handed
+    one episode ahead: :meth:`start` once after the first ``reset``, :meth:`finish` whenever a slot's
+    episode ends. ``on_start(slot, index)`` is told when a slot starts playing episode ``index`` (e.g. to
+    reset the policy's state there). Shared by the batched evaluation and DAgger's batched collection.
+    """
+
+    def __init__(self, vec: Any, num_slots: int, num_episodes: int, episode: Callable[[int], Episode]) -> None:
+        self.vec, self.episode = vec, episode
+        self.queues = SlotQueues(num_episodes, num_slots)
+        self.playing: list[int | None] = [self._hand(slot) for slot in range(num_slots)]
+        self.pending: list[int | None] = [None] * num_slots
+
+    @property
+    def active(self) -> bool:
+        """Whether any slot is still playing an episode."""
+        return any(index is not None for index in self.playing)
+
+    def start(self, on_start: Callable[[int, int], None]) -> None:
+        """Call after the vector env's first ``reset``: the slots play their first episodes."""
+        for slot, index in enumerate(self.playing):
+            if index is not None:
+                on_start(slot, index)
+            self.pending[slot] = self._hand(slot)
+
+    def finish(self, slot: int, on_start: Callable[[int, int], None]) -> int:
+        """``slot``'s episode ended (its env has autoreset into the pending one): return the ended index."""
+        ended = self.playing[slot]
+        assert ended is not None, f"slot {slot} was not playing"
+        self.playing[slot] = self.pending[slot]
+        if self.playing[slot] is not None:
+            on_start(slot, self.playing[slot])
+            self.pending[slot] = self._hand(slot)
+        return ended
+
+    def _hand(self, slot: int) -> int | None:
+        """Give ``slot``'s env the episode it plays after the current one (None: idle)."""
+        index = self.queues.next(slot)
+        self.vec.env_method("assign", self.episode(index) if index is not None else None, indices=[slot])
+        return index
 
 
 class ExpertPolicy:

@@ -51,7 +51,9 @@ retrain:
     num_minibatches: 2
     checkpoint_interval: 4
   validation:
-    episodes: 30
+    # DAgger and PPO keep their best policy by validation SPL; on 30 episodes the rounds' differences
+    # (0.05-0.1) were inside the noise, so the choice was close to random.
+    episodes: 100
     episodes_per_scene: 3
     every: 2000
     ppo_every: 8

@@ -10,7 +10,7 @@ import pytest
 
 from autonav.envs import PointNavConfig, PointNavEnv
 from autonav.envs.episode_queue import EpisodeQueueEnv
-from autonav.evaluation import SlotQueues
+from autonav.evaluation import EpisodeSlots, SlotQueues
 from autonav.retrain.agent import load_agent
 from autonav.retrain.evaluate import evaluate_agent, make_episodes, task_config
 from autonav.sim.simulator import SimConfig
@@ -46,6 +46,29 @@ def test_slot_queues_keep_runs_contiguous_and_steal_from_the_longest() -> None:
     assert [queues.next(0), queues.next(1)] == [0, 4]
     assert [queues.next(1), queues.next(1), queues.next(1)] == [5, 6, 3]  # run 1 used up: the end of run 0
     assert [queues.next(0), queues.next(0), queues.next(0)] == [1, 2, None]
+
+
+def test_episode_slots_hand_each_env_one_episode_ahead() -> None:
+    class FakeVec:  # records what each slot's queue env is handed
+        def __init__(self) -> None:
+            self.handed: list[tuple[int, str | None]] = []
+
+        def env_method(self, name: str, episode: str | None, indices: list[int]) -> None:
+            assert name == "assign"
+            self.handed.append((indices[0], episode))
+
+    vec, started = FakeVec(), []
+    slots = EpisodeSlots(vec, 2, 3, lambda index: f"ep{index}")  # runs [0, 1] and [2]
+    assert vec.handed == [(0, "ep0"), (1, "ep2")] and slots.playing == [0, 2]  # before the first reset
+    slots.start(lambda slot, index: started.append((slot, index)))
+    assert started == [(0, 0), (1, 2)]
+    assert vec.handed[2:] == [(0, "ep1"), (1, None)]  # slot 1's run is used up: it idles after ep2
+    assert slots.finish(1, lambda slot, index: started.append((slot, index))) == 2
+    assert slots.playing == [0, None] and slots.active
+    assert slots.finish(0, lambda slot, index: started.append((slot, index))) == 0
+    assert started[-1] == (0, 1) and vec.handed[-1] == (0, None)
+    assert slots.finish(0, lambda slot, index: started.append((slot, index))) == 1
+    assert not slots.active and len(started) == 3
 
 
 @pytest.mark.parametrize("temperature", [0.0, 1.0])

@@ -15,6 +15,9 @@ from autonav.policy import (
     RecurrentPolicy,
     bc_accuracy,
     bc_loss,
+    inflection_coefficient,
+    inflection_weights,
+    is_inflection,
     iter_bptt_batches,
     one_hot_labels,
     plan_chunks,
@@ -236,3 +239,33 @@ def test_overfit_needs_memory() -> None:
         optim.step()
     assert loss.item() < 0.05
     assert np.array_equal(out.logits.argmax(-1)[:, 0].numpy(), actions)
+
+
+def test_inflections_are_where_repeating_the_last_action_is_not_best() -> None:
+    # Soft labels over (FORWARD, LEFT, RIGHT); previous actions taken.
+    label = torch.tensor([[1.0, 0.0, 0.0],   # episode start: an inflection
+                          [1.0, 0.0, 0.0],   # forward after forward: not
+                          [0.0, 1.0, 0.0],   # left after forward: an inflection
+                          [0.0, 0.5, 0.5],   # left or right after left: left is still best, not
+                          [1.0, 0.0, 0.0]])  # forward after right: an inflection
+    prev = torch.tensor([NO_ACTION, 0, 0, 1, 2])
+    assert is_inflection(label, prev).tolist() == [True, False, True, False, True]
+    assert is_inflection(torch.tensor([0, 0, 1]), torch.tensor([NO_ACTION, 0, 0])).tolist() == [True, False, True]
+    torch.testing.assert_close(inflection_weights(label, prev, 2.5), torch.tensor([2.5, 1.0, 2.5, 1.0, 2.5]))
+    demo = Demonstration(observation=np.zeros((5, 1)), goal=np.zeros((5, 2)), action=np.array([0, 0, 1, 2, 0]),
+                         label=label.numpy())
+    assert inflection_coefficient([demo]) == pytest.approx(5 / 3)
+
+
+def test_weighted_bc_loss_is_the_weighted_mean_over_valid_steps() -> None:
+    logits = torch.tensor([[0.0, math.log(3.0)], [0.0, math.log(3.0)], [5.0, -5.0]])
+    target = torch.tensor([1, 0, 1])
+    ce = torch.tensor([-math.log(0.75), -math.log(0.25), 10.0 + math.log1p(math.exp(-10.0))])
+    weight = torch.tensor([3.0, 1.0, 7.0])
+    valid = torch.tensor([True, True, False])
+    expected = (3 * ce[0] + ce[1]) / 4
+    assert bc_loss(logits, target, valid, weight).item() == pytest.approx(expected.item(), abs=1e-5)
+    assert bc_loss(logits, target, None, weight).item() == pytest.approx(((ce * weight).sum() / 11).item(), abs=1e-5)
+    assert bc_loss(logits, target, valid, torch.ones(3)).item() == pytest.approx(bc_loss(logits, target, valid).item())
+    with pytest.raises(ValueError, match="weight"):
+        bc_loss(logits, target, valid, torch.ones(2))

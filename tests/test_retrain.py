@@ -203,6 +203,30 @@ def test_bc_resume_is_exact(tmp_path: Path) -> None:
     assert same_state(straight, run(10, tmp_path / "b"))
 
 
+def test_inflection_weighting_reweights_the_turns_and_nothing_else(tmp_path: Path) -> None:
+    from autonav.policy import inflection_coefficient
+    from autonav.retrain.agent import new_policy
+
+    rng = np.random.default_rng(0)
+    actions = np.array([0, 0, 0, 1, 1, 0, 0, 0, 2, 0, 0, 0])  # mostly "keep going forward"
+    label = np.eye(3, dtype=np.float32)[actions]
+    demos = [Demonstration(observation=rng.normal(size=(12, 6)).astype(np.float32),
+                           goal=rng.normal(size=(12, 2)).astype(np.float32), action=actions, label=label)] * 3
+    demo_set = DemoSet(demos, np.zeros(3, dtype=np.int64))
+
+    def trained(weighting: bool, out: Path) -> BCTrainer:
+        cfg = RetrainBCConfig(iterations=2, chunk_len=4, lanes=2, log_every=1, inflection_weighting=weighting)
+        trainer = BCTrainer(new_policy(6, 8, seed=1), demo_set, cfg, 1, out, progress=False)
+        trainer.run(resume=False)
+        return trainer
+
+    plain, weighted = trained(False, tmp_path / "plain"), trained(True, tmp_path / "weighted")
+    # start, 0->1, 1->0, 0->2, 2->0: 5 inflections in 12 steps
+    assert plain.inflection_coefficient is None
+    assert weighted.inflection_coefficient == pytest.approx(inflection_coefficient(demos)) == pytest.approx(12 / 5)
+    assert not same_state(plain.policy.state_dict(), weighted.policy.state_dict())
+
+
 @pytest.mark.parametrize(
     ("change", "message"),
     [

@@ -37,12 +37,13 @@ from autonav.policy.recurrent import NO_ACTION
 
 
 # ---------------------------------------------------------------------- loss
-def bc_loss(logits: Tensor, target: Tensor, valid: Tensor | None = None) -> Tensor:
+def bc_loss(logits: Tensor, target: Tensor, valid: Tensor | None = None, weight: Tensor | None = None) -> Tensor:
     """Cross-entropy of ``logits [..., A]`` against expert labels, averaged over ``valid`` steps.
 
     ``target`` is either soft labels ``[..., A]`` (float, rows summing to 1) or hard labels ``[...]``
     (integer action indices). ``valid [...]`` (bool or 0/1) drops padding; with no valid step the loss is
-    0 (still differentiable), so an all-padding batch does not produce NaN.
+    0 (still differentiable), so an all-padding batch does not produce NaN. ``weight [...]`` (e.g.
+    :func:`inflection_weights`) makes it a weighted mean over the valid steps.
     """
     log_probs = torch.log_softmax(logits, dim=-1)
     if target.dtype.is_floating_point:
@@ -53,12 +54,52 @@ def bc_loss(logits: Tensor, target: Tensor, valid: Tensor | None = None) -> Tens
         if target.shape != logits.shape[:-1]:
             raise ValueError(f"hard labels: expected shape {tuple(logits.shape[:-1])}, got {tuple(target.shape)}")
         per_step = -log_probs.gather(-1, target.long().unsqueeze(-1)).squeeze(-1)
-    if valid is None:
+    if valid is None and weight is None:
         return per_step.mean()
+    if valid is None:
+        valid = torch.ones_like(per_step)
     if valid.shape != per_step.shape:
         raise ValueError(f"valid: expected shape {tuple(per_step.shape)}, got {tuple(valid.shape)}")
-    weight = valid.to(per_step.dtype)
-    return (per_step * weight).sum() / weight.sum().clamp(min=1.0)
+    mask = valid.to(per_step.dtype)
+    if weight is not None:
+        if weight.shape != per_step.shape:
+            raise ValueError(f"weight: expected shape {tuple(per_step.shape)}, got {tuple(weight.shape)}")
+        mask = mask * weight.to(per_step.dtype)
+    return (per_step * mask).sum() / mask.sum().clamp(min=1.0)
+
+
+def is_inflection(label: Tensor, prev_action: Tensor) -> Tensor:
+    """Steps where repeating the previous action is not among the expert's best actions (or there is none).
+
+    An *inflection* in the sense of Wijmans et al. 2019 (EQA in photorealistic environments): most expert
+    steps repeat the last action, so a per-step loss is dominated by "keep going" and the few steps where the
+    expert changes its mind (a turn at a door, a turn away from a wall the learner ran into) count little.
+    With soft labels ``[..., A]`` the test is ``label[prev] < max(label)``; ``prev_action`` is the action
+    taken at the step before (:data:`NO_ACTION` at an episode start, which counts as an inflection).
+    """
+    start = prev_action < 0
+    if not label.dtype.is_floating_point:  # hard labels: the expert's action differs from the last one
+        return start | (label.long() != prev_action.long())
+    taken = label.gather(-1, prev_action.clamp(min=0).long().unsqueeze(-1)).squeeze(-1)
+    return start | (taken < label.amax(dim=-1))
+
+
+def inflection_coefficient(demos: Sequence[Demonstration]) -> float:
+    """Steps per inflection step over ``demos``: the weight an inflection gets so that inflections and the
+    other steps weigh the same in total (Wijmans et al. 2019). 1.0 when every step is an inflection."""
+    steps = inflections = 0
+    for demo in demos:
+        action = torch.as_tensor(np.asarray(demo.action), dtype=torch.long)
+        prev = torch.cat([torch.full((1,), NO_ACTION, dtype=torch.long), action[:-1]])
+        inflections += int(is_inflection(torch.as_tensor(np.asarray(demo.label)), prev).sum())
+        steps += len(action)
+    return steps / max(inflections, 1)
+
+
+def inflection_weights(label: Tensor, prev_action: Tensor, coefficient: float) -> Tensor:
+    """Per-step loss weights: ``coefficient`` at inflection steps (:func:`is_inflection`), 1 elsewhere."""
+    infl = is_inflection(label, prev_action)
+    return torch.where(infl, torch.full(infl.shape, float(coefficient)), torch.ones(infl.shape))
 
 
 def bc_accuracy(logits: Tensor, target: Tensor, valid: Tensor | None = None) -> Tensor:
@@ -255,6 +296,9 @@ __all__ = [
     "bc_accuracy",
     "bc_loss",
     "gather_batch",
+    "inflection_coefficient",
+    "inflection_weights",
+    "is_inflection",
     "iter_bptt_batches",
     "one_hot_labels",
     "plan_chunks",

@@ -32,6 +32,8 @@ from autonav.policy import (
     bc_accuracy,
     bc_loss,
     encode_pointgoal,
+    inflection_coefficient,
+    inflection_weights,
 )
 from autonav.retrain.agent import check_weights
 from autonav.retrain.config import RetrainBCConfig
@@ -105,6 +107,7 @@ class BCTrainer:
         self.optimizer = torch.optim.Adam(policy.parameters(), lr=config.lr, betas=config.betas,
                                           weight_decay=config.weight_decay)
         self.stream = ChunkStream(demos, config.chunk_len, config.lanes, policy.hidden_size, seed, _STREAM_SALT)
+        self.inflection_coefficient = inflection_coefficient(demos.demos) if config.inflection_weighting else None
         self.iteration = 0
         self.validations: list[dict[str, Any]] = []
         self._window: list[tuple[float, float]] = []
@@ -127,7 +130,10 @@ class BCTrainer:
         out = self.policy.forward_sequence(batch.observation.float().reshape(t, n, -1),
                                            encode_pointgoal(batch.goal.float()), prev_action, hidden,
                                            batch.masks)
-        loss = bc_loss(out.logits, batch.label, batch.valid)
+        weight = None
+        if self.inflection_coefficient is not None:  # the taken previous action, not the dropped-out input
+            weight = inflection_weights(batch.label, batch.prev_action, self.inflection_coefficient)
+        loss = bc_loss(out.logits, batch.label, batch.valid, weight)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         nn.utils.clip_grad_norm_(self.policy.parameters(), self.config.grad_clip)

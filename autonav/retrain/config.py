@@ -5,7 +5,8 @@ The same ``searches/<name>.yaml`` that ran the search carries these, so a retrai
 encoder) and ``demos`` (the shortest-path demonstrations for behavioural cloning); this section adds the
 policy, BC, PPO and validation knobs. Every field has a default sized so that ``searches/quick.yaml``
 retrains in a few minutes on 2 CPU cores; the seed's values (§4.1) are the defaults where it gives them:
-Adam 2.5e-4 with betas (0.5, 0.999) and weight decay 1e-3 in both stages, gamma 0.99, GAE tau 0.95,
+Adam 2.5e-4 with betas (0.5, 0.999), weight decay 1e-3 in PPO (BC trains without it, see
+``RetrainBCConfig.weight_decay``), gamma 0.99, GAE tau 0.95,
 clip 0.2, 128-step rollouts, 4 epochs.
 
 The top-level ``seed`` of the search config (or ``--seed``) fixes every random choice of the retrain;
@@ -42,8 +43,11 @@ class RetrainBCConfig:
     """Adam learning rate (seed §4.1)."""
     betas: tuple[float, float] = (0.5, 0.999)
     """Adam betas (seed §4.1)."""
-    weight_decay: float = 1e-3
-    """Adam weight decay (seed §4.1: 0.001 in both stages)."""
+    weight_decay: float = 0.0
+    """Adam's (L2) weight decay. The seed (§4.1) uses 0.001 in both stages; here that held the GRU policy
+    far from its demonstrations (seed 0: final BC loss 0.56 against 0.46 without it; the soft labels' own
+    entropy is 0.19), and `benchmarks/navigation_quality.py` at ``compare.yaml`` measured test SPL after BC
+    0.631 with it and 0.722 without (3 seeds). So BC and DAgger's retraining use none."""
     grad_clip: float = 1.0
     """Max gradient norm of a policy update."""
     checkpoint_every: int = 100
@@ -55,6 +59,12 @@ class RetrainBCConfig:
     prev_action_dropout: float = 0.0
     """Probability that a step's previous-action input is replaced by "no previous action" in training
     (a remedy for copycat causal confusion when the policy has that input)."""
+    inflection_weighting: bool = False
+    """Weight the loss of *inflection* steps (where repeating the last action is not among the expert's
+    best, :func:`autonav.policy.is_inflection`) by steps / inflections over the training data
+    (Wijmans et al. 2019), so "keep going" steps do not drown the few that decide a path. DAgger's
+    retraining inherits it. Off by default: in the one run that tried it (issue 11 note) BC navigated no
+    better with it."""
 
     def __post_init__(self) -> None:
         for name in ("iterations", "chunk_len", "lanes", "checkpoint_every", "log_every", "feature_batch"):

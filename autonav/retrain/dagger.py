@@ -237,7 +237,7 @@ def _collect_batched(jobs: Sequence[ShardJob], agent: TrainedAgent, spec: RoundS
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from autonav.envs.vector import SharedMemoryVecEnv
-    from autonav.evaluation import SlotQueues
+    from autonav.evaluation import EpisodeSlots
     from autonav.retrain.agent import BatchedAgentPolicy
 
     episodes = [_EpisodeRows(job, k) for job in jobs for k in range(len(job.episodes))]
@@ -248,31 +248,23 @@ def _collect_batched(jobs: Sequence[ShardJob], agent: TrainedAgent, spec: RoundS
     vec = (SharedMemoryVecEnv([factory] * num_envs, min(spec.workers, num_envs)) if spec.workers > 0
            else DummyVecEnv([factory] * num_envs))
     policy = BatchedAgentPolicy(agent, temperature=spec.temperature)
-    queues = SlotQueues(len(episodes), num_envs)
     written = 0
 
-    def assign(slot: int) -> int | None:
-        index = queues.next(slot)
-        ep = episode_from_dict(episodes[index].record) if index is not None else None
-        vec.env_method("assign", ep, indices=[slot])
-        return index
+    def start(slot: int, index: int) -> None:
+        policy.start_episode(slot, episode_from_dict(episodes[index].record), episodes[index].sampler)
 
     try:
-        playing = [assign(slot) for slot in range(num_envs)]
+        slots = EpisodeSlots(vec, num_envs, len(episodes), lambda index: episode_from_dict(episodes[index].record))
         obs = vec.reset()
         infos: list[dict[str, Any]] = list(vec.reset_infos)
         policy.begin(num_envs)
-        pending = []
-        for slot, index in enumerate(playing):
-            if index is not None:
-                policy.start_episode(slot, episode_from_dict(episodes[index].record), episodes[index].sampler)
-            pending.append(assign(slot))
-        while any(index is not None for index in playing):
+        slots.start(start)
+        while slots.active:
             learner = policy.act(obs)
             features = policy.last_features
             assert features is not None
             executed = learner.copy()
-            for slot, index in enumerate(playing):
+            for slot, index in enumerate(slots.playing):
                 if index is None:
                     continue
                 rows, label = episodes[index], infos[slot]["expert_label"]
@@ -293,8 +285,7 @@ def _collect_batched(jobs: Sequence[ShardJob], agent: TrainedAgent, spec: RoundS
             obs, _, dones, step_infos = vec.step(executed)
             infos = list(step_infos)
             for slot in map(int, np.flatnonzero(dones)):
-                index = playing[slot]
-                assert index is not None
+                index = slots.finish(slot, start)
                 rows, end = episodes[index], step_infos[slot]
                 steps = len(rows.columns["action"])
                 rows.outcome = {"success": float(end.get("success", 0.0)), "spl": float(end.get("spl", 0.0)),
@@ -307,11 +298,6 @@ def _collect_batched(jobs: Sequence[ShardJob], agent: TrainedAgent, spec: RoundS
                     _write_rows(Path(jobs[shard].path), [e for e, n in zip(episodes, shard_of) if n == shard])
                     written += 1
                     shard_written(written)
-                playing[slot] = pending[slot]
-                if playing[slot] is not None:
-                    nxt = episodes[playing[slot]]
-                    policy.start_episode(slot, episode_from_dict(nxt.record), nxt.sampler)
-                    pending[slot] = assign(slot)
     finally:
         vec.close()
 
