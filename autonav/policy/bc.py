@@ -98,8 +98,7 @@ def inflection_coefficient(demos: Sequence[Demonstration]) -> float:
 
 def inflection_weights(label: Tensor, prev_action: Tensor, coefficient: float) -> Tensor:
     """Per-step loss weights: ``coefficient`` at inflection steps (:func:`is_inflection`), 1 elsewhere."""
-    infl = is_inflection(label, prev_action)
-    return torch.where(infl, torch.full(infl.shape, float(coefficient)), torch.ones(infl.shape))
+    return is_inflection(label, prev_action).float() * (float(coefficient) - 1.0) + 1.0  # on label's device
 
 
 def bc_accuracy(logits: Tensor, target: Tensor, valid: Tensor | None = None) -> Tensor:
