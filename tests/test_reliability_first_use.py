@@ -191,10 +191,11 @@ def test_ctrl_c_during_parallel_collection_prints_one_line(tmp_path) -> None:
 def test_plain_pytest_collects_the_files_that_import_tests_stand_ins() -> None:
     """The console script puts no working directory on sys.path (``python -m pytest`` does)."""
     script = Path(sys.executable).with_name("pytest")
-    if not script.is_file():
-        pytest.skip("no pytest console script next to this interpreter")
+    # Without the script, ``python -P`` (no working directory on sys.path) runs pytest the same way.
+    command = [str(script)] if script.is_file() else [
+        sys.executable, "-P", "-c", "import sys, pytest; sys.exit(pytest.main())"]
     env = {k: v for k, v in ENV.items() if k != "PYTHONPATH"}  # only what pytest itself puts on sys.path
-    done = subprocess.run([str(script), "--collect-only", "-q", "-p", "no:cacheprovider",
+    done = subprocess.run([*command, "--collect-only", "-q", "-p", "no:cacheprovider",
                            "tests/test_topological_agent.py", "tests/test_topological_imitation.py"],
                           capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
     assert done.returncode == 0, done.stdout[-3000:]
