@@ -219,16 +219,19 @@ def evaluate_batched(
     factory = partial(_queue_env, task, config, split)
     vec = (SharedMemoryVecEnv([factory] * num_envs, min(num_workers, num_envs)) if num_workers > 0
            else DummyVecEnv([factory] * num_envs))
+    def start(slot: int, index: int) -> None:
+        policy.start_episode(slot, episodes[index])
+
     try:
         slots = EpisodeSlots(vec, num_envs, len(episodes), lambda index: episodes[index])
         obs = vec.reset()
         policy.begin(num_envs)
-        slots.start(lambda slot, index: policy.start_episode(slot, episodes[index]))
+        slots.start(start)
         while slots.active:
             actions = np.asarray(policy.act(obs))
             obs, _, dones, infos = vec.step(actions)
             for slot in map(int, np.flatnonzero(dones)):
-                index = slots.finish(slot, lambda slot, index: policy.start_episode(slot, episodes[index]))
+                index = slots.finish(slot, start)
                 records[index] = metrics_from_info(infos[slot])
                 if record_trajectories:
                     trajectories[episodes[index].episode_id] = [tuple(p) for p in infos[slot]["trajectory"]]
