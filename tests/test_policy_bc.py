@@ -15,6 +15,8 @@ from autonav.policy import (
     RecurrentPolicy,
     bc_accuracy,
     bc_loss,
+    BlockedWeights,
+    blocked_steps,
     inflection_coefficient,
     inflection_weights,
     is_inflection,
@@ -255,6 +257,23 @@ def test_inflections_are_where_repeating_the_last_action_is_not_best() -> None:
     demo = Demonstration(observation=np.zeros((5, 1)), goal=np.zeros((5, 2)), action=np.array([0, 0, 1, 2, 0]),
                          label=label.numpy())
     assert inflection_coefficient([demo]) == pytest.approx(5 / 3)
+
+
+def test_blocked_steps_are_forward_steps_that_left_the_gps_compass_reading_unchanged() -> None:
+    # (distance, angle) to the goal; actions taken: forward (blocked), forward (moved), left, forward (blocked)
+    goal = np.array([[2.0, 0.0], [2.0, 0.0], [1.75, 0.0], [1.75, 0.17], [1.75, 0.17]], dtype=np.float32)
+    action = np.array([0, 0, 1, 0, 0])
+    assert blocked_steps(goal, action).tolist() == [False, True, False, False, True]
+    # a turn that leaves the reading unchanged (impossible in the sim, but not a blocked forward) is not counted
+    assert blocked_steps(np.zeros((3, 2)), np.array([1, 2, 0])).tolist() == [False, False, False]
+    demos = [Demonstration(observation=np.zeros((5, 1)), goal=goal, action=action, label=np.zeros(5, dtype=np.int64)),
+             Demonstration(observation=np.zeros((2, 1)), goal=np.zeros((2, 2)), action=np.array([0, 0]),
+                           label=np.zeros(2, dtype=np.int64))]
+    weights = BlockedWeights(demos, 4.0)
+    assert weights.count == 3
+    episode = torch.tensor([[0, 1], [0, 1], [0, -1]])
+    step = torch.tensor([[0, 0], [1, 1], [4, -1]])  # the last lane is padding at t = 2
+    torch.testing.assert_close(weights(episode, step), torch.tensor([[1.0, 1.0], [4.0, 4.0], [4.0, 1.0]]))
 
 
 def test_weighted_bc_loss_is_the_weighted_mean_over_valid_steps() -> None:

@@ -12,8 +12,11 @@ import torch
 import yaml
 
 from autonav.cli import main
+from autonav.config import from_dict
 from autonav.policy import Demonstration
 from autonav.retrain import BCTrainer, RetrainBCConfig, load_agent, parse_stages
+from autonav.retrain.stages import run_retrain
+from autonav.search.config import SearchConfig
 from autonav.search.demos import DemoSet
 from autonav.search_space import (
     Architecture,
@@ -112,6 +115,36 @@ def test_a_second_retrain_with_the_same_config_and_seed_is_bitwise_equal(trained
             assert same_state(first[part], second[part]), f"{name}: {part} differs between two identical retrains"
 
 
+def test_each_stage_starts_from_the_same_threads_and_global_rng(files: dict[str, Path], tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """Item 7: a stage must not inherit what the stage before it left (PPO's workers lower the thread count),
+    or one retrain of a seed differs from another depending on what ran before it in the process."""
+    from autonav.retrain.stages import Retrain
+    from autonav.utils.threads import plan_threads
+
+    seen: dict[str, tuple[int, float]] = {}
+
+    def stub(name: str):
+        def stage(self: Retrain) -> dict:
+            seen[name] = (torch.get_num_threads(), float(torch.rand(())))
+            torch.set_num_threads(1)  # as a stage with env workers does
+            torch.rand(5)  # and it draws from the global RNG
+            return {}
+        return stage
+
+    for name in ("aux", "bc"):
+        monkeypatch.setattr(Retrain, f"stage_{name}", stub(name))
+    before = torch.get_num_threads()
+    try:
+        run_retrain(baseline_architecture(4, 32), from_dict(SearchConfig, TINY), tmp_path / "out", stages=["aux", "bc"],
+                    progress=False)
+        after = torch.get_num_threads()
+    finally:
+        torch.set_num_threads(before)
+    assert seen["aux"] == seen["bc"] and seen["aux"][0] == plan_threads(1)
+    assert after == before
+
+
 def test_complete_stages_need_resume_and_are_then_skipped(trained: dict[str, Path], capsys) -> None:
     files = trained
     assert retrain(files["config"], files["arch"], files["out"]) == 2
@@ -191,16 +224,28 @@ def test_bc_resume_is_exact(tmp_path: Path) -> None:
                                    action=rng.integers(0, 3, length), label=label / label.sum(1, keepdims=True)))
     demo_set = DemoSet(demos, np.zeros(len(demos), dtype=np.int64))
 
-    def run(iterations: int, out: Path) -> dict:
+    def run(out: Path, kill_at: int | None = None) -> dict:
         from autonav.retrain.agent import new_policy
 
-        cfg = RetrainBCConfig(iterations=iterations, chunk_len=4, lanes=2, checkpoint_every=3, log_every=1)
+        cfg = RetrainBCConfig(iterations=10, chunk_len=4, lanes=2, checkpoint_every=3, log_every=1)
         trainer = BCTrainer(new_policy(6, 8, seed=1), demo_set, cfg, 1, out, progress=False)
+        if kill_at is not None:
+            step = trainer.step
+
+            def dying_step() -> tuple[float, float]:
+                if trainer.iteration == kill_at:
+                    raise KeyboardInterrupt
+                return step()
+
+            trainer.step = dying_step  # type: ignore[method-assign]
+            with pytest.raises(KeyboardInterrupt):
+                trainer.run(resume=True)
+            return {}
         return trainer.run(resume=True).policy.state_dict()
 
-    straight = run(10, tmp_path / "a")
-    run(6, tmp_path / "b")  # "killed" after 6 updates (checkpoint at 6)
-    assert same_state(straight, run(10, tmp_path / "b"))
+    straight = run(tmp_path / "a")
+    run(tmp_path / "b", kill_at=7)  # killed during update 8, after the checkpoint at 6 (the lr decays over all 10)
+    assert same_state(straight, run(tmp_path / "b"))
 
 
 def test_inflection_weighting_reweights_the_turns_and_nothing_else(tmp_path: Path) -> None:
@@ -227,6 +272,49 @@ def test_inflection_weighting_reweights_the_turns_and_nothing_else(tmp_path: Pat
     assert not same_state(plain.policy.state_dict(), weighted.policy.state_dict())
 
 
+def test_linear_lr_decay_falls_to_zero_over_the_iterations(tmp_path: Path) -> None:
+    from autonav.retrain.agent import new_policy
+
+    rng = np.random.default_rng(0)
+    demos = [Demonstration(observation=rng.normal(size=(12, 6)).astype(np.float32),
+                           goal=rng.normal(size=(12, 2)).astype(np.float32), action=np.zeros(12, dtype=np.int64),
+                           label=np.zeros(12, dtype=np.int64))] * 2
+    seen: dict[str, list[float]] = {}
+    for decay in ("linear", "constant"):
+        cfg = RetrainBCConfig(iterations=4, chunk_len=4, lanes=2, log_every=1, lr=1e-3, lr_decay=decay)
+        trainer = BCTrainer(new_policy(6, 8, seed=1), DemoSet(demos, np.zeros(2, dtype=np.int64)), cfg, 1,
+                            tmp_path / decay, progress=False)
+        seen[decay] = []
+        for _ in range(cfg.iterations):
+            trainer.step()
+            seen[decay].append(trainer.optimizer.param_groups[0]["lr"])
+            trainer.iteration += 1
+    assert seen["linear"] == pytest.approx([1e-3, 0.75e-3, 0.5e-3, 0.25e-3])
+    assert seen["constant"] == pytest.approx([1e-3] * 4)
+
+
+def test_blocked_weight_reweights_blocked_steps_and_nothing_else(tmp_path: Path) -> None:
+    from autonav.retrain.agent import new_policy
+
+    rng = np.random.default_rng(0)
+    actions = np.array([0, 0, 0, 1, 1, 0, 0, 0, 2, 0, 0, 0])
+    label = np.eye(3, dtype=np.float32)[actions]
+    observation = rng.normal(size=(12, 6)).astype(np.float32)
+    moving = rng.normal(size=(12, 2)).astype(np.float32)  # every step changes the reading: nothing blocked
+    stuck = moving.copy()
+    stuck[2] = stuck[1]  # the forward at step 1 did not move the agent
+
+    def trained(goal: np.ndarray, weight: float, out: Path) -> dict:
+        demos = [Demonstration(observation=observation, goal=goal, action=actions, label=label)] * 3
+        cfg = RetrainBCConfig(iterations=2, chunk_len=4, lanes=2, log_every=1, blocked_weight=weight)
+        trainer = BCTrainer(new_policy(6, 8, seed=1), DemoSet(demos, np.zeros(3, dtype=np.int64)), cfg, 1, out,
+                            progress=False)
+        return trainer.run(resume=False).policy.state_dict()
+
+    assert same_state(trained(moving, 1.0, tmp_path / "a"), trained(moving, 10.0, tmp_path / "b"))
+    assert not same_state(trained(stuck, 1.0, tmp_path / "c"), trained(stuck, 10.0, tmp_path / "d"))
+
+
 @pytest.mark.parametrize(
     ("change", "message"),
     [
@@ -235,6 +323,8 @@ def test_inflection_weighting_reweights_the_turns_and_nothing_else(tmp_path: Pat
         ({"retrain": {"ppo": {"clip_coef": "wide"}}}, "retrain.ppo.clip_coef: expected float"),
         ({"retrain": {"validation": {"bands": ["extreme"]}}}, "bands: expected a non-empty subset"),
         ({"retrain": {"temperature": -0.5}}, "temperature: expected 0 (argmax) or a value in (0, 10]"),
+        ({"retrain": {"bc": {"blocked_weight": 0.5}}}, "blocked_weight: expected a value in [1, 1000]"),
+        ({"retrain": {"bc": {"lr_decay": "cosine"}}}, "lr_decay: expected one of ['linear', 'constant']"),
     ],
 )
 def test_config_errors_are_one_line(files: dict[str, Path], capsys, change: dict, message: str) -> None:

@@ -58,3 +58,15 @@ def test_cli_threads_flag_reaches_torch_and_children():
     env = {k: v for k, v in os.environ.items() if k not in (THREADS_ENV, "OMP_WAIT_POLICY")}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True).stdout
     assert out.strip().splitlines()[-1] == "1 1 PASSIVE"
+
+
+def test_a_stage_runs_at_the_lone_process_count_whatever_ran_before(monkeypatch):
+    monkeypatch.setattr(threads, "available_cores", lambda: 2)
+    torch.set_num_threads(1)  # what an earlier stage's env workers left behind
+    with threads.stage_threads() as count:
+        assert count == torch.get_num_threads() == 2
+        torch.set_num_threads(1)  # the stage starts its own workers
+    assert torch.get_num_threads() == 1  # the caller's count is restored
+    monkeypatch.setenv(THREADS_ENV, "1")
+    with threads.stage_threads() as count:
+        assert count == torch.get_num_threads() == 1

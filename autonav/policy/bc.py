@@ -101,6 +101,50 @@ def inflection_weights(label: Tensor, prev_action: Tensor, coefficient: float) -
     return is_inflection(label, prev_action).float() * (float(coefficient) - 1.0) + 1.0  # on label's device
 
 
+MOVE_FORWARD = 0
+"""Index of the forward action (:class:`autonav.sim.agent.Action`), the only one that can be blocked."""
+
+
+def blocked_steps(goal: np.ndarray, action: np.ndarray, atol: float = 1e-4) -> np.ndarray:
+    """``[L]`` bool: step ``t`` follows a forward action that did not move the agent.
+
+    Read from the observations alone: a forward step changes neither the goal nor the heading, so when
+    the GPS+compass reading ``goal[t]`` equals ``goal[t - 1]`` the step was stopped by an obstacle. The
+    expert never walks into one (its demonstrations have no such step), so these are the states a
+    learner reaches only by its own mistake, and where it must turn rather than push on.
+    """
+    goal = np.asarray(goal, dtype=np.float64)
+    action = np.asarray(action)
+    out = np.zeros(len(action), dtype=bool)
+    if len(action) > 1:
+        out[1:] = (action[:-1] == MOVE_FORWARD) & (np.abs(goal[1:] - goal[:-1]).max(axis=-1) <= atol)
+    return out
+
+
+class BlockedWeights:
+    """Per-step loss weights over a fixed set of demonstrations: ``weight`` at :func:`blocked_steps`, 1
+    elsewhere, looked up by a batch's ``(episode, step)`` indices.
+
+    DAgger's rollouts are the only data with blocked states (0.45% of seed 0's aggregate at
+    ``compare.yaml``), and a policy trained on them unweighted still pushed forward there with probability
+    0.71, on its own training data, so it stayed stuck on unseen scenes too. Weighting them is importance
+    on the rare states that end episodes, as inflection weighting is for the rare turns.
+    """
+
+    def __init__(self, demos: Sequence[Demonstration], weight: float) -> None:
+        flags = [blocked_steps(d.goal, d.action) for d in demos]
+        self.offsets = torch.as_tensor(np.cumsum([0] + [len(f) for f in flags[:-1]]), dtype=torch.long)
+        flat = np.concatenate(flags) if flags else np.zeros(0, dtype=bool)
+        self.weights = torch.where(torch.as_tensor(flat), float(weight), 1.0).float()
+        self.count = int(flat.sum())
+
+    def __call__(self, episode: Tensor, step: Tensor) -> Tensor:
+        """Weights ``[T, N]`` for a batch's indices (1 on padding, where ``episode == -1``)."""
+        pad = episode < 0
+        index = self.offsets[episode.clamp(min=0)] + step.clamp(min=0)
+        return torch.where(pad, torch.ones(()), self.weights[index])
+
+
 def bc_accuracy(logits: Tensor, target: Tensor, valid: Tensor | None = None) -> Tensor:
     """Fraction of valid steps where the argmax action is the expert's (argmax of soft labels) - for logs."""
     expert = target.argmax(dim=-1) if target.dtype.is_floating_point else target.long()

@@ -27,6 +27,7 @@ from tqdm import tqdm
 from autonav.errors import CheckpointError
 from autonav.policy import (
     NO_ACTION,
+    BlockedWeights,
     Demonstration,
     RecurrentPolicy,
     bc_accuracy,
@@ -108,6 +109,7 @@ class BCTrainer:
                                           weight_decay=config.weight_decay)
         self.stream = ChunkStream(demos, config.chunk_len, config.lanes, policy.hidden_size, seed, _STREAM_SALT)
         self.inflection_coefficient = inflection_coefficient(demos.demos) if config.inflection_weighting else None
+        self.blocked = BlockedWeights(demos.demos, config.blocked_weight) if config.blocked_weight != 1.0 else None
         self.iteration = 0
         self.validations: list[dict[str, Any]] = []
         self._window: list[tuple[float, float]] = []
@@ -119,6 +121,9 @@ class BCTrainer:
 
     def step(self) -> tuple[float, float]:
         """One update on the next (T, N) chunk batch; the carried hidden state is detached."""
+        if self.config.lr_decay == "linear":  # a function of the iteration alone, so a resumed run is exact
+            for group in self.optimizer.param_groups:
+                group["lr"] = self.config.lr * (1.0 - self.iteration / self.config.iterations)
         batch, hidden = self.stream.next()
         t, n = batch.action.shape
         prev_action = batch.prev_action
@@ -133,6 +138,9 @@ class BCTrainer:
         weight = None
         if self.inflection_coefficient is not None:  # the taken previous action, not the dropped-out input
             weight = inflection_weights(batch.label, batch.prev_action, self.inflection_coefficient)
+        if self.blocked is not None:
+            blocked = self.blocked(batch.episode, batch.step).to(batch.label.device)
+            weight = blocked if weight is None else weight * blocked
         loss = bc_loss(out.logits, batch.label, batch.valid, weight)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()

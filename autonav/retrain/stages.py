@@ -80,6 +80,7 @@ from autonav.search_space import (
     save_architecture,
 )
 from autonav.utils.run_folder import BOOKKEEPING
+from autonav.utils.threads import stage_threads
 from autonav.utils.checkpoint import (
     atomic_write_bytes,
     atomic_write_json,
@@ -599,7 +600,9 @@ def run_retrain(
         if statuses[stage] == "done":
             skipped.append(stage)
             continue
-        summary[stage] = getattr(run, f"stage_{stage}")()
+        with stage_threads():  # each stage as if run alone: same threads and global RNG (item 7)
+            torch.manual_seed(run.seed)
+            summary[stage] = getattr(run, f"stage_{stage}")()
         ran.append(stage)
         atomic_write_json(summary_path, json_safe(summary))
     reached = next((s for s in reversed(STAGES) if layout.status(s) == "done"), None)

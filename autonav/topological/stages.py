@@ -50,6 +50,7 @@ from autonav.topological.checkpoint import (
 from autonav.topological.config import STAGES, TopologicalConfig
 from autonav.topological.evaluate import episodes_for, evaluate_topological
 from autonav.utils.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
+from autonav.utils.threads import stage_threads
 
 NUM_ACTIONS = 4  # ImageNav with STOP
 
@@ -434,7 +435,9 @@ def run_topological_retrain(
         if statuses[stage] == "done":
             skipped.append(stage)
             continue
-        summary[stage] = getattr(run, f"stage_{stage}")()
+        with stage_threads():  # each stage as if run alone: same threads and global RNG (item 7)
+            torch.manual_seed(run.seed)
+            summary[stage] = getattr(run, f"stage_{stage}")()
         ran.append(stage)
         atomic_write_json(summary_path, json_safe(summary))
     reached = next((s for s in reversed(STAGES) if run.status(s) == "done"), None)

@@ -22,6 +22,8 @@ variable ``AUTONAV_THREADS`` so spawned processes see it too), then a config val
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 THREADS_ENV = "AUTONAV_THREADS"
 """Environment variable carrying the ``--threads`` override (also settable by hand)."""
@@ -98,6 +100,26 @@ def configure_threads(processes: int = 1, threads: int | None = None) -> int:
     for key, value in CHILD_ENV.items():
         os.environ.setdefault(key, value)
     return n
+
+
+@contextmanager
+def stage_threads(threads: int | None = None) -> Iterator[int]:
+    """Run one training stage at the thread count the policy gives a lone process, then restore the count.
+
+    Why: a stage that starts env workers lowers this process's count (:func:`configure_threads`), and the
+    thread count changes the order of float sums. A benchmark that retrains seed after seed in one process
+    then trained seed 1's Stage 1 at 1 thread after seed 0's PPO, and a standalone retrain of seed 1 at 2:
+    the same config and seed gave different weights (issue 11, item 7).
+    """
+    import torch
+
+    before = torch.get_num_threads()
+    count = plan_threads(1, threads=threads)
+    torch.set_num_threads(count)
+    try:
+        yield count
+    finally:
+        torch.set_num_threads(before)
 
 
 def configure_worker() -> None:
