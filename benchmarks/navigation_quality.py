@@ -15,7 +15,9 @@ per-seed means), collisions and steps per episode, and the wall time of each sta
 differences on the same episodes (DAgger - BC, PPO - DAgger, visual - blind, searched - baseline; mean ±
 95% CI over episodes, seeds pooled). Also ``OUT/spl_vs_distance.png`` and ``OUT/results.json``.
 ``--set KEY=VALUE`` overrides a config key (dotted, YAML value) for a variant (e.g.
-``--set retrain.prev_action=true``).
+``--set retrain.prev_action=true``). ``--versus OTHER_OUT`` adds the paired differences of this run's
+agents against another run's on the same episodes (a variant against its reference), read from
+``OTHER_OUT/results.json``.
 """
 
 from __future__ import annotations
@@ -127,8 +129,28 @@ def paired(a: dict[int, list[dict]], b: dict[int, list[dict]], metric: str = "sp
     return out
 
 
+def versus_rows(results: dict[str, dict[str, dict[int, list[dict]]]], other_out: Path) -> list[str]:
+    """Table rows "this run - OTHER_OUT" per agent and stage, paired over the seeds and episodes both have."""
+    path = other_out / "results.json"
+    if not path.is_file():
+        raise ConfigError(f"{path}: --versus needs a finished navigation_quality run there")
+    other = json.loads(path.read_text())["results"]
+    rows = []
+    for agent, stages in results.items():
+        for stage, per_seed in stages.items():
+            theirs = {int(k): v for k, v in other.get(agent, {}).get(stage, {}).items()}
+            for seed in set(per_seed) & set(theirs):
+                if [r["episode_id"] for r in per_seed[seed]] != [r["episode_id"] for r in theirs[seed]]:
+                    raise ConfigError(f"{path}: {agent} seed {seed} was scored on other episodes; pass the same "
+                                      "--episodes and --episode-seed")
+            diff = paired(per_seed, theirs)
+            if diff:
+                rows.append(f"| {agent} after {stage}: this run - {other_out} | {len(diff)} | {_cell(diff)} |")
+    return rows
+
+
 def report(results: dict[str, dict[str, dict[int, list[dict]]]], timings: dict[str, dict[int, dict[str, float]]],
-           header: str) -> str:
+           header: str, versus_out: Path | None = None) -> str:
     """The markdown tables: per agent and stage, then the paired differences."""
     lines = [header, "", "| Agent | Stage | Seeds | Success | SPL | SoftSPL | Collisions / ep. | Steps / ep. | "
              "Stage wall time (s) |", "| --- | --- | --: | --: | --: | --: | --: | --: | --: |"]
@@ -156,6 +178,8 @@ def report(results: dict[str, dict[str, dict[int, list[dict]]]], timings: dict[s
                 if stage in results[other] and stage in results[versus]:
                     diff = paired(results[other][stage], results[versus][stage])
                     lines.append(f"| {other} - {versus} after {stage} | {len(diff)} | {_cell(diff)} |")
+    if versus_out is not None:
+        lines += versus_rows(results, versus_out)
     return "\n".join(lines) + "\n"
 
 
@@ -173,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2, help="evaluation worker processes")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument("--out", type=Path, default=Path("runs/navigation"))
+    parser.add_argument("--versus", type=Path, default=None, metavar="OTHER_OUT",
+                        help="also print paired differences against another run's results.json")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     try:
@@ -185,6 +211,8 @@ def main(argv: list[str] | None = None) -> int:
 def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     config = load_config(args.config, args.overrides)
+    if args.versus is not None and not (args.versus / "results.json").is_file():
+        raise ConfigError(f"{args.versus / 'results.json'}: --versus needs a finished navigation_quality run there")
     if args.arch_searched is None and "searched" in args.agents.split(","):
         args.agents = ",".join(a for a in args.agents.split(",") if a != "searched")
     size = (config.sim.height, config.sim.width)
@@ -213,7 +241,7 @@ def run(args: argparse.Namespace) -> int:
               f"{len(episodes)} `test` episodes (unseen scenes, bands {sorted({e.info.get('difficulty') for e in episodes})}), "
               f"{_actions(config.retrain.temperature)}, {config.retrain.max_steps}-step cap; seeds {seeds}. Wall time of this invocation "
               f"{time.perf_counter() - started:.0f} s, load average {load}.")
-    table = report(results, timings, header)
+    table = report(results, timings, header, args.versus)
     atomic_write_bytes(args.out / "table.md", table.encode())
     finals = {slug: [r for recs in stages[list(stages)[-1]].values() for r in recs] for slug, stages in results.items()}
     curve = plot_spl_vs_distance(finals, args.out / "spl_vs_distance.png",

@@ -34,6 +34,7 @@ from torch import Tensor
 
 from autonav.errors import EpisodeError
 from autonav.policy.recurrent import NO_ACTION
+from autonav.sim.agent import Action
 
 
 # ---------------------------------------------------------------------- loss
@@ -101,10 +102,6 @@ def inflection_weights(label: Tensor, prev_action: Tensor, coefficient: float) -
     return is_inflection(label, prev_action).float() * (float(coefficient) - 1.0) + 1.0  # on label's device
 
 
-MOVE_FORWARD = 0
-"""Index of the forward action (:class:`autonav.sim.agent.Action`), the only one that can be blocked."""
-
-
 def blocked_steps(goal: np.ndarray, action: np.ndarray, atol: float = 1e-4) -> np.ndarray:
     """``[L]`` bool: step ``t`` follows a forward action that did not move the agent.
 
@@ -117,7 +114,7 @@ def blocked_steps(goal: np.ndarray, action: np.ndarray, atol: float = 1e-4) -> n
     action = np.asarray(action)
     out = np.zeros(len(action), dtype=bool)
     if len(action) > 1:
-        out[1:] = (action[:-1] == MOVE_FORWARD) & (np.abs(goal[1:] - goal[:-1]).max(axis=-1) <= atol)
+        out[1:] = (action[:-1] == Action.MOVE_FORWARD) & (np.abs(goal[1:] - goal[:-1]).max(axis=-1) <= atol)
     return out
 
 
@@ -125,10 +122,10 @@ class BlockedWeights:
     """Per-step loss weights over a fixed set of demonstrations: ``weight`` at :func:`blocked_steps`, 1
     elsewhere, looked up by a batch's ``(episode, step)`` indices.
 
-    DAgger's rollouts are the only data with blocked states (0.45% of seed 0's aggregate at
-    ``compare.yaml``), and a policy trained on them unweighted still pushed forward there with probability
-    0.71, on its own training data, so it stayed stuck on unseen scenes too. Weighting them is importance
-    on the rare states that end episodes, as inflection weighting is for the rare turns.
+    DAgger's rollouts are the only data with blocked states (a fraction of a percent of its aggregate), and
+    they are where failing episodes end: the learner pushes on against an obstacle until the step limit.
+    Weighting them is importance on the rare states that end episodes, as inflection weighting is for the
+    rare turns.
     """
 
     def __init__(self, demos: Sequence[Demonstration], weight: float) -> None:

@@ -49,8 +49,9 @@ class RetrainBCConfig:
     """``linear``: the learning rate falls linearly from ``lr`` to 0 over ``iterations`` (as CleanRL anneals
     PPO's); ``constant``: ``lr`` throughout. At a constant rate the last iterate is a noisy draw around the
     optimum, and which round or seed happened to stop well decided most of the spread between agents. At
-    ``compare.yaml`` (3 seeds, 200 test episodes each, paired) the decay moved test SPL after BC from 0.722
-    to 0.740 (seed 1: 0.685 to 0.747) and after DAgger from 0.733 to 0.756 (+0.023 ± 0.025). DAgger's
+    ``compare.yaml`` (3 seeds, 200 test episodes each, paired; ``benchmarks/navigation_quality.py --out
+    runs/nav7 --versus runs/nav6``) the decay moved test SPL after BC from 0.722 to 0.740 (seed 1: 0.685
+    to 0.747) and after DAgger from 0.733 to 0.756 (+0.023 ± 0.025). DAgger's
     retraining inherits it, decaying over each round's ``dagger.iterations``."""
     betas: tuple[float, float] = (0.5, 0.999)
     """Adam betas (seed §4.1)."""
@@ -79,10 +80,9 @@ class RetrainBCConfig:
     blocked_weight: float = 10.0
     """Loss weight of *blocked* steps, those after a forward action that did not move the agent
     (:class:`autonav.policy.BlockedWeights`); 1 turns it off. Demonstrations have none, so this acts in
-    DAgger's retraining, whose rollouts are the only data with them. Redoing seed 0's last DAgger round at
-    ``compare.yaml`` with weight 1, 10, 30 and 100 gave test SPL 0.712, 0.734, 0.735 and 0.726; over three
-    seeds' whole DAgger stage, weight 10 against 1 gave +0.008 ± 0.024 (paired, 600 episodes): not harmful,
-    not yet shown to help."""
+    DAgger's retraining, whose rollouts are the only data with them. At ``compare.yaml``, weight 10 against 1
+    changed test SPL after DAgger by +0.008 ± 0.024 (3 seeds, 600 episodes paired;
+    ``benchmarks/navigation_quality.py --out runs/nav6 --versus runs/nav5``): not harmful, not shown to help."""
 
     def __post_init__(self) -> None:
         for name in ("iterations", "chunk_len", "lanes", "checkpoint_every", "log_every", "feature_batch"):

@@ -589,7 +589,6 @@ def run_retrain(
         _init_out_dir(layout, config, run.run_info)
         save_architecture(arch, layout.out / "architecture.json", feature_dim=config.encoder.feature_dim)
     record = json.loads((layout.out / "architecture.json").read_text())
-    torch.manual_seed(run.seed)
 
     summary_path = layout.out / "retrain_summary.json"
     summary: dict[str, Any] = json.loads(summary_path.read_text()) if summary_path.is_file() else {}

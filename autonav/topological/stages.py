@@ -425,7 +425,6 @@ def run_topological_retrain(
         if run.loc_arch is not None:
             atomic_write_json(run.out / "loc_architecture.json", architecture_to_dict(run.loc_arch))
     record = json.loads((run.out / "architecture.json").read_text())
-    torch.manual_seed(run.seed)
     summary_path = run.out / "retrain_summary.json"
     summary: dict[str, Any] = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
     summary.update({"agent": "topological", "memory": memory, "arch_string": arch.to_string(),
