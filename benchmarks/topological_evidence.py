@@ -76,8 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--loc-from", type=Path, default=None,
                         help="topological folder whose trained localisation network all memory agents adopt")
     parser.add_argument("--data-dir", type=Path, default=None, help="shared data folder (default OUT/data)")
-    parser.add_argument("--stage", choices=("ppo", "il"), default="ppo",
-                        help="evaluate the agents after PPO (default) or after imitation learning")
+    parser.add_argument("--stage", choices=("ppo", "dagger", "il"), default="ppo",
+                        help="evaluate the agents after PPO (default), after DAgger or after imitation learning")
     parser.add_argument("--searched-only", action="store_true",
                         help="only the two agents with the searched F_vis (memory and no memory)")
     parser.add_argument("--episodes", type=int, default=50, help="3-5 m test episodes per agent (default 50)")
@@ -118,7 +118,7 @@ def _run(args: argparse.Namespace) -> int:
         outcome = run_topological_retrain(arch, config, args.out / slug, memory=memory, data_dir=data,
                                           vis_from=vis_from, loc_from=loc_from,
                                           resume=True, progress=progress)
-        agents[label] = outcome.out_dir / ("agent.pt" if args.stage == "ppo" else "il/agent.pt")
+        agents[label] = outcome.out_dir / ("agent.pt" if args.stage == "ppo" else f"{args.stage}/agent.pt")
         timings[slug] = round(time.perf_counter() - t0, 1)
         print(f"  done in {timings[slug]:.0f} s", flush=True)
 

@@ -51,6 +51,12 @@ topological:
     chunk_len: 16
     lanes: 8
     lr: 0.001
+  dagger:                 # rounds on the agent's own multi-goal rollouts, labelled by the expert
+    rounds: 2
+    demos: 32
+    goals_per_demo: 3
+    bands: [medium]
+    iterations: 400
   ppo:
     total_steps: 2048     # supplement: 10M frames
     num_envs: 2

@@ -35,6 +35,8 @@ TINY_TOPOLOGICAL: dict = {
         "demos": {"demos": 3, "scenes": 1, "goals_per_demo": 2, "bands": ["easy"], "workers": 1,
                   "demos_per_shard": 2, "max_steps_per_goal": 40},
         "il": {"iterations": 4, "chunk_len": 4, "lanes": 2, "checkpoint_every": 2, "log_every": 2},
+        "dagger": {"rounds": 2, "demos": 2, "scenes": 1, "goals_per_demo": 2, "bands": ["easy"],
+                   "max_steps_per_goal": 12, "iterations": 2, "workers": 1},
         "ppo": {"total_steps": 16, "num_envs": 1, "num_minibatches": 1, "num_steps": 8, "vec_env": "dummy",
                 "checkpoint_interval": 1},
         "validation": {"episodes": 1, "every": 4, "ppo_every": 2, "bands": ["easy"], "episodes_per_scene": 1},
@@ -91,7 +93,7 @@ def test_terminal_encoding_leaves_the_memory_alone() -> None:
 
 
 def test_stage_parsing_errors() -> None:
-    assert parse_topological_stages(None, memory=False) == ["aux", "il", "ppo"]
+    assert parse_topological_stages(None, memory=False) == ["aux", "il", "dagger", "ppo"]
     with pytest.raises(ConfigError, match="loc"):
         parse_topological_stages("loc,il", memory=False)
     with pytest.raises(ConfigError, match="unknown stage"):
@@ -113,11 +115,11 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 def test_all_stages_write_their_files_and_resume_skips_them(trained: dict[str, Path]) -> None:
     out = trained["memory"]
     for name in ("agent.pt", "loc/localization.pt", "loc/eval.json", "il/agent.pt", "il/validation.json",
-                 "ppo/agent.pt", "ppo/validation.json", "retrain_summary.json", "loc_architecture.json"):
+                 "dagger/agent.pt", "dagger/validation.json", "dagger/round_02/policy.pt", "ppo/agent.pt", "ppo/validation.json", "retrain_summary.json", "loc_architecture.json"):
         assert (out / name).is_file(), name
     again = run_topological_retrain(baseline_architecture(4, SIZE), tiny_config(), out, data_dir=trained["root"] / "data",
                                     resume=True, progress=False)
-    assert again.stages_run == [] and again.stages_skipped == ["aux", "loc", "il", "ppo"]
+    assert again.stages_run == [] and again.stages_skipped == ["aux", "loc", "il", "dagger", "ppo"]
     with pytest.raises(ConfigError, match="already complete"):
         run_topological_retrain(baseline_architecture(4, SIZE), tiny_config(), out, data_dir=trained["root"] / "data",
                                 progress=False)

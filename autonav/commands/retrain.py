@@ -34,7 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="gru: the PointNav GRU policy (default); topological: the ImageNav topological-memory "
                              "agent with this architecture as its visual encoder F_vis")
     parser.add_argument("--stages", default=None,
-                        help="comma-separated subset of aux,bc,dagger,ppo (topological: aux,loc,il,ppo; default: all)")
+                        help="comma-separated subset of aux,bc,dagger,ppo (topological: aux,loc,il,dagger,ppo; default: all)")
     parser.add_argument("--no-memory", action="store_true",
                         help="topological agent: the memory-less baseline (same actor and recurrent cell, no graph)")
     parser.add_argument("--vis-from", metavar="RUN_DIR", default=None,

@@ -10,6 +10,7 @@ localisation, multi-goal demonstrations). Modules, each with one job:
 * :mod:`~autonav.topological.navigation` - the navigation module (Eq. 2-6) with the PPO policy interface;
 * :mod:`~autonav.topological.agent` - F_vis + memory + policy on raw observations (the rollout hooks);
 * :mod:`~autonav.topological.demos` and :mod:`.imitation` - multi-goal demonstrations and imitation;
+  :mod:`.dagger` - DAgger rounds on the agent's own multi-goal rollouts, labelled by the expert;
 * :mod:`~autonav.topological.stages` - `autonav retrain --agent topological`; :mod:`.evaluate`,
   :mod:`.viz` and :mod:`.cli` - `autonav eval` for this agent, node statistics and graph pictures.
 

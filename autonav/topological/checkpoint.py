@@ -11,7 +11,7 @@ One atomic ``torch.save`` of plain data and tensors (``torch.load(..., weights_o
     threshold                epsilon of Eq. 1
     navigation               the NavigationConfig fields
     vis, loc, policy         state dicts
-    stage                    "il" or "ppo"
+    stage                    "il", "dagger" or "ppo"
     config                   the resolved search config (its ``topological`` section drives eval)
     provenance               free-form plain data
 

@@ -12,19 +12,21 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Literal
 
 from autonav.envs.config import ImageNavConfig, RewardConfig
 from autonav.episodes import BANDS
 from autonav.retrain.config import RetrainPPOConfig, ValidationConfig
 from autonav.sim.simulator import SimConfig
+from autonav.sim.splits import SPLITS
 from autonav.topological.demos import MultiGoalDemoConfig
 from autonav.topological.loc_train import LocalizationConfig
 from autonav.topological.memory import MemoryConfig
 from autonav.topological.navigation import NavigationConfig
 from autonav.topological.pairs import PairConfig
 
-STAGES: tuple[str, ...] = ("aux", "loc", "il", "ppo")
-"""F_vis's auxiliary pretraining, the localisation network, imitation learning, PPO fine-tuning."""
+STAGES: tuple[str, ...] = ("aux", "loc", "il", "dagger", "ppo")
+"""F_vis's auxiliary pretraining, the localisation network, imitation learning, DAgger, PPO fine-tuning."""
 
 
 def _topological_reward() -> RewardConfig:
@@ -93,6 +95,63 @@ class ImitationConfig:
             raise ValueError(f"weight_decay: expected >= 0, got {self.weight_decay}")
 
 
+@dataclass
+class TopologicalDaggerConfig:
+    """DAgger after imitation learning (:mod:`autonav.topological.dagger`): rounds of multi-goal mixture
+    rollouts, expert labels at every visited state, aggregation with the demonstrations, retraining with the
+    imitation trainer (its other settings - chunk length, lanes, weight decay, clipping - come from ``il``)."""
+
+    rounds: int = 2
+    """Collection + retraining rounds."""
+    demos: int = 32
+    """Multi-goal rollouts per round."""
+    scenes: int = 16
+    """They come from the first ``scenes`` ``train`` scenes, in scene-major blocks (as the demonstrations)."""
+    goals_per_demo: int = 3
+    """Goals searched in a row, without reset, in one rollout."""
+    bands: list[str] = field(default_factory=lambda: ["medium"])
+    """Each next goal lies at a geodesic distance from the current pose in one of these bands."""
+    beta: float = 0.5
+    """beta_1: the expert's share of executed actions in round 1 (0: pure learner rollouts)."""
+    beta_decay: float = 0.5
+    """beta_i = beta * beta_decay ** (i - 1)."""
+    max_steps_per_goal: int = 100
+    """A goal not reached within this many steps ends the rollout (a failing learner's hundreds of steps
+    against one wall would otherwise outweigh the rest of the aggregate)."""
+    temperature: float = 0.0
+    """The learner's action rule while collecting: 0 its argmax (as `autonav eval` scores it), else sampled."""
+    iterations: int = 400
+    """Imitation updates on the aggregate after each round."""
+    lr: float | None = None
+    """Adam learning rate of the retraining (None: ``il.lr``)."""
+    workers: int = 2
+    """Collection worker processes (one torch thread each; 0 or 1: in the training process)."""
+    keep: Literal["best", "last"] = "best"
+    """Which policy becomes ``dagger/agent.pt``: the best by validation SPL (the imitation agent included) or
+    the last round's."""
+
+    def __post_init__(self) -> None:
+        for name in ("rounds", "demos", "scenes", "goals_per_demo", "max_steps_per_goal", "iterations"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        if self.scenes > len(SPLITS["train"]):
+            raise ValueError(f"scenes: expected at most {len(SPLITS['train'])} (the train split), got {self.scenes}")
+        for name in ("beta", "beta_decay"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name}: expected a value in [0, 1], got {getattr(self, name)}")
+        if self.temperature < 0:
+            raise ValueError(f"temperature: expected >= 0, got {self.temperature}")
+        if self.lr is not None and self.lr <= 0:
+            raise ValueError(f"lr: expected > 0 or null, got {self.lr}")
+        if self.workers < 0:
+            raise ValueError(f"workers: expected >= 0, got {self.workers}")
+        unknown = [b for b in self.bands if b not in BANDS]
+        if unknown or not self.bands:
+            raise ValueError(f"bands: expected a non-empty subset of {list(BANDS)}, got {self.bands}")
+        if self.keep not in ("best", "last"):
+            raise ValueError(f"keep: expected 'best' or 'last', got {self.keep!r}")
+
+
 def _ppo_defaults() -> RetrainPPOConfig:
     return RetrainPPOConfig(total_steps=4096, num_envs=2, num_minibatches=2, lr=1e-4, checkpoint_interval=4)
 
@@ -113,6 +172,7 @@ class TopologicalConfig:
     localization: LocalizationConfig = field(default_factory=LocalizationConfig)
     demos: MultiGoalDemoConfig = field(default_factory=MultiGoalDemoConfig)
     il: ImitationConfig = field(default_factory=ImitationConfig)
+    dagger: TopologicalDaggerConfig = field(default_factory=TopologicalDaggerConfig)
     ppo: RetrainPPOConfig = field(default_factory=_ppo_defaults)
     validation: ValidationConfig = field(default_factory=_validation_defaults)
 
@@ -121,4 +181,4 @@ class TopologicalConfig:
         return self.memory.max_nodes if self.memory.max_nodes is not None else self.task.max_steps + 1
 
 
-__all__ = ["ImitationConfig", "STAGES", "TopologicalConfig", "TopologicalTaskConfig"]
+__all__ = ["ImitationConfig", "STAGES", "TopologicalConfig", "TopologicalDaggerConfig", "TopologicalTaskConfig"]

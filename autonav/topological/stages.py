@@ -5,7 +5,10 @@ Stages, each resumable and each writing under ``out_dir``::
     aux   F_vis (the architecture JSON given) on the auxiliary tasks - the same Stage 1 as `autonav retrain`
     loc   the localisation network F_CNN + F_Loc on simulator triplets (memory agent only)
     il    imitation learning of the navigation module on multi-goal demonstrations, perception frozen
-    ppo   PPO fine-tuning on ImageNav with the seed's reward, perception frozen
+    dagger  rounds of multi-goal mixture rollouts labelled by the expert, aggregated and retrained on
+          (:mod:`autonav.topological.dagger`)
+    ppo   PPO fine-tuning on ImageNav with the seed's reward, perception frozen (from the DAgger agent if
+          that stage is done, else from the imitation agent)
 
     out_dir/
       config.yaml, run.json, architecture.json (F_vis), loc_architecture.json (F_CNN's backbone)
@@ -13,6 +16,8 @@ Stages, each resumable and each writing under ``out_dir``::
       aux/             encoder.pt ... (as `autonav retrain`)
       loc/             checkpoint.pt, localization.pt, eval.json, tb/
       il/              features.pt, checkpoint.pt, validation.json, agent.pt, tb/
+      dagger/          start_validation.json, round_XX/{collector.pt, data/, train/, policy.pt},
+                       validation.json, agent.pt, tb/
       ppo/             checkpoints/ppo_last.pt, validation.json, agent.pt, tb/
       agent.pt         the agent after the last stage reached (`autonav eval` loads it)
       retrain_summary.json
@@ -68,7 +73,7 @@ def _same_architecture(path: Path, arch: Architecture, flag: str, other: str) ->
 
 
 def parse_topological_stages(text: str | None, memory: bool = True) -> list[str]:
-    """``"aux,loc,il,ppo"`` -> the stages in order; None: all that apply (no ``loc`` without memory)."""
+    """``"aux,loc,il,dagger,ppo"`` -> the stages in order; None: all that apply (no ``loc`` without memory)."""
     if text is None:
         return [s for s in STAGES if memory or s != "loc"]
     names = [s.strip() for s in text.split(",") if s.strip()]
@@ -118,9 +123,11 @@ class TopologicalRetrain:
 
     def status(self, stage: str) -> str:
         done = {"aux": self.out / "aux" / "encoder.pt", "loc": self.out / "loc" / "localization.pt",
-                "il": self.out / "il" / "agent.pt", "ppo": self.out / "ppo" / "agent.pt"}[stage]
+                "il": self.out / "il" / "agent.pt", "dagger": self.out / "dagger" / "agent.pt",
+                "ppo": self.out / "ppo" / "agent.pt"}[stage]
         started = {"aux": self.out / "aux" / "checkpoint.pt", "loc": self.out / "loc" / "checkpoint.pt",
-                   "il": self.out / "il" / "checkpoint.pt", "ppo": self.out / "ppo" / "checkpoints" / "ppo_last.pt"}
+                   "il": self.out / "il" / "checkpoint.pt", "dagger": self.out / "dagger" / "round_01" / "collector.pt",
+                   "ppo": self.out / "ppo" / "checkpoints" / "ppo_last.pt"}
         if done.is_file():
             return "done"
         return "partial" if started[stage].is_file() else "new"
@@ -310,6 +317,75 @@ class TopologicalRetrain:
         return {"iterations": result.iterations, "loss": result.loss, "accuracy": result.accuracy,
                 "demonstrations": len(demos), "steps": steps, "validation": last}
 
+    def stage_dagger(self) -> dict[str, Any]:
+        """DAgger rounds from the imitation agent (:mod:`autonav.topological.dagger`), validating after each."""
+        from torch.utils.tensorboard import SummaryWriter
+
+        from autonav.topological import dagger
+        from autonav.topological.imitation import ImitationTrainer
+
+        il_path = self.out / "il" / "agent.pt"
+        if not il_path.is_file():
+            raise ConfigError(f"{il_path}: stage dagger starts from the imitation agent; run --stages il first")
+        loaded = load_topological_agent(il_path)
+        agent = loaded.agent
+        cfg, folder = self.topo.dagger, self.out / "dagger"
+        folder.mkdir(parents=True, exist_ok=True)
+        sets = [self._encoded_demos(agent)]
+        start_path = folder / "start_validation.json"
+        if cfg.keep == "best" and not start_path.is_file():  # the imitation agent is a candidate too (round 0)
+            atomic_write_json(start_path, json_safe(self.validate(agent)))
+        start_policy = {k: v.clone() for k, v in agent.policy.state_dict().items()}
+        rounds: list[dict[str, Any]] = []
+        writer = SummaryWriter(str(folder / "tb"))
+        try:
+            for r in range(1, cfg.rounds + 1):
+                round_dir = folder / f"round_{r:02d}"
+                finished = round_dir / "policy.pt"
+                if finished.is_file():
+                    state = load_checkpoint(finished)
+                    agent.policy.load_state_dict(state["policy"])
+                    sets.append(dagger.load_round(round_dir / "data"))
+                    rounds.append(state["summary"])
+                    continue
+                beta = dagger.mixing_rate(r, cfg.beta, cfg.beta_decay)
+                round_dir.mkdir(parents=True, exist_ok=True)
+                collector = round_dir / "collector.pt"
+                digest = dagger.save_collector(collector, lambda path: save_topological_agent(
+                    path, self._checkpoint(agent, "dagger", {"round": r})), agent)
+                spec = dagger.RolloutSpec(r, beta, self.seed, cfg.goals_per_demo, tuple(cfg.bands),
+                                          self.topo.demos.stop_distance, self.topo.task.success_distance,
+                                          cfg.max_steps_per_goal, cfg.temperature)
+                dagger.collect_round(round_dir / "data", cfg, spec, collector, digest, self.config.sim)
+                sets.append(dagger.load_round(round_dir / "data"))
+                demos = dagger.aggregate(sets)
+                il_cfg = dataclasses.replace(self.topo.il, iterations=cfg.iterations, lr=cfg.lr or self.topo.il.lr)
+                trainer = ImitationTrainer(agent, demos, il_cfg, self.seed + r, round_dir / "train",
+                                           progress=self.progress)
+                result = trainer.run(resume=True)
+                summary = {"round": r, "beta": beta, "rollouts": dagger.round_outcomes(round_dir / "data"),
+                           "demonstrations": len(demos), "steps": int(sum(len(d) for d in demos)),
+                           "loss": result.loss, "accuracy": result.accuracy, "validation": self.validate(agent)}
+                for name, value in {**summary["validation"], **{f"rollouts_{k}": v for k, v in
+                                                                 summary["rollouts"].items()}}.items():
+                    writer.add_scalar(f"dagger/{name}", value, r)
+                save_checkpoint(finished, {"policy": agent.policy.state_dict(), "summary": json_safe(summary)})
+                rounds.append(summary)
+                atomic_write_json(folder / "validation.json", json_safe(rounds))
+        finally:
+            writer.close()
+        kept, validation = cfg.rounds, rounds[-1]["validation"]
+        if cfg.keep == "best":
+            candidates = [(0, json.loads(start_path.read_text())), *((x["round"], x["validation"]) for x in rounds)]
+            kept, validation = max(candidates, key=lambda c: (c[1]["spl"], -c[0]))
+            agent.policy.load_state_dict(start_policy if kept == 0 else
+                                         load_checkpoint(folder / f"round_{kept:02d}" / "policy.pt")["policy"])
+        ckpt = self._checkpoint(agent, "dagger", {**loaded.provenance, "dagger": json_safe(rounds),
+                                                  "dagger_kept_round": kept, "validation": validation})
+        save_topological_agent(folder / "agent.pt", ckpt)
+        shutil.copyfile(folder / "agent.pt", self.out / "agent.pt")
+        return {"rounds": json_safe(rounds), "kept_round": kept, "validation": validation}
+
     def _vec_env(self) -> Any:
         from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
@@ -330,15 +406,20 @@ class TopologicalRetrain:
         return make_vec_env(fns, num_workers=workers, start_method="spawn")
 
     def stage_ppo(self) -> dict[str, Any]:
-        """PPO fine-tuning of the imitation agent (perception frozen), validating every ``ppo_every`` updates."""
+        """PPO fine-tuning of the DAgger (else the imitation) agent, perception frozen, validating every
+        ``ppo_every`` updates."""
         from torch.utils.tensorboard import SummaryWriter
 
         from autonav.rl import train_ppo
 
         il_path = self.out / "il" / "agent.pt"
-        if not il_path.is_file():
+        start_path = self.out / "dagger" / "agent.pt"
+        if not start_path.is_file():
+            start_path = il_path
+        if not start_path.is_file():
             raise ConfigError(f"{il_path}: stage ppo starts from the imitation agent; run --stages il first")
-        loaded = load_topological_agent(il_path)
+        loaded = load_topological_agent(start_path)
+        loaded.provenance["ppo_start"] = str(start_path.relative_to(self.out))
         agent = loaded.agent
         ppo, val = self.topo.ppo, self.topo.validation
         config = ppo.ppo_config(self.seed)
@@ -414,7 +495,7 @@ def run_topological_retrain(
         if statuses[stage] == "partial" and not resume:
             raise ConfigError(f"{run.out}: stage {stage} was interrupted; pass --resume to continue it")
     needs = {"il": [("aux", "aux/encoder.pt")] + ([("loc", "loc/localization.pt")] if memory else []),
-             "ppo": [("il", "il/agent.pt")], "loc": [], "aux": []}
+             "dagger": [("il", "il/agent.pt")], "ppo": [("il", "il/agent.pt")], "loc": [], "aux": []}
     for stage in stages:
         for before, file in needs[stage]:
             if before not in stages and statuses[before] != "done":
@@ -445,7 +526,7 @@ def run_topological_retrain(
     summary["files"] = {"agent": str(agent_path) if agent_path.is_file() else None,
                         "tensorboard": [str(run.out / s / "tb") for s in STAGES if (run.out / s / "tb").is_dir()]}
     atomic_write_json(summary_path, json_safe(summary))
-    validation = {s: summary[s]["validation"] for s in ("il", "ppo")
+    validation = {s: summary[s]["validation"] for s in ("il", "dagger", "ppo")
                   if isinstance(summary.get(s), dict) and summary[s].get("validation")}
     return RetrainOutcome(out_dir=run.out, arch_string=arch.to_string(), params=int(record["params"]),
                           macs=int(record["macs"]), stages_run=ran, stages_skipped=skipped, stage_reached=reached,
