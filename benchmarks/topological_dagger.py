@@ -100,8 +100,14 @@ def _run(args: argparse.Namespace) -> int:
     episodes = episodes_for(topo, config.sim, "test", args.episodes, args.episode_seed)
     key = {"episodes": args.episodes, "seed": args.episode_seed, "max_steps": topo.task.max_steps,
            "bands": list(topo.task.bands)}
-    rows = {name: scored(name, agent, policy, episodes, config, args.workers, out, key)
-            for name, (agent, policy) in candidates(args.run).items()}
+    kept = load_topological_agent(args.run / "dagger" / "agent.pt").provenance.get("dagger_kept_round")
+    rows: dict[str, list[dict[str, Any]]] = {}
+    for name, (agent, policy) in candidates(args.run).items():
+        if name == "dagger" and kept is not None:
+            continue  # the kept policy is one of the candidates below: score it once
+        rows[name] = scored(name, agent, policy, episodes, config, args.workers, out, key)
+    if "dagger" not in rows:
+        rows["dagger"] = rows["il" if kept == 0 else f"round {kept}"]
     lines = [f"# Topological agent: imitation vs DAgger ({args.run})", "",
              f"{args.episodes} `test` episodes (unseen scenes, bands {list(topo.task.bands)}, "
              f"{topo.task.max_steps}-step cap, argmax actions); mean ± 95% CI over episodes.", "",
@@ -117,7 +123,6 @@ def _run(args: argparse.Namespace) -> int:
             lines.append(f"| {name} - il, {metric} | {_fmt(diff)} |")
     history = args.run / "dagger" / "validation.json"
     if history.is_file():
-        kept = load_topological_agent(args.run / "dagger" / "agent.pt").provenance.get("dagger_kept_round")
         lines += ["", f"DAgger rounds (kept round: {kept}; 0 is the imitation agent):", "",
                   "| Round | beta | Aggregate demos | Rollout goal success | Val. success | Val. SPL |",
                   "| --: | --: | --: | --: | --: | --: |"]

@@ -362,3 +362,33 @@ def test_stage_flags_are_checked(capsys) -> None:
                                   ("aux,bc", {"inherit": True}, "replaces Stage 1")):
         with pytest.raises(Exception, match=message):
             parse_stages(text, **kwargs)
+
+
+@pytest.mark.parametrize("low, kept", [(0.01, "candidate"), (-0.01, "start")])
+def test_ppo_hands_on_a_better_validated_policy_only_when_the_paired_gain_is_significant(
+        trained: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, low: float, kept: str) -> None:
+    """``ppo.keep: significant``: the best validation SPL wins only with a paired 95% CI above 0."""
+    from autonav.retrain.stages import Retrain
+
+    out = tmp_path / "run"
+    shutil.copytree(trained["out"], out)
+    shutil.rmtree(out / "ppo")  # aux and bc done, PPO not started
+    shutil.copyfile(out / "bc" / "agent.pt", out / "agent.pt")
+    calls = {"n": 0}
+
+    def rising(self: Retrain, agent) -> dict:  # every later validation is better: the last update is the best
+        calls["n"] += 1
+        return {"success": 0.0, "spl": 0.1 * calls["n"], "soft_spl": 0.0}
+
+    monkeypatch.setattr(Retrain, "validate", rising)
+    monkeypatch.setattr(Retrain, "paired_gain", lambda self, a, b: {"mean": 0.05, "ci95": 0.04, "low": low,
+                                                                    "high": 0.09, "n": 2})
+    run_retrain(baseline_architecture(4, 32), from_dict(SearchConfig, TINY), out, stages=["ppo"], resume=True,
+                progress=False)
+    final, start = load_checkpoint(out / "ppo" / "agent.pt"), load_checkpoint(out / "bc" / "agent.pt")
+    candidate = load_checkpoint(out / "ppo" / "best" / "agent.pt")
+    assert not same_state(candidate["policy"], start["policy"])
+    assert same_state(final["policy"], (candidate if kept == "candidate" else start)["policy"])
+    record = load_agent(out / "ppo" / "agent.pt").provenance
+    assert record["ppo_kept_update"] == (2 if kept == "candidate" else 0)  # 64 steps = 2 updates of 2 x 16
+    assert record["ppo_gain_over_start"]["candidate_update"] == 2

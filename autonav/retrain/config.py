@@ -187,9 +187,14 @@ class RetrainPPOConfig(PPOConfig):
     envs in this process."""
     env_workers: int = 2
     """Worker processes of the ``shared`` vector env (at most ``num_envs``); 2 was the best on 2 cores."""
-    keep: Literal["best", "last"] = "best"
-    """Which PPO agent becomes ``ppo/agent.pt``: the best by validation SPL (the starting policy, validated
-    before the first update, included) or the last. Both are kept under ``ppo/best`` and ``ppo/last``."""
+    keep: Literal["significant", "best", "last"] = "significant"
+    """Which PPO agent becomes ``ppo/agent.pt``. ``best``: the best by validation SPL (the starting policy,
+    validated before the first update, included); ``significant``: that best only if its SPL gain over the
+    starting policy, paired on the same validation episodes, has a 95% CI above 0, else the starting
+    policy; ``last``: the last. ``ppo/best`` and ``ppo/last`` hold the other two. Why ``significant`` is the
+    default: picking the maximum of five noisy validation means favours a lucky draw. The searched agent's
+    PPO won by 0.027 and 0.003 SPL on validation on two seeds and lost 0.020 and 0.024 on the test episodes,
+    while the blind agent's gain of 0.104 held on test (+0.054)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -51,6 +51,7 @@ from torch import nn
 
 from autonav.config import to_dict
 from autonav.errors import ArchitectureError, ConfigError
+from autonav.metrics import mean_ci95
 from autonav.retrain.agent import (
     RGBD,
     TrainedAgent,
@@ -295,6 +296,15 @@ class Retrain:
                                 workers=val.workers, envs=val.envs, split="val")
         return headline(result.summary)
 
+    def paired_gain(self, agent: TrainedAgent, reference: TrainedAgent) -> dict[str, float]:
+        """SPL of ``agent`` minus ``reference`` on the same validation episodes: mean, 95% CI (``low``, ``high``)."""
+        val, temperature = self.config.retrain.validation, self.config.retrain.temperature
+        spl = [[r.spl for r in evaluate_agent(a, self.validation_episodes(), self.task, temperature=temperature,
+                                              workers=val.workers, envs=val.envs, split="val").records]
+               for a in (agent, reference)]
+        stats = mean_ci95([a - b for a, b in zip(*spl, strict=True)])
+        return {k: stats[k] for k in ("mean", "ci95", "low", "high", "n")}
+
     def _agent(self, encoder: nn.Module, policy: Any, stage: str, provenance: dict[str, Any]) -> TrainedAgent:
         return TrainedAgent(arch=self.arch, feature_dim=self.feature_dim, encoder=encoder, policy=policy,
                             channels=RGBD, blind=self.blind, stage=stage, config=_plain(to_dict(self.config)),
@@ -518,14 +528,24 @@ class Retrain:
         agent.provenance.update({**info, "ppo_kept_update": num_updates, "validation": validations[-1]})
         save_agent(last_dir / "agent.pt", agent)
         best = max(validations, key=lambda v: (v["spl"], -v["update"]))
-        kept = load_agent(best_dir / "agent.pt") if ppo.keep == "best" else agent
-        final = best if ppo.keep == "best" else validations[-1]
+        kept = load_agent(best_dir / "agent.pt") if ppo.keep != "last" else agent
+        final = best if ppo.keep != "last" else validations[-1]
+        gain = None
+        if ppo.keep == "significant" and int(best["update"]) != 0:
+            start = self._start_agent("ppo")
+            gain = self.paired_gain(kept, start)
+            gain["candidate_update"] = int(best["update"])
+            if not gain["low"] > 0:  # not shown better than where PPO started: hand the start on
+                start.stage = "ppo"
+                kept, final = start, next(v for v in validations if int(v["update"]) == 0)
+            atomic_write_json(self.layout.ppo / "keep.json", json_safe(gain))
+        info["ppo_gain_over_start"] = gain
         kept.provenance.update({**info, "ppo_kept_update": int(final["update"]), "validation": final})
         save_agent(self.layout.ppo / "agent.pt", kept)
         shutil.copyfile(self.layout.ppo / "agent.pt", self.layout.agent)
         stats = summary.get("stats", {})
         return {"updates": num_updates, "steps": num_updates * batch, "started_from": start_stage,
-                "kept": ppo.keep, "kept_update": int(final["update"]), "validation": final,
+                "kept": ppo.keep, "kept_update": int(final["update"]), "validation": final, "gain_over_start": gain,
                 "validation_start": next(v for v in validations if int(v["update"]) == 0),
                 "train_window": {k: summary.get(k) for k in ("episode_return", "success", "spl")},
                 "last_update": {k: stats.get(k) for k in ("approx_kl", "clip_fraction", "explained_variance")}}
