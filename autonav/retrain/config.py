@@ -192,9 +192,11 @@ class RetrainPPOConfig(PPOConfig):
     validated before the first update, included); ``significant``: that best only if its SPL gain over the
     starting policy, paired on the same validation episodes, has a 95% CI above 0, else the starting
     policy; ``last``: the last. ``ppo/best`` and ``ppo/last`` hold the other two. Why ``significant`` is the
-    default: picking the maximum of five noisy validation means favours a lucky draw. The searched agent's
-    PPO won by 0.027 and 0.003 SPL on validation on two seeds and lost 0.020 and 0.024 on the test episodes,
-    while the blind agent's gain of 0.104 held on test (+0.054)."""
+    default: picking the maximum of five noisy validation means favours a lucky draw. Under ``best`` the
+    searched agent's PPO won by 0.027, 0.003 and 0.024 SPL on validation (paired CIs about +-0.06) and
+    changed test SPL by -0.020, -0.024 and -0.005; the rule keeps the start there. It is conservative: the
+    blind agent's +0.104 +- 0.065 (seed 0) passes and held on test (+0.054), its +0.044 +- 0.074 (seed 1)
+    does not, though it held too (+0.056). So PPO never hands on a policy it has not shown to be better."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
