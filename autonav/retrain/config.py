@@ -194,7 +194,7 @@ class RetrainPPOConfig(PPOConfig):
     policy; ``last``: the last. ``ppo/best`` and ``ppo/last`` hold the other two. Why ``significant`` is the
     default: picking the maximum of five noisy validation means favours a lucky draw. Under ``best`` the
     searched agent's PPO won by 0.027, 0.003 and 0.024 SPL on validation (paired CIs about +-0.06) and
-    changed test SPL by -0.020, -0.024 and -0.005; the rule keeps the start there. It is conservative: the
+    changed test SPL by -0.020, -0.024 and -0.006; the rule keeps the start there. It is conservative: the
     blind agent's +0.104 +- 0.065 (seed 0) passes and held on test (+0.054), its +0.044 +- 0.074 (seed 1)
     does not, though it held too (+0.056). So PPO never hands on a policy it has not shown to be better."""
 

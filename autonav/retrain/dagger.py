@@ -354,6 +354,24 @@ def round_episodes(spec: RoundSpec, sim: Any) -> list[Episode]:
                              episodes_per_scene=spec.episodes_per_scene, sim_config=sim)
 
 
+def existing_round(data_dir: Path, round_index: int, provenance: dict[str, Any]) -> dict[str, Any] | None:
+    """The index of a round already (partly) collected in ``data_dir``, or None; :class:`ConfigError` if another
+    policy (``provenance["collector_digest"]``) or other settings collected it. Shared by both agents' DAgger."""
+    if not (data_dir / "index.json").is_file():
+        return None
+    index = read_index(data_dir)
+    old, digest = index.get("provenance", {}), str(provenance["collector_digest"])
+    if old.get("collector_digest") != digest:
+        raise ConfigError(f"{data_dir}: DAgger round {round_index} was collected by another policy "
+                          f"(digest {str(old.get('collector_digest'))[:12]}, this run's is {digest[:12]}); "
+                          "use another --out")
+    changed = sorted(k for k in provenance if old.get(k) != provenance[k])
+    if changed:
+        raise ConfigError(f"{data_dir}: DAgger round {round_index} was collected with other settings "
+                          f"({changed[0]} differs); use another --out")
+    return index
+
+
 def collect_round(
     data_dir: Path, spec: RoundSpec, collector_path: Path, digest: str, task: dict[str, Any], sim: Any,
     progress: Callable[[int, int], None] | None = None,
@@ -366,19 +384,9 @@ def collect_round(
                   "temperature": spec.temperature,
                   "seed": spec.seed, "num_episodes": spec.num_episodes,
                   "episodes_per_scene": spec.episodes_per_scene, "bands": list(spec.bands), "task": task}
-    if (data_dir / "index.json").is_file():
-        old = read_index(data_dir).get("provenance", {})
-        if old.get("collector_digest") != digest:
-            raise ConfigError(f"{data_dir}: DAgger round {spec.round_index} was collected by another policy "
-                              f"(digest {str(old.get('collector_digest'))[:12]}, this run's is {digest[:12]}); "
-                              "use another --out")
-        changed = sorted(k for k in provenance if old.get(k) != provenance[k])
-        if changed:
-            raise ConfigError(f"{data_dir}: DAgger round {spec.round_index} was collected with other settings "
-                              f"({changed[0]} differs); use another --out")
-        index = read_index(data_dir)
-        if index.get("complete") and all((data_dir / s["file"]).is_file() for s in index["shards"]):
-            return data_dir
+    index = existing_round(data_dir, spec.round_index, provenance)
+    if index is not None and index.get("complete") and all((data_dir / s["file"]).is_file() for s in index["shards"]):
+        return data_dir
     data_dir.mkdir(parents=True, exist_ok=True)
     episodes = round_episodes(spec, sim)
     jobs = [ShardJob(str(data_dir / f"shard_{n:05d}.npz"), [ep.to_dict() for ep in episodes[lo:lo + EPISODES_PER_SHARD]],
@@ -477,6 +485,7 @@ __all__ = [
     "collect_round",
     "concat",
     "agent_digest",
+    "existing_round",
     "load_round",
     "mixing_rate",
     "round_episodes",

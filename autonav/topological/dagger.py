@@ -45,6 +45,7 @@ from autonav.data.shards import read_index, write_index
 from autonav.errors import ConfigError
 from autonav.policy import NO_ACTION, observations_to_image
 from autonav.retrain.agent import state_digest
+from autonav.retrain.dagger import existing_round, mixing_rate  # the same beta schedule and resume rule as the GRU's
 from autonav.sim.agent import Action, AgentState
 from autonav.sim.expert import ShortestPathExpert
 from autonav.sim.simulator import SimConfig, Simulator
@@ -64,13 +65,6 @@ ROLLOUTS_PER_SHARD = 8
 OUTCOMES: tuple[str, ...] = ("goals_reached", "goals_tried", "steps", "expert_share")
 """Per-rollout columns of a shard's outcome table: how the mixture did in closed loop."""
 _SEED_SALT = 104_729  # keeps DAgger's draws apart from the demonstrations' (same run seed)
-
-
-def mixing_rate(round_index: int, beta: float, beta_decay: float) -> float:
-    """``beta_i = beta * beta_decay ** (i - 1)`` (1-based rounds), the same schedule as the GRU agent's DAgger."""
-    from autonav.retrain.dagger import mixing_rate as gru_mixing_rate
-
-    return gru_mixing_rate(round_index, beta, beta_decay)
 
 
 def agent_digest(agent: TopologicalAgent) -> str:
@@ -238,19 +232,9 @@ def collect_round(
     """Collect (or finish collecting) one round into ``data_dir``; refuse data another policy collected."""
     provenance = json_plain({"kind": KIND, "collector_digest": digest, "rollouts": config.demos,
                              "scenes": config.scenes, **dataclasses.asdict(spec), "sim": to_dict(sim)})
-    if (data_dir / "index.json").is_file():
-        index = read_index(data_dir)
-        old = index.get("provenance", {})
-        if old.get("collector_digest") != digest:
-            raise ConfigError(f"{data_dir}: DAgger round {spec.round_index} was collected by another policy "
-                              f"(digest {str(old.get('collector_digest'))[:12]}, this run's is {digest[:12]}); "
-                              "use another --out")
-        changed = sorted(k for k in provenance if old.get(k) != provenance[k])
-        if changed:
-            raise ConfigError(f"{data_dir}: DAgger round {spec.round_index} was collected with other settings "
-                              f"({changed[0]} differs); use another --out")
-        if index.get("complete"):
-            return data_dir
+    index = existing_round(data_dir, spec.round_index, provenance)
+    if index is not None and index.get("complete"):
+        return data_dir
     data_dir.mkdir(parents=True, exist_ok=True)
     write_index(data_dir, shards=[], fields={}, image_size=None, provenance=provenance, complete=False)
     seeds = scene_seeds("train", config.scenes)
