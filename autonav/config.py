@@ -5,6 +5,12 @@ Each stage declares its own small ``@dataclass`` of settings (CleanRL style: one
 missing required fields with a :class:`~autonav.errors.ConfigError` that names the dotted key, e.g.
 ``searches/quick.yaml: stage1.lr: expected float, got 'fast'``. Nested dataclasses, ``list[...]``,
 ``tuple[...]``, ``Optional[...]`` and ``Literal[...]`` fields are supported; that is all the configs need.
+
+A numeric field's range is declared on the field, ``rounds: int = bounded(3, ge=1)``, not checked by hand
+in ``__post_init__``: :func:`from_dict` reports a value outside it under its dotted key
+(``retrain.dagger.rounds: expected >= 1, got 0``), and :func:`check_bounds`, called first in each
+``__post_init__``, refuses it when the dataclass is built directly. Checks that relate fields (``near < far``)
+stay code there and raise :class:`ConfigValueError`, which :func:`from_dict` re-keys the same way.
 """
 
 from __future__ import annotations
@@ -20,6 +26,104 @@ import yaml
 from autonav.errors import ConfigError
 
 T = TypeVar("T")
+
+BOUNDS = "autonav.bounds"
+"""The ``dataclasses.field`` metadata key under which :func:`bounded` stores a field's :class:`Bounds`."""
+
+
+class ConfigValueError(ConfigError, ValueError):
+    """A config dataclass refuses a value: ``field: detail``, e.g. ``rounds: expected >= 1, got 0``.
+
+    A :class:`ConfigError`, so the CLI prints it on one line, and a ``ValueError``, as the hand-written
+    ``__post_init__`` checks raised before; :func:`from_dict` prefixes ``field`` with the dotted key.
+    """
+
+    def __init__(self, field: str, detail: str) -> None:
+        super().__init__(f"{field}: {detail}")
+        self.field, self.detail = field, detail
+
+
+@dataclasses.dataclass(frozen=True)
+class Bounds:
+    """The interval a numeric config field must lie in (at most one lower and one upper bound).
+
+    ``integer`` also requires an ``int`` that is not a bool (for fields that checked their type by hand).
+    NaN lies in no interval, so a bounded field refuses it.
+    """
+
+    ge: float | None = None
+    gt: float | None = None
+    le: float | None = None
+    lt: float | None = None
+    integer: bool = False
+
+    def __post_init__(self) -> None:
+        if (self.ge is not None and self.gt is not None) or (self.le is not None and self.lt is not None):
+            raise ValueError(f"{self}: give at most one of ge/gt and one of le/lt")
+
+    def admits(self, value: Any) -> bool:
+        if self.integer and (isinstance(value, bool) or not isinstance(value, int)):
+            return False
+        try:
+            return bool((self.ge is None or value >= self.ge) and (self.gt is None or value > self.gt)
+                        and (self.le is None or value <= self.le) and (self.lt is None or value < self.lt))
+        except TypeError:  # not a number at all
+            return False
+
+    def describe(self) -> str:
+        """What an error message expects: ``>= 1``, ``an int >= 0``, ``a value in [0, 1)``."""
+        low = (">=", self.ge) if self.ge is not None else (">", self.gt) if self.gt is not None else None
+        high = ("<=", self.le) if self.le is not None else ("<", self.lt) if self.lt is not None else None
+        if low and high:
+            left, right = "[" if low[0] == ">=" else "(", "]" if high[0] == "<=" else ")"
+            return f"{'an int' if self.integer else 'a value'} in {left}{_number(low[1])}, {_number(high[1])}{right}"
+        if low or high:
+            op, bound = low or high  # type: ignore[misc]
+            return f"{'an int ' if self.integer else ''}{op} {_number(bound)}"
+        return "an int" if self.integer else "a number"
+
+
+def bounded(default: T, *, ge: float | None = None, gt: float | None = None, le: float | None = None,
+            lt: float | None = None, integer: bool = False) -> T:
+    """A dataclass field defaulting to ``default`` whose value must satisfy the given bounds.
+
+    Why: a range written once, beside the field and its docstring, is checked the same way by
+    :func:`from_dict` (naming the dotted key) and by :func:`check_bounds` (direct construction), instead of
+    by an ``if`` per field in ``__post_init__``. ``None`` passes when the field's type admits it.
+    """
+    return dataclasses.field(default=default, metadata={BOUNDS: Bounds(ge, gt, le, lt, integer)})
+
+
+def check_bounds(obj: Any) -> None:
+    """Raise :class:`ConfigValueError` for the first field of dataclass ``obj`` outside its :func:`bounded` range.
+
+    Call it first in ``__post_init__``; it checks inherited fields too, so a subclass need not call it again.
+    """
+    for f in dataclasses.fields(obj):
+        problem = _bound_problem(f, getattr(obj, f.name))
+        if problem is not None:
+            raise ConfigValueError(f.name, problem)
+
+
+def _bound_problem(field: dataclasses.Field, value: Any) -> str | None:
+    bounds: Bounds | None = field.metadata.get(BOUNDS)
+    if bounds is None or bounds.admits(value):
+        return None
+    nullable = _admits_none(field.type)
+    if value is None and nullable:
+        return None
+    got = repr(value) if isinstance(value, str) else str(value)
+    return f"expected {bounds.describe()}{' or null' if nullable else ''}, got {got}"
+
+
+def _admits_none(tp: Any) -> bool:
+    if isinstance(tp, str):  # a postponed annotation, e.g. "int | None"
+        return "None" in tp or tp.startswith("Optional[")
+    return type(None) in get_args(tp)
+
+
+def _number(x: float) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
 
 
 def load_yaml(path: str | Path) -> dict[str, Any]:
@@ -98,11 +202,16 @@ def from_dict(cls: type[T], data: Any, prefix: str = "") -> T:
         key = _join(prefix, name)
         if name in data:
             kwargs[name] = _convert(hints[name], data[name], key)
+            problem = _bound_problem(field, kwargs[name])
+            if problem is not None:
+                raise ConfigError(f"{key}: {problem}")
         elif field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
             raise ConfigError(f"{key}: required key is missing")
     try:
         obj = cls(**kwargs)
-    except (ValueError, TypeError) as err:  # __post_init__ checks of ranges
+    except ConfigValueError as err:  # a __post_init__ check that names its field
+        raise ConfigError(f"{_join(prefix, err.field)}: {err.detail}") from None
+    except (ValueError, TypeError) as err:  # other __post_init__ checks
         raise ConfigError(f"{prefix or '<root>'}: {err}") from None
     return obj
 

@@ -168,15 +168,85 @@ class BatchPolicy(Protocol):
     """A policy acting for ``N`` env slots at once (:func:`evaluate_batched`, DAgger collection).
 
     ``begin(N)`` is called once, ``start_episode(slot, episode)`` whenever a slot starts an episode (its
-    recurrent state and action sampler restart there), and ``act(obs)`` gets the stacked observations of
-    all slots (idle ones included, whose actions are ignored) and returns ``N`` actions.
+    recurrent state and action sampler restart there), and ``act(obs, slots)`` gets the stacked
+    observations of the contiguous slots ``slots`` (all ``N`` when None; idle ones included, whose actions
+    are ignored) and returns one action per slot. A pipelined evaluation acts on one env group's slots
+    at a time.
     """
 
     def begin(self, num_envs: int) -> None: ...
 
     def start_episode(self, slot: int, episode: Episode) -> None: ...
 
-    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray: ...
+    def act(self, obs: dict[str, np.ndarray], slots: slice | None = None) -> np.ndarray: ...
+
+
+class VecEnvGroups:
+    """Several vector envs seen as one for per-env calls: env ``i`` is the ``i``-th of their concatenation.
+
+    :class:`EpisodeSlots` hands episodes out through it; stepping stays per group (pipelined loops).
+    """
+
+    def __init__(self, groups: Sequence[Any]) -> None:
+        self.groups = list(groups)
+        bounds = np.cumsum([0] + [g.num_envs for g in self.groups])
+        self.slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+        self.num_envs = int(bounds[-1])
+
+    def env_method(self, name: str, *args: Any, indices: Sequence[int]) -> list[Any]:
+        out = []
+        for i in indices:
+            g = next(k for k, sl in enumerate(self.slices) if sl.start <= i < sl.stop)
+            out += self.groups[g].env_method(name, *args, indices=[i - self.slices[g].start])
+        return out
+
+    def close(self) -> None:
+        for group in self.groups:
+            group.close()
+
+
+def make_env_groups(factory: Callable[[], Any], num_envs: int, num_workers: int, groups: int) -> VecEnvGroups:
+    """``num_envs`` queue envs in ``groups`` vector envs, the ``num_workers`` processes shared out between
+    them (``num_workers == 0``: SB3's ``DummyVecEnv`` in this process)."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from autonav.envs.vector import SharedMemoryVecEnv, split_envs
+
+    groups = max(1, min(groups, num_envs, num_workers if num_workers > 0 else num_envs))
+    made: list[Any] = []
+    try:
+        for envs, workers in zip(split_envs(num_envs, groups), split_envs(max(num_workers, groups), groups)):
+            made.append(SharedMemoryVecEnv([factory] * len(envs), len(workers)) if num_workers > 0
+                        else DummyVecEnv([factory] * len(envs)))
+    except BaseException:
+        for vec in made:
+            vec.close()
+        raise
+    return VecEnvGroups(made)
+
+
+def drive_slots(vec: VecEnvGroups, slots: EpisodeSlots, act: Callable[[dict[str, np.ndarray], slice], np.ndarray],
+                stepped: Callable[[slice, np.ndarray, list[dict]], None],
+                on_reset: Callable[[], None] | None = None) -> None:
+    """Reset, then step every group of ``vec`` until no slot of ``slots`` plays an episode, as a pipeline.
+
+    ``on_reset()`` runs after the reset, before anything acts. ``act(obs, sl)`` returns the actions of
+    the slots ``sl`` (one group) for their observations; ``stepped(sl, dones, infos)`` is told each
+    group's step results before the group acts again. Every group's step is in flight while another
+    group acts, so with groups in separate worker processes the learner's forward overlaps their
+    rendering; with one group this is the plain act / step loop.
+    """
+    observations = [group.reset() for group in vec.groups]
+    if on_reset is not None:
+        on_reset()
+    for group, sl, obs in zip(vec.groups, vec.slices, observations):
+        group.step_async(np.asarray(act(obs, sl)))
+    while slots.active:
+        for group, sl in zip(vec.groups, vec.slices):
+            obs, _, dones, infos = group.step_wait()
+            stepped(sl, dones, list(infos))
+            if slots.active:
+                group.step_async(np.asarray(act(obs, sl)))
 
 
 def _queue_env(task: Task, config: NavTaskConfig | None, split: str) -> Any:
@@ -195,18 +265,18 @@ def evaluate_batched(
     num_workers: int = 2,
     record_trajectories: bool = False,
     progress: Callable[[int], None] | None = None,
+    groups: int = 1,
 ) -> EvalResult:
     """Score a :class:`BatchPolicy` on ``episodes`` with ``num_envs`` envs in ``num_workers`` processes.
 
-    ``num_workers=0`` steps the envs in this process (SB3's ``DummyVecEnv``). Records come back in the
-    order of ``episodes``. For a given ``num_envs`` the result is reproducible; across ``num_envs`` the
-    batched forward rounds differently in the last float bits, which can (rarely) flip a sampled action.
+    ``num_workers=0`` steps the envs in this process (SB3's ``DummyVecEnv``). ``groups > 1`` splits envs
+    and workers into that many vector envs stepped as a pipeline: the policy's forward for one group runs
+    while the others render (as :class:`autonav.rl.RolloutCollector` does). Records come back in the
+    order of ``episodes``. For a given ``num_envs`` the result is reproducible; across ``num_envs`` or
+    ``groups`` the batched forward rounds differently in the last float bits, which can (rarely) flip a
+    sampled action.
     """
     from functools import partial
-
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    from autonav.envs.vector import SharedMemoryVecEnv
 
     episodes = list(episodes)
     if num_envs < 1 or num_workers < 0:
@@ -217,26 +287,25 @@ def evaluate_batched(
     if not episodes:
         return EvalResult([], aggregate([]), {} if record_trajectories else None)
     factory = partial(_queue_env, task, config, split)
-    vec = (SharedMemoryVecEnv([factory] * num_envs, min(num_workers, num_envs)) if num_workers > 0
-           else DummyVecEnv([factory] * num_envs))
+
     def start(slot: int, index: int) -> None:
         policy.start_episode(slot, episodes[index])
 
+    def stepped(sl: slice, dones: np.ndarray, infos: list[dict]) -> None:
+        for local in map(int, np.flatnonzero(dones)):
+            index = slots.finish(sl.start + local, start)
+            records[index] = metrics_from_info(infos[local])
+            if record_trajectories:
+                trajectories[episodes[index].episode_id] = [tuple(p) for p in infos[local]["trajectory"]]
+            if progress is not None:
+                progress(1)
+
+    vec = make_env_groups(factory, num_envs, num_workers, groups)
     try:
         slots = EpisodeSlots(vec, num_envs, len(episodes), lambda index: episodes[index])
-        obs = vec.reset()
         policy.begin(num_envs)
-        slots.start(start)
-        while slots.active:
-            actions = np.asarray(policy.act(obs))
-            obs, _, dones, infos = vec.step(actions)
-            for slot in map(int, np.flatnonzero(dones)):
-                index = slots.finish(slot, start)
-                records[index] = metrics_from_info(infos[slot])
-                if record_trajectories:
-                    trajectories[episodes[index].episode_id] = [tuple(p) for p in infos[slot]["trajectory"]]
-                if progress is not None:
-                    progress(1)
+        # The slots are handed their episodes before the first reset, which plays them (queue envs).
+        drive_slots(vec, slots, policy.act, stepped, on_reset=lambda: slots.start(start))
     finally:
         vec.close()
     done = [r for r in records if r is not None]

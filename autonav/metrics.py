@@ -2,7 +2,7 @@
 
 Definitions follow the papers the numbers are compared against:
 
-* SPL (Anderson et al. 2018; Auto-Navigator Eq. 15): ``S * l / max(p, l)`` with ``S`` the binary
+* SPL (Anderson et al. 2018; AN-Eq. 15): ``S * l / max(p, l)`` with ``S`` the binary
   success, ``l`` the shortest-path (geodesic) length from start to goal and ``p`` the length of the path
   the agent walked.
 * SoftSPL (Habitat-Lab ``SoftSPL``): ``(1 - d_T / d_0) * l / max(p, l)``, with the soft-success term

@@ -1,7 +1,7 @@
 """Evaluation speed of a trained agent: batched vector-env layouts against one-episode-per-worker, in one run.
 
     python benchmarks/eval_speed.py --checkpoint runs/nav2/runs/baseline/seed0/dagger/agent.pt \
-        [--episodes 40] [--layouts 2x1 2x4 2x8 1x8] [--temperature T] [--json out.json]
+        [--episodes 40] [--layouts 2x4 2x4g2 2x8g2] [--temperature T] [--json out.json]
 
 On the same ``test`` episodes (the agent's own step limit; actions as the agent was validated unless
 ``--temperature`` says otherwise) it times, side by side:
@@ -9,7 +9,8 @@ On the same ``test`` episodes (the agent's own step limit; actions as the agent 
 * ``per-episode``: the old path, ``evaluate_agent(envs=0, workers=2)``: two processes, each playing
   whole episodes with one env and a batch-1 forward per step;
 * every layout ``WxK``: ``evaluate_agent(envs=W*K, workers=W)``, the envs stepped by W shared-memory
-  worker processes and one batched encoder + GRU forward per step in this process;
+  worker processes and one batched encoder + GRU forward per step in this process; ``WxKgG`` splits
+  them into G groups stepped as a pipeline (one group's forward while the others render);
 * the renderer's ceiling: bare ``getCameraImage`` at the agent's image size, frames/s x cores, measured
   again just before every mode (as ``benchmarks/rollout_speed.py`` does).
 
@@ -39,18 +40,21 @@ from autonav.sim.splits import scene_seeds  # noqa: E402
 from autonav.utils.threads import available_cores, configure_threads  # noqa: E402
 
 
-def parse_layout(text: str) -> tuple[int, int]:
-    workers, sep, per_worker = text.partition("x")
-    if not sep or not workers.isdigit() or not per_worker.isdigit() or int(per_worker) < 1:
-        raise argparse.ArgumentTypeError(f"layout {text!r}: expected WxK, e.g. 2x4")
-    return int(workers), int(per_worker)
+def parse_layout(text: str) -> tuple[int, int, int]:
+    """``WxK`` or ``WxKgG``: W workers with K envs each, stepped as G pipelined groups (default 1)."""
+    layout, _, groups = text.partition("g")
+    workers, sep, per_worker = layout.partition("x")
+    if (not sep or not workers.isdigit() or not per_worker.isdigit() or int(per_worker) < 1
+            or (groups and (not groups.isdigit() or int(groups) < 1))):
+        raise argparse.ArgumentTypeError(f"layout {text!r}: expected WxK or WxKgG, e.g. 2x4 or 2x4g2")
+    return int(workers), int(per_worker), int(groups or 1)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", type=Path, required=True, help="a GRU agent.pt")
     parser.add_argument("--episodes", type=int, default=40)
-    parser.add_argument("--layouts", type=parse_layout, nargs="+", default=[(2, 1), (2, 4), (2, 8), (1, 8)])
+    parser.add_argument("--layouts", type=parse_layout, nargs="+", default=[(2, 4, 1), (2, 4, 2), (2, 8, 2)])
     parser.add_argument("--temperature", type=float, default=None, help="default: the agent's retrain.temperature")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
@@ -67,12 +71,14 @@ def main() -> None:
     raw_rate(sim, views[:20])
     cores = available_cores()
 
-    modes: list[tuple[str, int, int]] = [("per-episode", 2, 0)] + [(f"{w}x{k}", w, w * k) for w, k in args.layouts]
+    modes: list[tuple[str, int, int, int]] = [("per-episode", 2, 0, 1)] + [
+        (f"{w}x{k}" + (f"g{g}" if g > 1 else ""), w, w * k, g) for w, k, g in args.layouts]
     rows, reference = [], None
-    for name, workers, envs in modes:
+    for name, workers, envs, groups in modes:
         raw, _ = raw_rate(sim, views)
         started = time.perf_counter()
-        result = evaluate_agent(agent, episodes, task, temperature=temperature, workers=workers, envs=envs, split="test")
+        result = evaluate_agent(agent, episodes, task, temperature=temperature, workers=workers, envs=envs, split="test",
+                                groups=groups)
         seconds = time.perf_counter() - started
         records = [r.as_dict() for r in result.records]
         steps = sum(r["steps"] for r in records)

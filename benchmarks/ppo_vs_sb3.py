@@ -5,7 +5,7 @@
         [--out runs/ppo_vs_sb3]
 
 Both learners train a fresh recurrent policy for the same number of environment steps on the same
-``SubprocVecEnv`` of ``PointNavEnv`` (train scenes, self-sampled episodes, Eq. 1's reward) through the same
+``SubprocVecEnv`` of ``PointNavEnv`` (train scenes, self-sampled episodes, AN-Eq. 1's reward) through the same
 frozen encoder: the one of ``--checkpoint`` (an `autonav retrain` agent), else ``--arch`` (or SplitNet's
 baseline) with seeded random weights. SB3 sees it through :class:`autonav.rl.SearchedEncoderExtractor`.
 The PPO settings are the config's ``retrain.ppo`` section (flags override): the same rollout length,

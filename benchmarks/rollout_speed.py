@@ -39,7 +39,7 @@ import pybullet as p
 import torch
 
 from autonav.envs import PointNavConfig, PointNavEnv
-from autonav.envs.vector import SharedMemoryVecEnv
+from autonav.envs.vector import SharedMemoryVecEnv, make_vec_env_groups
 from autonav.search_space import baseline_architecture, build_encoder
 from autonav.sim.renderer import vertical_fov
 from autonav.sim.simulator import SimConfig, Simulator
@@ -143,6 +143,79 @@ def measure_layout(workers: int, per_worker: int, cfg: PointNavConfig, seconds: 
     return row | {key: statistics.median(values) for key, values in found.items()}
 
 
+def agent_views(checkpoint: Path, cfg: PointNavConfig, count: int) -> tuple[Simulator, list[Any]]:
+    """The view matrices a trained agent renders in its own episodes: ``count`` steps of one in-process
+    ``PointNavEnv`` (kept in its first scene) driven by PPO's collector with the agent (sampled actions),
+    and that env's simulator.
+
+    Rendering is pixel-bound (overdraw and texturing), so its cost depends on what is in view: an agent
+    that walks down corridors sees more than a random pose that often faces a wall. The renderer's
+    ceiling for a rollout is therefore also measured on the rollout's own views."""
+    import dataclasses
+
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from autonav.policy import Agent
+    from autonav.retrain.agent import load_agent
+    from autonav.rl import RolloutCollector
+
+    trained = load_agent(checkpoint)
+    agent = Agent(trained.view, trained.policy, trained.channels, freeze_encoder=True).eval()
+    env = PointNavEnv(dataclasses.replace(cfg, num_scenes=1, episodes_per_scene=10**9), "train")
+    collector = RolloutCollector(agent, DummyVecEnv([lambda: env]), 1, torch.Generator().manual_seed(0))
+    collector.reset(seed=0)
+    views: list[Any] = []
+    for _ in range(count):
+        collector.collect()
+        sim = env.sim
+        assert sim is not None
+        state, h = sim.state, sim.config.camera_height
+        views.append(sim.renderer.client.computeViewMatrix(
+            (state.x, state.y, h), (state.x + np.cos(state.yaw), state.y + np.sin(state.yaw), h), (0, 0, 1)))
+    assert env.sim is not None
+    return env.sim, views
+
+
+def collector_rate(checkpoint: Path, cfg: PointNavConfig, workers: int, per_worker: int, groups: int,
+                   seconds: float, rounds: int, sim: Simulator, views: list[Any]) -> dict[str, float]:
+    """PPO's own :class:`~autonav.rl.RolloutCollector` with a trained agent (encoder, GRU, sampled actions):
+    ``rounds`` x (raw, collect for ``seconds``), each ratio against the raw rate just before it."""
+    from autonav.policy import Agent
+    from autonav.retrain.agent import load_agent
+    from autonav.rl import RolloutCollector
+
+    cores = available_cores()
+    configure_threads(processes=1 + workers)
+    trained = load_agent(checkpoint)
+    agent = Agent(trained.view, trained.policy, trained.channels, freeze_encoder=True).eval()
+    fns = [partial(PointNavEnv, cfg, "train") for _ in range(workers * per_worker)]
+    envs = make_vec_env_groups(fns, workers, groups, start_method="spawn")
+    ratios, rates, raws, busy = [], [], [], []
+    pids = [proc.pid for vec in envs for proc in vec.processes]
+    try:
+        collector = RolloutCollector(agent, envs if groups > 1 else envs[0], 16, torch.Generator().manual_seed(0))
+        collector.reset(seed=0)
+        collector.collect()  # warm-up: scene builds, kernels
+        for _ in range(rounds):
+            raw, _ = raw_rate(sim, views)
+            steps, t0, c0 = 0, time.perf_counter(), cpu_seconds(pids)
+            while time.perf_counter() - t0 < seconds:
+                rollout, _ = collector.collect()
+                steps += rollout.num_steps * rollout.num_envs
+            wall = time.perf_counter() - t0
+            rate = steps / wall
+            ratios.append(rate / (raw * cores))
+            rates.append(rate)
+            raws.append(raw)
+            busy.append((cpu_seconds(pids) - c0) / (wall * cores))
+    finally:
+        for vec in envs:
+            vec.close()
+    return {"workers": workers, "envs_per_worker": per_worker, "groups": groups, "raw_fps": statistics.median(raws),
+            "collector_sps": statistics.median(rates), "collector_ratio": statistics.median(ratios),
+            "cpu_busy": statistics.median(busy)}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=64)
@@ -153,6 +226,9 @@ def main() -> None:
     parser.add_argument("--envs-per-worker", type=int, nargs="+", default=[1, 2, 4, 8])
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--json", type=Path, help="also write the rows to this JSON file")
+    parser.add_argument("--checkpoint", type=Path,
+                        help="a trained agent.pt: also time PPO's RolloutCollector with it, 1 and 2 env groups")
+    parser.add_argument("--groups", type=int, nargs="+", default=[1, 2], help="env groups for --checkpoint")
     args = parser.parse_args()
 
     load_before = os.getloadavg()
@@ -175,6 +251,26 @@ def main() -> None:
                   f"{row['random_cpu_ratio']:.3f}) | + encoder ({precision}, {row['learner_threads']} thr) "
                   f"{row['encoder_sps']:4.0f} steps/s ratio {row['encoder_ratio']:.3f} (per CPU s "
                   f"{row['encoder_cpu_ratio']:.3f})", flush=True)
+    collector_rows = []
+    if args.checkpoint is not None:
+        own_sim, own = agent_views(args.checkpoint, cfg, RAW_FRAMES)
+        randoms = raw_views(own_sim, RAW_FRAMES, seed=0)
+        raw_rate(own_sim, own[:20])
+        rates = [(raw_rate(own_sim, randoms)[0], raw_rate(own_sim, own)[0]) for _ in range(3)]
+        random_fps, own_fps = (statistics.median(r[i] for r in rates) for i in (0, 1))
+        print(f"raw getCameraImage in the trained agent's scene: random navigable poses {random_fps:.0f} fps, the "
+              f"agent's own views {own_fps:.0f} fps ({own_fps / random_fps:.2f}x)", flush=True)
+        own_sim.close()
+        for per_worker in args.envs_per_worker:
+            for groups in args.groups:
+                row = collector_rate(args.checkpoint, cfg, max(args.workers), per_worker, groups, args.seconds * 3,
+                                     args.rounds, sim, views)
+                row["own_view_ratio"] = row["collector_ratio"] * random_fps / own_fps
+                collector_rows.append(row)
+                print(f"trained agent, PPO collector: W={row['workers']} K={per_worker:<2} groups={groups} raw "
+                      f"{row['raw_fps']:4.0f} fps | {row['collector_sps']:4.0f} steps/s ratio "
+                      f"{row['collector_ratio']:.3f} (to the agent's own views: {row['own_view_ratio']:.3f}) | cores busy "
+                      f"{row['cpu_busy']:.0%}", flush=True)
     sim.close()
     best = max(rows, key=lambda r: r["encoder_ratio"])
     load_after = os.getloadavg()
@@ -185,7 +281,8 @@ def main() -> None:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"size": args.size, "load_avg_1m_before_after": [load_before[0], load_after[0]],
-                                         "precision": precision, "rows": rows}, indent=2) + "\n")
+                                         "precision": precision, "rows": rows,
+                                         "collector_rows": collector_rows}, indent=2) + "\n")
 
 
 if __name__ == "__main__":

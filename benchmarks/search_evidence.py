@@ -23,7 +23,7 @@ import yaml
 from autonav.config import from_dict
 from autonav.search.bc_search import NUM_ACTIONS, bc_validation_loss, compare_with_random
 from autonav.search.config import SearchConfig
-from autonav.search.demos import load_demonstrations, split_demonstrations
+from autonav.policy.demos import load_demonstrations, split_demonstrations
 from autonav.policy.recurrent import POINTGOAL_DIM, RecurrentPolicy
 from autonav.search_space import baseline_architecture, build_supernet, load_architecture
 from autonav.utils.checkpoint import load_checkpoint

@@ -5,12 +5,12 @@
 
 One step is what ``train_auxiliary`` does per iteration, without the data stream: SplitNet's baseline
 encoder (``autonav export --baseline``) and all five heads on a fixed batch of 32 pairs at 64x64 RGB-D
-(64 images through the encoder), the Eq. 9 loss, backward, Adam. Variants, each in its own process
+(64 images through the encoder), the AN-Eq. 9 loss, backward, Adam. Variants, each in its own process
 (``OMP_WAIT_POLICY`` is read by libgomp when torch loads, so it cannot change inside one):
 
-* ``today``: fp32, ``F.cosine_similarity`` in the normals loss, 2 threads, default (spinning) waits,
-  full-resolution decoders -- the step before issue 12;
-* ``+cosine``: the explicit-sum cosine;
+* ``today``: fp32, ``F.cosine_similarity`` in the normals loss, NCHW convolutions, 2 threads, default
+  (spinning) waits, full-resolution decoders -- the step before issue 12;
+* ``+cosine``: the explicit-sum cosine and channels-last encoder input (``Encoder.channels_last``);
 * ``+bf16``: and bf16 autocast (``precision: auto`` on this CPU), GroupNorm and losses in fp32;
 * ``new``: and the thread policy (cores // 1 threads, ``OMP_WAIT_POLICY=PASSIVE``): today's
   ``AuxiliaryConfig`` defaults, decoders included;
@@ -38,7 +38,8 @@ from pathlib import Path
 from typing import Any
 
 VARIANTS: dict[str, dict[str, Any]] = {
-    "today": {"precision": "fp32", "legacy_cosine": True, "threads": 2, "passive": False, "levels": 0},
+    "today": {"precision": "fp32", "legacy_cosine": True, "threads": 2, "passive": False, "levels": 0,
+              "nchw": True},
     "+cosine": {"precision": "fp32", "legacy_cosine": False, "threads": 2, "passive": False, "levels": 0},
     "+bf16": {"precision": "auto", "legacy_cosine": False, "threads": 2, "passive": False, "levels": 0},
     "new": {"precision": "auto", "legacy_cosine": False, "threads": None, "passive": True, "levels": None},
@@ -46,7 +47,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "new-bl1": {"precision": "auto", "legacy_cosine": False, "threads": None, "passive": True, "levels": 1},
     "new-gn16": {"precision": "auto", "legacy_cosine": False, "threads": None, "passive": True, "levels": None,
                  "bf16_norms": True},
-    "today-1thr": {"precision": "fp32", "legacy_cosine": True, "threads": 1, "passive": False, "levels": 0},
+    "new-spin": {"precision": "auto", "legacy_cosine": False, "threads": None, "passive": False, "levels": None},
+    "today-1thr": {"precision": "fp32", "legacy_cosine": True, "threads": 1, "passive": False, "levels": 0,
+                   "nchw": True},
     "1thr-bl1": {"precision": "auto", "legacy_cosine": False, "threads": 1, "passive": True, "levels": 1},
     "1thr-gn16": {"precision": "auto", "legacy_cosine": False, "threads": 1, "passive": True, "levels": None,
                   "bf16_norms": True},
@@ -127,6 +130,7 @@ def child(variant: dict[str, Any], steps: int, seconds: float, batch_size: int, 
     optimizer = torch.optim.Adam(list(encoder.parameters()) + list(heads.parameters()), lr=config.lr)
     batch = _batch(batch_size, image)
     last: list[float] = []
+    encoder.channels_last = not variant.get("nchw", False)  # before issue 12: plain NCHW convolutions
 
     norms = () if variant.get("bf16_norms") else (encoder, heads)
 

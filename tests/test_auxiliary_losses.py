@@ -1,4 +1,4 @@
-"""Each auxiliary loss (Eq. 4-9) on hand-made tensors with values worked out by hand."""
+"""Each auxiliary loss (AN-Eq. 4-9) on hand-made tensors with values worked out by hand."""
 
 from __future__ import annotations
 
@@ -79,7 +79,7 @@ def test_feature_prediction_cosine_detaches_target():
     loss = feature_prediction_cosine(pred, target, valid)
     assert loss.item() == pytest.approx(1.0 - (1.0 + -1.0) / 2)
     loss.backward()
-    assert target.grad is None  # the target f(o_t) is detached (Eq. 8)
+    assert target.grad is None  # the target f(o_t) is detached (AN-Eq. 8)
     assert pred.grad is not None and pred.grad[2].abs().sum() == 0
 
 

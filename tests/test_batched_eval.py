@@ -95,6 +95,21 @@ def test_batched_evaluation_in_worker_processes(tmp_path: Path) -> None:
     assert [r.as_dict() for r in shared.records] == [r.as_dict() for r in serial.records]
 
 
+@pytest.mark.parametrize("workers", [0, 2])
+def test_pipelined_env_groups_score_every_episode_as_the_serial_loop(tmp_path: Path, workers: int) -> None:
+    # Two groups stepped in turn (one acting while the other renders), sampled actions, more episodes
+    # than envs: the per-slot samplers make the records those of the serial loop.
+    agent = load_agent(tiny_agent(tmp_path))
+    config = tiny_config()
+    episodes = make_episodes("test", 7, 0, config)
+    task = task_config(config)
+    serial = evaluate_agent(agent, episodes, task, temperature=1.0, workers=0, record_trajectories=True)
+    grouped = evaluate_agent(agent, episodes, task, temperature=1.0, workers=workers, envs=4, groups=2,
+                             record_trajectories=True)
+    assert [r.as_dict() for r in grouped.records] == [r.as_dict() for r in serial.records]
+    assert grouped.trajectories == serial.trajectories
+
+
 def test_eval_refuses_a_negative_env_count(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from autonav.cli import main
 

@@ -184,8 +184,8 @@ def test_dagger_without_bc_is_refused(run: dict[str, Path], capsys) -> None:
     ({"max_steps": 0}, "max_steps: expected >= 1"),
     ({"beta": 1.5}, "beta: expected a value in [0, 1]"),
     ({"beta_decay": -0.1}, "beta_decay: expected a value in [0, 1]"),
-    ({"workers": -1}, "workers and envs: expected >= 0"),
-    ({"envs": -2}, "workers and envs: expected >= 0"),
+    ({"workers": -1}, "retrain.dagger.workers: expected >= 0, got -1"),
+    ({"envs": -2}, "retrain.dagger.envs: expected >= 0, got -2"),
     ({"bands": ["far"]}, "bands: expected a non-empty subset"),
     ({"lr": 0}, "lr: expected > 0"),
     ({"keep": "first"}, "retrain.dagger.keep"),
@@ -245,18 +245,22 @@ def test_batched_collection_gives_the_per_shard_collectors_data(run: dict[str, P
     config = from_dict(SearchConfig, TINY)
     task = dagger.task_fields(task_config(config))
 
-    def collect(name: str, envs: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        spec = dagger.RoundSpec(1, 10, 5, ("easy",), 0.5, 0, 0, 1.0, envs)  # 2 shards, expert mixed in, sampled
+    def collect(name: str, envs: int, groups: int = 1) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        spec = dagger.RoundSpec(1, 10, 5, ("easy",), 0.5, 0, 0, 1.0, envs,  # 2 shards, expert mixed in, sampled
+                                groups=groups)
         dagger.collect_round(tmp_path / name, spec, collector, digest, task, config.sim)
         files = sorted((tmp_path / name).glob("shard_*.npz"))
         parts = [dict(np.load(f)) for f in files]
         return ({k: np.concatenate([q[k] for q in parts]) for k in parts[0] if k != "outcomes"},
                 np.concatenate([q["outcomes"] for q in parts]))
 
-    (serial, serial_outcomes), (batched, batched_outcomes) = collect("serial", 0), collect("batched", 3)
+    serial, serial_outcomes = collect("serial", 0)
     assert len(serial_outcomes) == 10
-    for key in ("action", "label", "learner", "pose", "episode", "step", "scene", "pointgoal"):
-        np.testing.assert_array_equal(serial[key], batched[key], err_msg=key)
-    np.testing.assert_allclose(serial["feature"], batched["feature"], atol=1e-5)
-    np.testing.assert_array_equal(serial_outcomes, batched_outcomes)
-    assert 0.0 < batched_outcomes[:, 4].mean() < 1.0  # both the expert and the learner acted
+    # One vector env, and two groups stepped as a pipeline (one acts while the other steps).
+    for name, envs, groups in (("batched", 3, 1), ("pipelined", 4, 2)):
+        batched, batched_outcomes = collect(name, envs, groups)
+        for key in ("action", "label", "learner", "pose", "episode", "step", "scene", "pointgoal"):
+            np.testing.assert_array_equal(serial[key], batched[key], err_msg=f"{name}: {key}")
+        np.testing.assert_allclose(serial["feature"], batched["feature"], atol=1e-5)
+        np.testing.assert_array_equal(serial_outcomes, batched_outcomes)
+        assert 0.0 < batched_outcomes[:, 4].mean() < 1.0  # both the expert and the learner acted

@@ -1,4 +1,4 @@
-"""PointNav / ImageNav environments: spaces, checkers, reward of Eq. 1, success and termination rules,
+"""PointNav / ImageNav environments: spaces, checkers, reward of AN-Eq. 1, success and termination rules,
 episode selection errors, and SB3's SubprocVecEnv with its same-step autoreset."""
 
 from __future__ import annotations

@@ -11,9 +11,9 @@ import torch
 
 from autonav.envs.base import polar_goal
 from autonav.policy import NO_ACTION, Demonstration, encode_pointgoal
+from autonav.policy.demos import DemoSet
 from autonav.retrain import BCTrainer, RetrainBCConfig
 from autonav.retrain.agent import new_policy
-from autonav.search.demos import DemoSet
 from autonav.sim.agent import AgentState
 from autonav.sim.expert import ShortestPathExpert
 from autonav.sim.layouts import single_room

@@ -115,7 +115,7 @@ def _collect_frames(out: Path) -> None:
 
 
 def _collect_search_demos(out: Path) -> None:
-    from autonav.search.demos import collect_demonstrations
+    from autonav.policy.demos import collect_demonstrations
     from autonav.sim.simulator import SimConfig
 
     collect_demonstrations(out, num_episodes=16, num_scenes=2, sim=SimConfig(width=32, height=32), seed=0,

@@ -14,10 +14,10 @@ import yaml
 from autonav.cli import main
 from autonav.config import from_dict
 from autonav.policy import Demonstration
+from autonav.policy.demos import DemoSet
 from autonav.retrain import BCTrainer, RetrainBCConfig, load_agent, parse_stages
 from autonav.retrain.stages import run_retrain
 from autonav.search.config import SearchConfig
-from autonav.search.demos import DemoSet
 from autonav.search_space import (
     Architecture,
     baseline_architecture,
@@ -322,9 +322,10 @@ def test_blocked_weight_reweights_blocked_steps_and_nothing_else(tmp_path: Path)
         ({"retrain": {"ppo": {"num_envs": 0}}}, "num_envs: expected >= 1"),
         ({"retrain": {"ppo": {"clip_coef": "wide"}}}, "retrain.ppo.clip_coef: expected float"),
         ({"retrain": {"validation": {"bands": ["extreme"]}}}, "bands: expected a non-empty subset"),
-        ({"retrain": {"temperature": -0.5}}, "temperature: expected 0 (argmax) or a value in (0, 10]"),
+        ({"retrain": {"temperature": -0.5}}, "retrain.temperature: expected a value in [0, 10], got -0.5"),
         ({"retrain": {"bc": {"blocked_weight": 0.5}}}, "blocked_weight: expected a value in [1, 1000]"),
         ({"retrain": {"bc": {"lr_decay": "cosine"}}}, "lr_decay: expected one of ['linear', 'constant']"),
+        ({"retrain": {"ppo": {"num_envs": 3, "env_groups": 2}}}, "retrain.ppo.env_groups: expected at most"),
     ],
 )
 def test_config_errors_are_one_line(files: dict[str, Path], capsys, change: dict, message: str) -> None:

@@ -73,7 +73,7 @@ class FixedLengthEnv(gym.Env):
 
 
 class CorridorEnv(gym.Env):
-    """A 1-D corridor: action 0 steps towards the goal, 1 away, 2 stays. Reward as paper Eq. 1 (progress,
+    """A 1-D corridor: action 0 steps towards the goal, 1 away, 2 stays. Reward as AN-Eq. 1 (progress,
     slack, bonus); the observations say where the goal is (distance sensor, brightness of the frames)."""
 
     def __init__(self, length: int = 4, max_steps: int = 12) -> None:
@@ -514,3 +514,68 @@ def test_resume_from_a_checkpoint_is_bitwise_an_uninterrupted_run(tmp_path: Path
               progress=False)
     a, b = straight.policy.state_dict(), resumed.policy.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+class CallLog(VecEnvWrapper):
+    """Logs ``(name, step_async | step_wait)`` into a shared list, to see how the collector interleaves groups."""
+
+    def __init__(self, venv: VecEnv, name: str, log: list[tuple[str, str]]) -> None:
+        super().__init__(venv)
+        self.name, self.log = name, log
+
+    def reset(self) -> Any:
+        return self.venv.reset()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self.log.append((self.name, "step_async"))
+        self.venv.step_async(actions)
+
+    def step_wait(self) -> Any:
+        self.log.append((self.name, "step_wait"))
+        return self.venv.step_wait()
+
+
+def _mixed_envs() -> list[gym.Env]:
+    """Terminations, truncations (with bootstrap values) and random observations, four envs."""
+    return [FixedLengthEnv(3, truncate=True), CorridorEnv(max_steps=5), FixedLengthEnv(2), FixedLengthEnv(4, True)]
+
+
+@torch.no_grad()
+def test_env_groups_give_the_rollout_of_one_vector_env() -> None:
+    # A near-deterministic actor (action 0 with probability 1 - 1e-20): the groups' separate random draws
+    # cannot differ from the single env's, so every field of the rollout must agree.
+    agent = make_agent()
+    agent.encoder.eval()  # as train_ppo runs it: BatchNorm in training mode would mix the envs of a batch
+    agent.policy.actor.weight.zero_()
+    agent.policy.actor.bias.copy_(torch.tensor([50.0, 0.0, 0.0]))
+    single = RolloutCollector(agent, DummyVecEnv([lambda e=e: e for e in _mixed_envs()]), 7,
+                              torch.Generator().manual_seed(0))
+    envs = _mixed_envs()
+    log: list[tuple[str, str]] = []
+    groups = [CallLog(DummyVecEnv([lambda e=e: e for e in envs[:2]]), "a", log),
+              CallLog(DummyVecEnv([lambda e=e: e for e in envs[2:]]), "b", log)]
+    grouped = RolloutCollector(agent, groups, 7, torch.Generator().manual_seed(0))
+    assert grouped.num_envs == 4
+    single.reset(seed=3)
+    grouped.reset(seed=3)
+    for _ in range(2):  # the second rollout continues the first one's episodes
+        one, episodes_one = single.collect()
+        two, episodes_two = grouped.collect()
+        for name in ("features", "goals", "prev_actions", "masks", "actions", "rewards", "hidden0", "last_mask"):
+            assert torch.equal(getattr(one, name), getattr(two, name)), name
+        for name in ("log_probs", "values", "bootstrap", "last_value"):
+            torch.testing.assert_close(getattr(one, name), getattr(two, name), rtol=0, atol=1e-6)  # batch-size ulps
+        assert (one.bootstrap != 0).any()  # truncations were bootstrapped in both
+        assert sorted(episodes_one) == sorted(episodes_two)
+    # Pipelined: group b's actions go out before group a's results are awaited, at every step.
+    first = log[:4]
+    assert first == [("a", "step_async"), ("b", "step_async"), ("a", "step_wait"), ("a", "step_async")]
+
+
+def test_an_agent_with_one_shared_memory_refuses_env_groups() -> None:
+    agent = make_agent()
+    agent.pipelines = False  # what TopologicalAgent declares
+    groups = [DummyVecEnv([lambda: FixedLengthEnv(3)]), DummyVecEnv([lambda: FixedLengthEnv(3)])]
+    with pytest.raises(ValueError, match="cannot act on 2 env groups"):
+        RolloutCollector(agent, groups, 4)
+    RolloutCollector(agent, groups[:1], 4)  # one group is fine

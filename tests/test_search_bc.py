@@ -8,9 +8,9 @@ import torch
 
 from autonav.errors import EpisodeError
 from autonav.policy.bc import Demonstration
+from autonav.policy.demos import DemoSet, split_demonstrations
 from autonav.search.bc_search import BCSearch, MaskedAdam, bc_validation_loss
 from autonav.search.config import BCSearchConfig
-from autonav.search.demos import DemoSet, split_demonstrations
 from autonav.search_space import build_supernet
 
 SIZE = 32
@@ -95,11 +95,11 @@ def test_arch_step_moves_exactly_two_logits_per_layer(tmp_path) -> None:
     search.arch_step()
     for b0, b1 in zip(before, search.supernet.arch_parameters()):
         moved = (b0 != b1.detach()).sum().item()
-        assert moved == 2  # Eq. 11 with N = 2: only the drawn logits get gradient
+        assert moved == 2  # AN-Eq. 11 with N = 2: only the drawn logits get gradient
 
 
 def test_undrawn_logits_are_bitwise_unchanged_by_an_arch_step(tmp_path) -> None:
-    """Eq. 11-12 update the drawn paths "as if the others did not exist": no momentum, no decay for the rest."""
+    """AN-Eq. 11-12 update the drawn paths "as if the others did not exist": no momentum, no decay for the rest."""
     search = make_search(tmp_path, small_config(arch_weight_decay=1e-2))
     for _ in range(4):  # every logit gets drawn at some point, so Adam has momentum everywhere
         search.policy_step()

@@ -50,7 +50,7 @@ def test_json_round_trip_with_beta_and_provenance(saved: tuple[Path, dict[str, A
     arch = load_architecture(path)
     assert arch.to_string() == data["arch_string"] and arch.ops == tuple(data["ops"])
     assert arch.beta == tuple(tuple(row["logits"]) for row in data["beta"])
-    assert arch.indices == tuple(int(torch.argmax(torch.tensor(r["logits"]))) for r in data["beta"])  # Eq. 14
+    assert arch.indices == tuple(int(torch.argmax(torch.tensor(r["logits"]))) for r in data["beta"])  # AN-Eq. 14
     assert arch.provenance["seed"] == 3
     save_architecture(arch, path.with_name("again.json"))
     assert load_architecture(path.with_name("again.json")) == arch

@@ -120,7 +120,7 @@ def test_mode3_two_path_weights_and_gradient_reach_exactly_the_two_drawn_logits(
         paths = strategy.sample(net_l)
         for choice, logits in zip(paths, net_l.arch_logits):
             assert len(set(choice.indices)) == 2
-            assert torch.allclose(choice.weights, torch.softmax(logits[list(choice.indices)], 0))  # Eq. 11, N=2
+            assert torch.allclose(choice.weights, torch.softmax(logits[list(choice.indices)], 0))  # AN-Eq. 11, N=2
         # A layer's output is the softmax-weighted sum of the two drawn candidates.
         layer, choice = _mixed(net_l)[0], paths[0]
         x = _x()
@@ -238,8 +238,9 @@ def test_standalone_encoder_with_inherited_weights_matches_single_path(space: st
         encoder = build_encoder(arch, feature_dim=16, supernet=net)
         with torch.no_grad():
             mine, theirs = encoder(x), net(x, indices)
-        assert torch.allclose(mine.feature_map, theirs.feature_map, atol=1e-6)
-        assert torch.allclose(mine.feature, theirs.feature, atol=1e-6)
+        # The standalone encoder runs channels-last kernels: the same function up to summation order.
+        assert torch.allclose(mine.feature_map, theirs.feature_map, rtol=1e-5, atol=1e-5)
+        assert torch.allclose(mine.feature, theirs.feature, rtol=1e-5, atol=1e-5)
         assert sum(p.numel() for p in encoder.parameters()) < sum(p.numel() for p in net.weight_parameters())
     fresh = build_encoder(arch, feature_dim=16)
     with torch.no_grad():
@@ -253,7 +254,7 @@ def test_derive_is_argmax_beta_and_carries_beta(net_s: Supernet) -> None:
         for layer, b in enumerate(net_s.arch_logits):
             b.copy_(torch.nn.functional.one_hot(torch.tensor(layer % 5), 5).float())
     try:
-        assert net_s.derive() == (0, 1, 2, 3)  # Eq. 14
+        assert net_s.derive() == (0, 1, 2, 3)  # AN-Eq. 14
         arch = net_s.architecture()
         assert arch.to_string() == "S:c1-p3-c3-c5" and arch.beta[1] == (0.0, 1.0, 0.0, 0.0, 0.0)
     finally:
@@ -263,7 +264,7 @@ def test_derive_is_argmax_beta_and_carries_beta(net_s: Supernet) -> None:
 
 
 def test_reassociated_mixture_equals_plain_weighted_sum_in_value_and_beta_gradient(net_l: Supernet) -> None:
-    """MixedLayer's memory-saving form g_r + Σ w_k (g_k - g_r) is Eq. 11 exactly, gradients included."""
+    """MixedLayer's memory-saving form g_r + Σ w_k (g_k - g_r) is AN-Eq. 11 exactly, gradients included."""
     layer, x = _mixed(net_l)[1], torch.randn(2, 32, 16, 16, generator=torch.Generator().manual_seed(2))
     logits = torch.randn(9, generator=torch.Generator().manual_seed(3)).requires_grad_(True)
     target = torch.randn(2, 64, 16, 16, generator=torch.Generator().manual_seed(4))

@@ -1,4 +1,4 @@
-"""Stage 1: auxiliary pretraining of the visual encoder (§3.2, Eq. 4-10).
+"""Stage 1: auxiliary pretraining of the visual encoder (§3.2, AN-Eq. 4-10).
 
 Public API (what the search stage calls):
 

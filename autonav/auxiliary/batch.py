@@ -1,7 +1,7 @@
 """Training pairs as tensors, and label-preserving augmentation of them.
 
 A :class:`PairBatch` holds ``B`` pairs (o_{t-1}, o_t): the encoder sees both frames, the dense heads
-(Eq. 4-6) are supervised on o_t, the pair heads (Eq. 7-8) on the step between them.
+(AN-Eq. 4-6) are supervised on o_t, the pair heads (AN-Eq. 7-8) on the step between them.
 
 Augmentation must keep every label true for the augmented image:
 
@@ -40,11 +40,11 @@ class PairBatch:
     depth: Tensor
     """(B, 2, 1, H, W) float, depth / far clipped to [0, 1] (the encoder's depth input and D's target)."""
     depth_valid: Tensor
-    """(B, 1, H, W) bool: pixels of o_t with a depth reading (V in Eq. 4)."""
+    """(B, 1, H, W) bool: pixels of o_t with a depth reading (V in AN-Eq. 4)."""
     normals: Tensor
     """(B, 3, H, W) float, unit camera-frame normals of o_t (x right)."""
     normals_valid: Tensor
-    """(B, 1, H, W) bool: pixels of o_t with a depth reading and a unit normal (V in Eq. 5)."""
+    """(B, 1, H, W) bool: pixels of o_t with a depth reading and a unit normal (V in AN-Eq. 5)."""
     action: Tensor
     """(B,) long in [0, 3): the action taken between o_{t-1} and o_t (0 where the pair is invalid)."""
     pair_valid: Tensor

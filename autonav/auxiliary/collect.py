@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from autonav.config import ConfigValueError, bounded, check_bounds
 from autonav.data.shards import INDEX_NAME, FrameShards, field_specs, read_index, write_index, write_shard
 from autonav.errors import ConfigError
 from autonav.sim.agent import Action, AgentState
@@ -57,9 +58,9 @@ RANDOM_WALK_PROBS = (0.5, 0.25, 0.25)
 class CollectionSettings:
     """Behaviour knobs of a collection (all recorded in the index provenance)."""
 
-    shard_frames: int = 256
+    shard_frames: int = bounded(256, ge=1)
     """Frames per shard (the last shard may be shorter)."""
-    expert_fraction: float = 0.5
+    expert_fraction: float = bounded(0.5, ge=0.0, le=1.0)
     """Probability that an episode follows the shortest-path expert rather than a random walk."""
     random_walk_steps: tuple[int, int] = (16, 64)
     """Random-walk episode length range [low, high) in steps."""
@@ -71,13 +72,10 @@ class CollectionSettings:
     """Expert goals are redrawn until they are at least this far (geodesic) from the start."""
 
     def __post_init__(self) -> None:
-        if self.shard_frames < 1:
-            raise ConfigError(f"shard_frames: expected >= 1, got {self.shard_frames}")
-        if not 0.0 <= self.expert_fraction <= 1.0:
-            raise ConfigError(f"expert_fraction: expected a value in [0, 1], got {self.expert_fraction}")
+        check_bounds(self)
         low, high = self.random_walk_steps
         if not 1 <= low < high:
-            raise ConfigError(f"random_walk_steps: expected 1 <= low < high, got {self.random_walk_steps}")
+            raise ConfigValueError("random_walk_steps", f"expected 1 <= low < high, got {self.random_walk_steps}")
 
 
 @dataclass(frozen=True)

@@ -65,7 +65,7 @@ class DenseDecoder(nn.Module):
 
 
 class EgomotionHead(nn.Module):
-    """E(f(o_t), f(o_{t-1})) -> logits over the 3 motion actions (Eq. 7), from the two feature *maps*.
+    """E(f(o_t), f(o_{t-1})) -> logits over the 3 motion actions (AN-Eq. 7), from the two feature *maps*.
 
     A turn or a step shows up as a displacement of image content, which the flat feature only encodes
     indirectly; a small conv stack over the channel-concatenated maps (as SplitNet's motion decoder), with
@@ -93,7 +93,7 @@ class EgomotionHead(nn.Module):
 
 
 class FeaturePredictionHead(nn.Module):
-    """P(f(o_{t-1}), a_t) -> predicted f(o_t) (Eq. 8)."""
+    """P(f(o_{t-1}), a_t) -> predicted f(o_t) (AN-Eq. 8)."""
 
     def __init__(self, feature_dim: int, hidden: int = 128, num_actions: int = NUM_MOTION_ACTIONS) -> None:
         super().__init__()
@@ -107,7 +107,7 @@ class FeaturePredictionHead(nn.Module):
 
 
 class AuxiliaryHeads(nn.Module):
-    """The enabled decoders, and the per-task losses (Eq. 4-8) of one batch of pairs."""
+    """The enabled decoders, and the per-task losses (AN-Eq. 4-8) of one batch of pairs."""
 
     def __init__(self, tasks: Sequence[str], feature_channels: int, feature_size: Sequence[int],
                  feature_dim: int, image_size: Sequence[int], width: int = 32, hidden: int = 128,
@@ -140,15 +140,15 @@ class AuxiliaryHeads(nn.Module):
         out: dict[str, Tensor] = {}
         dense = self.predict_dense(fmap_t)
         if "depth" in dense:
-            out["depth"] = depth_l1(dense["depth"], batch.depth[:, 1], batch.depth_valid)  # Eq. 4
+            out["depth"] = depth_l1(dense["depth"], batch.depth[:, 1], batch.depth_valid)  # AN-Eq. 4
         if "normals" in dense:
-            out["normals"] = normals_cosine(dense["normals"], batch.normals, batch.normals_valid)  # Eq. 5
+            out["normals"] = normals_cosine(dense["normals"], batch.normals, batch.normals_valid)  # AN-Eq. 5
         if "reconstruction" in dense:
-            out["reconstruction"] = reconstruction_l1(dense["reconstruction"], batch.rgb[:, 1])  # Eq. 6
+            out["reconstruction"] = reconstruction_l1(dense["reconstruction"], batch.rgb[:, 1])  # AN-Eq. 6
         if "egomotion" in self.decoders:
             logits = self.decoders["egomotion"](fmap_prev, fmap_t)
-            out["egomotion"] = egomotion_cross_entropy(logits, batch.action, batch.pair_valid)  # Eq. 7
+            out["egomotion"] = egomotion_cross_entropy(logits, batch.action, batch.pair_valid)  # AN-Eq. 7
         if "prediction" in self.decoders:
             pred = self.decoders["prediction"](f_prev, batch.action)
-            out["prediction"] = feature_prediction_cosine(pred, f_t, batch.pair_valid, self.center_prediction)  # Eq. 8
+            out["prediction"] = feature_prediction_cosine(pred, f_t, batch.pair_valid, self.center_prediction)  # AN-Eq. 8
         return out

@@ -1,7 +1,7 @@
-"""The auxiliary objectives of §3.2 (Eq. 4-9) as pure functions of tensors.
+"""The auxiliary objectives of §3.2 (AN-Eq. 4-9) as pure functions of tensors.
 
 Every loss is a *mean* over the elements it is defined on (valid pixels, valid pairs), so its scale does
-not depend on image size or batch size and the lambdas of Eq. 9 stay comparable across settings. A loss
+not depend on image size or batch size and the lambdas of AN-Eq. 9 stay comparable across settings. A loss
 with nothing to average over (no valid pixel, no valid pair) returns a zero that is still connected to the
 graph, so ``backward`` works and the optimiser step is a no-op for that head.
 
@@ -44,7 +44,7 @@ def _masked_mean(values: Tensor, mask: Tensor) -> Tensor:
 
 
 def depth_l1(pred: Tensor, target: Tensor, valid: Tensor) -> Tensor:
-    """Eq. 4: L_D = 1/|V| sum_V |D(f(o_t)) - d_t| over valid pixels V.
+    """AN-Eq. 4: L_D = 1/|V| sum_V |D(f(o_t)) - d_t| over valid pixels V.
 
     ``pred``, ``target``: (B, 1, H, W); ``valid``: bool, same shape (pixels with a depth reading).
     """
@@ -52,10 +52,10 @@ def depth_l1(pred: Tensor, target: Tensor, valid: Tensor) -> Tensor:
 
 
 def normals_cosine(pred: Tensor, target: Tensor, valid: Tensor) -> Tensor:
-    """Eq. 5: L_S = 1 - mean_V cos(S(f(o_t)), phi_t), the cosine between predicted and true normals.
+    """AN-Eq. 5: L_S = 1 - mean_V cos(S(f(o_t)), phi_t), the cosine between predicted and true normals.
 
     ``pred``, ``target``: (B, 3, H, W), need not be unit length (both are normalised here);
-    ``valid``: bool (B, 1, H, W) or (B, H, W). Eq. 5 writes a sum over V; the mean keeps it in [0, 2].
+    ``valid``: bool (B, 1, H, W) or (B, H, W). AN-Eq. 5 writes a sum over V; the mean keeps it in [0, 2].
     """
     cos = cosine(pred, target)  # (B, H, W)
     if valid.dim() == 4:
@@ -64,12 +64,12 @@ def normals_cosine(pred: Tensor, target: Tensor, valid: Tensor) -> Tensor:
 
 
 def reconstruction_l1(pred: Tensor, target: Tensor) -> Tensor:
-    """Eq. 6: L_R = 1/|V| sum_V |R(f(o_t)) - o_t|, every RGB pixel being valid."""
+    """AN-Eq. 6: L_R = 1/|V| sum_V |R(f(o_t)) - o_t|, every RGB pixel being valid."""
     return (pred.float() - target).abs().mean()
 
 
 def egomotion_cross_entropy(logits: Tensor, action: Tensor, valid: Tensor) -> Tensor:
-    """Eq. 7: L_E = -sum_a p(a_t = a) log E(f(o_t), f(o_{t-1}))_a with p one-hot on the taken action.
+    """AN-Eq. 7: L_E = -sum_a p(a_t = a) log E(f(o_t), f(o_{t-1}))_a with p one-hot on the taken action.
 
     ``logits``: (B, A); ``action``: (B,) long; ``valid``: (B,) bool -- pairs across an episode boundary
     (or otherwise unusable) are masked out and do not count in the mean.
@@ -80,7 +80,7 @@ def egomotion_cross_entropy(logits: Tensor, action: Tensor, valid: Tensor) -> Te
 
 
 def feature_prediction_cosine(pred: Tensor, target: Tensor, valid: Tensor, center: bool = False) -> Tensor:
-    """Eq. 8: L_P = 1 - cos(P(f(o_{t-1}), a_t), f(o_t)), averaged over valid pairs.
+    """AN-Eq. 8: L_P = 1 - cos(P(f(o_{t-1}), a_t), f(o_t)), averaged over valid pairs.
 
     The target feature is detached: the predictor has to chase the encoder, the encoder is not pulled
     towards whatever is easy to predict. That alone does not stop a collapse through the *input* side: a
@@ -98,7 +98,7 @@ def feature_prediction_cosine(pred: Tensor, target: Tensor, valid: Tensor, cente
 
 
 def total_loss(losses: Mapping[str, Tensor], weights: Mapping[str, float]) -> Tensor:
-    """Eq. 9: L = lambda_D L_D + lambda_S L_S + lambda_R L_R + lambda_E L_E + lambda_P L_P."""
+    """AN-Eq. 9: L = lambda_D L_D + lambda_S L_S + lambda_R L_R + lambda_E L_E + lambda_P L_P."""
     if not losses:
         raise ValueError("total_loss: no losses given")
     terms = [float(weights[name]) * value for name, value in losses.items()]

@@ -1,10 +1,10 @@
-"""Stage 1 training loop (Eq. 10): auxiliary pretraining of a supernet (SPOS) or of one fixed encoder.
+"""Stage 1 training loop (AN-Eq. 10): auxiliary pretraining of a supernet (SPOS) or of one fixed encoder.
 
 Each iteration:
 
 1. take the next batch of frame pairs from the shard stream and augment it (flip / colour jitter);
-2. supernet: sample one path uniformly, a_i ~ U (Eq. 10); standalone encoder: its only path;
-3. encode both frames of every pair, compute the enabled losses (Eq. 4-8) and their weighted sum (Eq. 9),
+2. supernet: sample one path uniformly, a_i ~ U (AN-Eq. 10); standalone encoder: its only path;
+3. encode both frames of every pair, compute the enabled losses (AN-Eq. 4-8) and their weighted sum (AN-Eq. 9),
    in bf16 autocast where ``config.precision`` resolves to it (losses and GroupNorm stay fp32);
 4. ``zero_grad(set_to_none=True)``, backward, Adam step. Ops off the sampled path keep ``grad = None``,
    and Adam skips such parameters entirely, so momentum and weight decay do not drift them (SPOS).
@@ -91,7 +91,7 @@ def is_supernet(model: nn.Module) -> bool:
 
 
 def sample_path(supernet: nn.Module, generator: torch.Generator) -> list[int]:
-    """One architecture a_i ~ U (Eq. 10): the search space's SPOS strategy, drawing from ``generator``."""
+    """One architecture a_i ~ U (AN-Eq. 10): the search space's SPOS strategy, drawing from ``generator``."""
     return [choice.indices[0] for choice in UniformPath(generator=generator).sample(supernet)]  # type: ignore[arg-type]
 
 
@@ -217,7 +217,7 @@ def train_auxiliary(
     precision = resolve_precision(config.precision, device)
     model.train()
     heads.train()
-    # The supernet's architecture logits (beta) belong to the search stage, not to Eq. 10.
+    # The supernet's architecture logits (beta) belong to the search stage, not to AN-Eq. 10.
     encoder_params = model.weight_parameters() if hasattr(model, "weight_parameters") else list(model.parameters())
     params = list(encoder_params) + list(heads.parameters())
     optimizer = torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay)
@@ -280,12 +280,12 @@ def train_auxiliary(
             np_batch = stream.next_batch()
             batch = pairs_from_numpy(np_batch, far, config.mask_collisions)
             batch = augment(batch, generator, flip=config.hflip, jitter=config.color_jitter)
-            arch = sample_path(model, generator) if supernet else None  # a_i ~ U (Eq. 10)
+            arch = sample_path(model, generator) if supernet else None  # a_i ~ U (AN-Eq. 10)
             optimizer.zero_grad(set_to_none=True)  # unsampled ops keep grad None: no Adam step for them
             with autocast_context(precision, device), fp32_modules(model, heads):
                 out = encode(model, batch.encoder_input(), arch)
-                losses = heads.losses(out.feature_map, out.feature, batch)  # Eq. 4-8, in fp32
-            loss = total_loss(losses, config.weights)  # Eq. 9
+                losses = heads.losses(out.feature_map, out.feature, batch)  # AN-Eq. 4-8, in fp32
+            loss = total_loss(losses, config.weights)  # AN-Eq. 9
             loss.backward()
             optimizer.step()
 

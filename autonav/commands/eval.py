@@ -12,12 +12,7 @@ from __future__ import annotations
 
 import argparse
 import time
-from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from autonav.episodes import Episode
 
 EPISODES_PER_SCENE = 5
 """Generated evaluation episodes per scene (the score's variance is mostly between scenes)."""
@@ -80,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
         evaluate_agent,
         format_table,
         json_safe,
+        scene_record,
         summarize,
         task_config,
     )
@@ -186,14 +182,6 @@ def check_episode_options(args: argparse.Namespace) -> None:
         raise ConfigError(f"--episodes-per-scene: expected >= 1, got {args.episodes_per_scene}")
     if args.scene_offset < 0:
         raise ConfigError(f"--scene-offset: expected >= 0, got {args.scene_offset}")
-
-
-def scene_record(args: argparse.Namespace, episodes: Sequence[Episode]) -> dict[str, object]:
-    """What results.json says about the scenes behind the score: which, and how they were chosen."""
-    from autonav.episodes import scene_ids_of
-
-    return {"scenes": scene_ids_of(episodes), "scene_offset": args.scene_offset,
-            "episodes_per_scene": args.episodes_per_scene}
 
 
 def _load_average() -> list[float] | None:

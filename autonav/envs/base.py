@@ -1,7 +1,7 @@
 """The navigation episode loop shared by PointNav and ImageNav.
 
 :class:`NavEnv` owns what both tasks have in common: choosing the next episode (from a list or sampled
-from the split's scenes), stepping the simulator, the reward of paper Eq. 1, the success and
+from the split's scenes), stepping the simulator, the reward of AN-Eq. 1, the success and
 termination rules with and without STOP, the visual sensors and the running metrics in ``info``.
 A task subclass adds only its goal sensor (:meth:`_goal_space`, :meth:`_begin_episode`,
 :meth:`_goal_observation`).

@@ -1,31 +1,31 @@
 """Typed settings of the navigation tasks (one dataclass per task; fields carry their meaning).
 
 They load from YAML through :func:`autonav.config.from_dict`, so a typo or a wrong type is a
-``ConfigError`` naming the dotted key. ``__post_init__`` range checks surface the same way.
+``ConfigError`` naming the dotted key. Ranges (:func:`autonav.config.bounded`) surface the same way.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from autonav.config import ConfigValueError, bounded, check_bounds
 from autonav.episodes import BANDS
 from autonav.sim.simulator import SimConfig
 
 
 @dataclass
 class RewardConfig:
-    """Paper Eq. 1: ``r_t = d_{t-1} - d_t + slack`` plus ``success_bonus`` on the step that succeeds."""
+    """AN-Eq. 1: ``r_t = d_{t-1} - d_t + slack`` plus ``success_bonus`` on the step that succeeds."""
 
     slack: float = -0.01
     """lambda, the per-step time penalty."""
     success_bonus: float = 2.5
     """theta, added once when the episode ends in success."""
-    progress_scale: float = 1.0
-    """Factor on the progress term ``d_{t-1} - d_t`` (the topological seed's lambda, §3.3); 1 in Eq. 1."""
+    progress_scale: float = bounded(1.0, gt=0.0)
+    """Factor on the progress term ``d_{t-1} - d_t`` (the topological seed's lambda, §3.3); 1 in AN-Eq. 1."""
 
     def __post_init__(self) -> None:
-        if self.progress_scale <= 0:
-            raise ValueError(f"progress_scale: expected > 0, got {self.progress_scale}")
+        check_bounds(self)
 
 
 @dataclass
@@ -52,9 +52,9 @@ class NavTaskConfig:
 
     sim: SimConfig = field(default_factory=SimConfig)
     """Camera and agent settings passed to :class:`autonav.sim.simulator.Simulator`."""
-    success_distance: float = 0.2
+    success_distance: float = bounded(0.2, gt=0.0)
     """Success radius on the geodesic distance to the goal, metres."""
-    max_steps: int = 500
+    max_steps: int = bounded(500, ge=1)
     """Episode is truncated after this many actions."""
     use_stop: bool = False
     """True: ``Discrete(4)`` with STOP, success only if STOP is called within the radius. False: ``Discrete(3)``,
@@ -63,29 +63,20 @@ class NavTaskConfig:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     bands: list[str] = field(default_factory=lambda: list(BANDS))
     """Difficulty bands of self-sampled episodes (ignored when an episode list is given)."""
-    num_scenes: int = 0
+    num_scenes: int = bounded(0, ge=0)
     """Self-sampled episodes come from the first ``num_scenes`` scenes of the split (0: all of them)."""
-    episodes_per_scene: int = 10
+    episodes_per_scene: int = bounded(10, ge=1)
     """Self-sampling draws this many episodes in a scene before moving to another (keeps scene builds rare)."""
-    max_simulators: int = 2
+    max_simulators: int = bounded(2, ge=1)
     """Built scenes kept alive per environment (each holds a PyBullet client and its distance fields)."""
     shuffle_episodes: bool = False
     """With an episode list: draw episodes at random (``np_random``) instead of walking the list in order."""
 
     def __post_init__(self) -> None:
-        if self.success_distance <= 0:
-            raise ValueError(f"success_distance: expected > 0, got {self.success_distance}")
-        if self.max_steps < 1:
-            raise ValueError(f"max_steps: expected >= 1, got {self.max_steps}")
-        if self.max_simulators < 1:
-            raise ValueError(f"max_simulators: expected >= 1, got {self.max_simulators}")
-        if self.episodes_per_scene < 1:
-            raise ValueError(f"episodes_per_scene: expected >= 1, got {self.episodes_per_scene}")
-        if self.num_scenes < 0:
-            raise ValueError(f"num_scenes: expected >= 0, got {self.num_scenes}")
+        check_bounds(self)
         unknown = [b for b in self.bands if b not in BANDS]
         if unknown or not self.bands:
-            raise ValueError(f"bands: expected a non-empty subset of {list(BANDS)}, got {self.bands}")
+            raise ConfigValueError("bands", f"expected a non-empty subset of {list(BANDS)}, got {self.bands}")
 
 
 @dataclass
@@ -97,7 +88,7 @@ class PointNavConfig(NavTaskConfig):
 class ImageNavConfig(NavTaskConfig):
     """ImageNav: the goal is the picture taken at the goal pose; STOP within 1 m is success."""
 
-    success_distance: float = 1.0
+    success_distance: float = bounded(1.0, gt=0.0)
     use_stop: bool = True
     panorama: bool = False
     """Observe and show the goal as a 4-camera 360-degree panorama (the 4 views side by side); needs
@@ -109,4 +100,5 @@ class ImageNavConfig(NavTaskConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.panorama and abs(self.sim.hfov - 90.0) > 1e-6:
-            raise ValueError(f"panorama: needs sim.hfov = 90 so 4 cameras cover 360 degrees, got {self.sim.hfov}")
+            raise ConfigValueError("panorama", "needs sim.hfov = 90 so 4 cameras cover 360 degrees, "
+                                   f"got {self.sim.hfov}")

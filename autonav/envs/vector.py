@@ -390,6 +390,28 @@ def make_vec_env(env_fns: Sequence[EnvFn], num_workers: int | None = None,
     return SharedMemoryVecEnv(env_fns, workers, start_method)
 
 
+def make_vec_env_groups(env_fns: Sequence[EnvFn], num_workers: int, groups: int,
+                        start_method: str | None = None) -> list[SharedMemoryVecEnv]:
+    """``groups`` vector envs over contiguous blocks of ``env_fns``, the workers shared out between them.
+
+    For a pipelined rollout (:class:`autonav.rl.RolloutCollector` with env groups): while the learner
+    encodes one group's observations, the other group's workers render. Needs at least one env and one
+    worker per group.
+    """
+    if groups < 1 or groups > min(len(env_fns), num_workers):
+        raise ValueError(f"env groups: expected 1 to min(envs={len(env_fns)}, workers={num_workers}), got {groups}")
+    env_blocks, worker_blocks = split_envs(len(env_fns), groups), split_envs(num_workers, groups)
+    made: list[SharedMemoryVecEnv] = []
+    try:
+        for envs, workers in zip(env_blocks, worker_blocks):
+            made.append(SharedMemoryVecEnv([env_fns[i] for i in envs], len(workers), start_method))
+    except BaseException:
+        for vec in made:
+            vec.close()
+        raise
+    return made
+
+
 def default_workers(num_envs: int, cores: int | None = None) -> int:
     """Worker processes for ``num_envs`` envs: one per core, never more than envs."""
     from autonav.utils.threads import available_cores

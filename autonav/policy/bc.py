@@ -1,7 +1,7 @@
 """Behavioural cloning for the recurrent policy (Stage 2): soft-label loss and truncated-BPTT batches.
 
 **Loss.** Behavioural cloning treats the shortest-path expert as ground truth and navigation as
-classification (Auto-Navigator Sec. 3.3; ``L_train`` / ``L_val`` of Eq. 2-3 and 13). Following SplitNet the
+classification (Auto-Navigator Sec. 3.3; ``L_train`` / ``L_val`` of AN-Eq. 2-3 and AN-Eq. 13). Following SplitNet the
 target is the expert's *soft* label, a probability vector over actions (several actions can be equally
 good, e.g. turning left or right when the goal is behind); :func:`bc_loss` is the cross-entropy
 ``-sum_a p_expert(a) log pi(a)``, averaged over the valid (non-padding) steps. A hard label (an action
@@ -18,7 +18,7 @@ its cost is that batches of one epoch must be visited in order, so the randomnes
 the episode-to-lane assignment each epoch (pass a fresh ``rng``). The tail of each lane is padding:
 ``valid == 0`` there (excluded from the loss) and ``masks == 0`` (so its hidden state is well defined).
 
-Note for the supernet (Eq. 13 samples an architecture per iteration): a carried hidden state was computed
+Note for the supernet (AN-Eq. 13 samples an architecture per iteration): a carried hidden state was computed
 with the previous batch's encoder path. Either keep one architecture for a whole pass over the batches,
 or pass a zero hidden state when the path changes (the first chunk then lacks the episode's past).
 """

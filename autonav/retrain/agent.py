@@ -66,8 +66,8 @@ FEATURE_SOURCES: tuple[str, ...] = ("map", "projection")
 class MapView(nn.Module):
     """The frozen conv encoder's flattened feature map as the policy's input, skipping its projection.
 
-    Stage 1 trains the projection ``f(o_t)`` through the feature-prediction loss only (Eq. 8: D, S, R and E
-    read the map), so a frozen projection passes on whatever Eq. 8 found useful. Reading the map instead
+    Stage 1 trains the projection ``f(o_t)`` through the feature-prediction loss only (AN-Eq. 8: D, S, R and E
+    read the map), so a frozen projection passes on whatever AN-Eq. 8 found useful. Reading the map instead
     lets behavioural cloning, DAgger and PPO train the projection (the policy's ``visual_fc``) for the task,
     with the conv layers still frozen (seed §3.1), as SplitNet does.
     """
@@ -337,14 +337,17 @@ class BatchedAgentPolicy:
         self.generators[slot] = generator if generator is not None else _episode_generator(episode.episode_id, self.seed)
 
     @torch.no_grad()
-    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+    def act(self, obs: dict[str, np.ndarray], slots: slice | None = None) -> np.ndarray:
+        """Actions of the slots ``slots`` (all when None) for their stacked observations ``obs``."""
+        sl = slice(None) if slots is None else slots
         feature = self.view(observations_to_image(obs, self.channels)).feature
         self.last_features = feature
-        logits, _, self.hidden = self.policy.forward_step(feature, pointgoal_from_observations(obs), self.prev,
-                                                           self.hidden, self.masks)
-        actions = choose_actions(logits, self.temperature, self.generators)
-        self.prev = torch.as_tensor(actions, dtype=torch.long)
-        self.masks = torch.ones_like(self.masks)
+        logits, _, hidden = self.policy.forward_step(feature, pointgoal_from_observations(obs), self.prev[sl],
+                                                      self.hidden[:, sl], self.masks[sl])
+        self.hidden[:, sl] = hidden
+        actions = choose_actions(logits, self.temperature, self.generators[sl])
+        self.prev[sl] = torch.as_tensor(actions, dtype=torch.long)
+        self.masks[sl] = 1.0
         return actions
 
 

@@ -5,7 +5,7 @@ so its feature of every demonstration frame is computed exactly once (:func:`enc
 and the policy trains on ``Demonstration(observation=features, ...)``: an update costs a GRU pass, not
 a CNN pass, and the frames can be dropped from memory. Training walks the demonstrations in truncated-
 BPTT chunks with the hidden state carried from chunk to chunk of the same lanes
-(:class:`autonav.search.bc_search.ChunkStream`, the same walk the search's policy step uses), with the
+(:class:`autonav.policy.chunks.ChunkStream`, the same walk the search's policy step uses), with the
 expert's soft labels as targets (:func:`autonav.policy.bc_loss`).
 
 The whole loop state (iteration, policy, Adam, the stream position and carried state, the validation
@@ -36,10 +36,10 @@ from autonav.policy import (
     inflection_coefficient,
     inflection_weights,
 )
+from autonav.policy.chunks import ChunkStream
+from autonav.policy.demos import DemoSet
 from autonav.retrain.agent import check_weights
 from autonav.retrain.config import RetrainBCConfig
-from autonav.search.bc_search import ChunkStream
-from autonav.search.demos import DemoSet
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
 
 CHECKPOINT = "checkpoint.pt"

@@ -19,6 +19,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal
 
+from autonav.config import ConfigValueError, bounded, check_bounds
 from autonav.envs.config import RewardConfig
 from autonav.episodes import BANDS
 from autonav.rl.config import PPOConfig
@@ -37,13 +38,13 @@ LR_DECAYS: tuple[str, ...] = ("linear", "constant")
 class RetrainBCConfig:
     """Stage 2 of the retrain: behavioural cloning of the GRU policy on frozen-encoder features."""
 
-    iterations: int = 400
+    iterations: int = bounded(400, ge=1)
     """Policy updates in total (one truncated-BPTT batch each); a resumed run continues up to this count."""
-    chunk_len: int = 16
+    chunk_len: int = bounded(16, ge=1)
     """Steps per truncated-BPTT chunk (the hidden state is carried, detached, from chunk to chunk)."""
-    lanes: int = 8
+    lanes: int = bounded(8, ge=1)
     """Sequences per batch (the N of a (T, N) batch)."""
-    lr: float = 2.5e-4
+    lr: float = bounded(2.5e-4, gt=0.0)
     """Adam learning rate (seed §4.1)."""
     lr_decay: str = "linear"
     """``linear``: the learning rate falls linearly from ``lr`` to 0 over ``iterations`` (as CleanRL anneals
@@ -55,20 +56,20 @@ class RetrainBCConfig:
     retraining inherits it, decaying over each round's ``dagger.iterations``."""
     betas: tuple[float, float] = (0.5, 0.999)
     """Adam betas (seed §4.1)."""
-    weight_decay: float = 0.0
+    weight_decay: float = bounded(0.0, ge=0.0)
     """Adam's (L2) weight decay. The seed (§4.1) uses 0.001 in both stages; here that held the GRU policy
     far from its demonstrations (seed 0: final BC loss 0.56 against 0.46 without it; the soft labels' own
     entropy is 0.19), and `benchmarks/navigation_quality.py` at ``compare.yaml`` measured test SPL after BC
     0.631 with it and 0.722 without (3 seeds). So BC and DAgger's retraining use none."""
-    grad_clip: float = 1.0
+    grad_clip: float = bounded(1.0, gt=0.0)
     """Max gradient norm of a policy update."""
-    checkpoint_every: int = 100
+    checkpoint_every: int = bounded(100, ge=1)
     """Write ``bc/checkpoint.pt`` every this many updates (and at the end)."""
-    log_every: int = 10
+    log_every: int = bounded(10, ge=1)
     """TensorBoard scalars every this many updates."""
-    feature_batch: int = 256
+    feature_batch: int = bounded(256, ge=1)
     """Frames per encoder forward when the frozen features are precomputed."""
-    prev_action_dropout: float = 0.0
+    prev_action_dropout: float = bounded(0.0, ge=0.0, le=1.0)
     """Probability that a step's previous-action input is replaced by "no previous action" in training
     (a remedy for copycat causal confusion when the policy has that input)."""
     inflection_weighting: bool = False
@@ -77,7 +78,7 @@ class RetrainBCConfig:
     (Wijmans et al. 2019), so "keep going" steps do not drown the few that decide a path. DAgger's
     retraining inherits it. Off by default: in the one run that tried it (issue 11 note) BC navigated no
     better with it."""
-    blocked_weight: float = 10.0
+    blocked_weight: float = bounded(10.0, ge=1.0, le=1000.0)
     """Loss weight of *blocked* steps, those after a forward action that did not move the agent
     (:class:`autonav.policy.BlockedWeights`); 1 turns it off. Demonstrations have none, so this acts in
     DAgger's retraining, whose rollouts are the only data with them. At ``compare.yaml``, weight 10 against 1
@@ -85,21 +86,11 @@ class RetrainBCConfig:
     ``benchmarks/navigation_quality.py --out runs/nav6 --versus runs/nav5``): not harmful, not shown to help."""
 
     def __post_init__(self) -> None:
-        for name in ("iterations", "chunk_len", "lanes", "checkpoint_every", "log_every", "feature_batch"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
-        if not 0.0 <= self.prev_action_dropout <= 1.0:
-            raise ValueError(f"prev_action_dropout: expected a value in [0, 1], got {self.prev_action_dropout}")
-        if self.lr <= 0 or self.grad_clip <= 0:
-            raise ValueError(f"lr and grad_clip: expected > 0, got {self.lr} and {self.grad_clip}")
-        if self.weight_decay < 0:
-            raise ValueError(f"weight_decay: expected >= 0, got {self.weight_decay}")
+        check_bounds(self)
         if self.lr_decay not in LR_DECAYS:
-            raise ValueError(f"lr_decay: expected one of {list(LR_DECAYS)}, got {self.lr_decay!r}")
-        if not 1.0 <= self.blocked_weight <= 1000.0:
-            raise ValueError(f"blocked_weight: expected a value in [1, 1000] (1: off), got {self.blocked_weight}")
+            raise ConfigValueError("lr_decay", f"expected one of {list(LR_DECAYS)}, got {self.lr_decay!r}")
         if not all(0.0 <= b < 1.0 for b in self.betas):
-            raise ValueError(f"betas: expected two values in [0, 1), got {list(self.betas)}")
+            raise ConfigValueError("betas", f"expected two values in [0, 1), got {list(self.betas)}")
 
 
 @dataclass
@@ -108,30 +99,33 @@ class RetrainDaggerConfig:
     at every visited state, aggregation and retraining. The BC trainer's other settings (chunk length,
     lanes, Adam betas, weight decay, clipping) come from ``bc``."""
 
-    rounds: int = 3
+    rounds: int = bounded(3, ge=1)
     """Collection + retraining rounds."""
-    episodes: int = 96
+    episodes: int = bounded(96, ge=1)
     """``train`` episodes rolled out per round."""
-    episodes_per_scene: int = 4
+    episodes_per_scene: int = bounded(4, ge=1)
     """Episodes per scene in a round (rounds spread over ``ceil(episodes / episodes_per_scene)`` scenes)."""
-    beta: float = 0.5
+    beta: float = bounded(0.5, ge=0.0, le=1.0)
     """beta_1: the expert's share of executed actions in round 1 (0: pure learner rollouts)."""
-    beta_decay: float = 0.5
+    beta_decay: float = bounded(0.5, ge=0.0, le=1.0)
     """beta_i = beta * beta_decay ** (i - 1)."""
-    iterations: int = 1000
+    iterations: int = bounded(1000, ge=1)
     """Policy updates on the aggregate after each round."""
-    max_steps: int = 100
+    max_steps: int = bounded(100, ge=1)
     """Step limit of a DAgger rollout (the task's own limit if that is lower). A learner that fails spends
     hundreds of steps pushing one wall, and those near-identical states then outweigh the rest of the
     aggregate (in one 5-round run, 19 of 192 round-3 episodes held 40% of its steps). The expert's longest
     demonstration at the compare.yaml budget is 97 steps; the issue 11 note has the measurements."""
-    lr: float | None = None
+    lr: float | None = bounded(None, gt=0.0)
     """Adam learning rate of the retraining (None: ``bc.lr``)."""
-    workers: int = 2
+    workers: int = bounded(2, ge=0)
     """Collection worker processes (one torch thread each; 0 or 1: in the training process)."""
-    envs: int = EVAL_ENVS
+    envs: int = bounded(EVAL_ENVS, ge=0)
     """Envs stepped side by side by the workers, with the learner's batched forward in the training process
     (0: each worker walks whole shards with one env and a batch-1 forward)."""
+    groups: int = bounded(1, ge=1)
+    """With ``envs > 0``: env groups stepped as a pipeline, one group's forward while the others render
+    (:func:`autonav.evaluation.drive_slots`; at most ``workers``)."""
     bands: list[str] = field(default_factory=lambda: list(BANDS))
     """Difficulty bands of the rolled-out episodes."""
     keep: Literal["best", "last"] = "best"
@@ -140,53 +134,49 @@ class RetrainDaggerConfig:
     Measured: 6 rounds ended far below round 3 on test scenes (SPL 0.40 against 0.68), so "last" is unsafe."""
 
     def __post_init__(self) -> None:
-        for name in ("rounds", "episodes", "episodes_per_scene", "iterations", "max_steps"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
-        if not 0.0 <= self.beta <= 1.0:
-            raise ValueError(f"beta: expected a value in [0, 1], got {self.beta}")
-        if not 0.0 <= self.beta_decay <= 1.0:
-            raise ValueError(f"beta_decay: expected a value in [0, 1], got {self.beta_decay}")
-        if self.lr is not None and self.lr <= 0:
-            raise ValueError(f"lr: expected > 0 or null, got {self.lr}")
-        if self.workers < 0 or self.envs < 0:
-            raise ValueError(f"workers and envs: expected >= 0, got {self.workers} and {self.envs}")
+        check_bounds(self)
         unknown = [b for b in self.bands if b not in BANDS]
         if unknown or not self.bands:
-            raise ValueError(f"bands: expected a non-empty subset of {list(BANDS)}, got {self.bands}")
+            raise ConfigValueError("bands", f"expected a non-empty subset of {list(BANDS)}, got {self.bands}")
 
 
 @dataclass
 class RetrainPPOConfig(PPOConfig):
     """Stage 3: recurrent PPO (every :class:`~autonav.rl.PPOConfig` field) plus the run's size and envs."""
 
-    total_steps: int = 16384
+    total_steps: int = bounded(16384, ge=1)
     """Environment steps in total over all envs (rounded up to whole rollouts)."""
     # Fine-tuning an imitation policy, not learning from scratch: a smaller step, a smaller trust region and
     # almost no entropy bonus (which would only flatten the imitated action distribution), a critic fitted
     # before the first policy update, and an unclipped value loss (returns of 4-12 against a clip of 0.1).
-    lr: float = 1e-4
+    lr: float = bounded(1e-4, gt=0.0)  # a field redefined here keeps PPOConfig's bounds only if it repeats them
     """Adam learning rate (PPOConfig's 2.5e-4 is for a policy trained from scratch)."""
-    clip_coef: float = 0.1
+    clip_coef: float = bounded(0.1, gt=0.0)
     """Clipping range of the probability ratio."""
-    entropy_coef: float = 0.001
+    entropy_coef: float = bounded(0.001, ge=0.0)
     """Weight of the entropy bonus."""
     clip_value_loss: bool = False
     """Clip the value update too (off: the critic must be free to reach returns far from its start)."""
-    critic_warmup_updates: int = 4
+    critic_warmup_updates: int = bounded(4, ge=0, integer=True)
     """Value-only rollouts before the first policy update."""
-    num_envs: int = 2
+    num_envs: int = bounded(2, ge=1)
     """Parallel PointNav environments (one ``SubprocVecEnv`` worker process each; the seed uses 16)."""
-    scenes: int = 0
+    scenes: int = bounded(0, ge=0)
     """Self-sampled training episodes come from the first this many ``train`` scenes (0: all of them)."""
-    episodes_per_scene: int = 10
+    episodes_per_scene: int = bounded(10, ge=1)
     """Episodes an env draws in a scene before it builds another (scene builds cost ~0.2 s)."""
     vec_env: Literal["shared", "subproc", "dummy"] = "shared"
     """``shared``: :class:`autonav.envs.vector.SharedMemoryVecEnv` (``env_workers`` processes, several envs each,
     observations in shared memory); ``subproc``: SB3 ``SubprocVecEnv`` (one process per env); ``dummy``: all
     envs in this process."""
-    env_workers: int = 2
+    env_workers: int = bounded(2, ge=1)
     """Worker processes of the ``shared`` vector env (at most ``num_envs``); 2 was the best on 2 cores."""
+    env_groups: int = bounded(1, ge=1)
+    """``shared`` only: split the envs (and workers) into this many vector envs stepped as a pipeline, so
+    the learner's encoder forward for one group overlaps the other group's rendering
+    (:class:`autonav.rl.RolloutCollector`). At most ``env_workers``; ``num_envs`` must divide by it. 1 is
+    the default: at 2 workers x 2 envs (compare.yaml) two groups gained nothing (392 against 392 env
+    steps/s), at 2 x 4 about 5 % (``benchmarks/rollout_speed.py --checkpoint``)."""
     keep: Literal["significant", "best", "last"] = "significant"
     """Which PPO agent becomes ``ppo/agent.pt``. ``best``: the best by validation SPL (the starting policy,
     validated before the first update, included); ``significant``: that best only if its SPL gain over the
@@ -199,15 +189,13 @@ class RetrainPPOConfig(PPOConfig):
     does not, though it held too (+0.056). So PPO never hands on a policy it has not shown to be better."""
 
     def __post_init__(self) -> None:
-        super().__post_init__()
-        for name in ("total_steps", "num_envs", "episodes_per_scene", "env_workers"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
-        if self.scenes < 0:
-            raise ValueError(f"scenes: expected >= 0, got {self.scenes}")
+        super().__post_init__()  # check_bounds: this class's fields too
+        if self.env_groups > min(self.env_workers, self.num_envs) or self.num_envs % self.env_groups:
+            raise ConfigValueError("env_groups", f"expected at most env_workers={self.env_workers}, dividing "
+                                   f"num_envs={self.num_envs}, got {self.env_groups}")
         if self.num_minibatches > self.num_envs:
-            raise ValueError(f"num_minibatches: minibatches hold whole envs, so at most num_envs="
-                             f"{self.num_envs}, got {self.num_minibatches}")
+            raise ConfigValueError("num_minibatches", f"minibatches hold whole envs, so at most num_envs="
+                                   f"{self.num_envs}, got {self.num_minibatches}")
 
     def ppo_config(self, seed: int) -> PPOConfig:
         """The plain :class:`PPOConfig` that :func:`autonav.rl.train_ppo` takes, with the run's seed."""
@@ -219,51 +207,47 @@ class RetrainPPOConfig(PPOConfig):
 class ValidationConfig:
     """Periodic validation during BC and PPO: Success / SPL on a small, fixed set of ``val`` episodes."""
 
-    episodes: int = 30
+    episodes: int = bounded(30, ge=1)
     """Validation episodes (generated once from ``seed``, the same for every run and every seed)."""
-    every: int = 200
+    every: int = bounded(200, ge=1)
     """BC: validate every this many policy updates (and at the end)."""
-    ppo_every: int = 32
+    ppo_every: int = bounded(32, ge=1)
     """PPO: validate every this many PPO updates (and at the end)."""
     bands: list[str] = field(default_factory=lambda: list(BANDS))
     """Difficulty bands of the validation episodes."""
-    episodes_per_scene: int = 3
+    episodes_per_scene: int = bounded(3, ge=1)
     """Validation episodes per ``val`` scene: few per scene, so that the score is not one scene's (scene-to-scene
     variance dominates small sets); the defaults spread 30 episodes over 10 scenes."""
-    workers: int = 0
+    workers: int = bounded(0, ge=0)
     """Worker processes of the validation (0: in the training process)."""
-    envs: int = EVAL_ENVS
+    envs: int = bounded(EVAL_ENVS, ge=0)
     """Envs played side by side, with one batched forward per step (0: one episode at a time per worker)."""
     seed: int = 0
     """Seed of the validation episodes (deliberately not the run's seed, so runs compare on one set)."""
 
     def __post_init__(self) -> None:
-        for name in ("episodes", "every", "ppo_every", "episodes_per_scene"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
-        if self.workers < 0 or self.envs < 0:
-            raise ValueError(f"workers and envs: expected >= 0, got {self.workers} and {self.envs}")
+        check_bounds(self)
         unknown = [b for b in self.bands if b not in BANDS]
         if unknown or not self.bands:
-            raise ValueError(f"bands: expected a non-empty subset of {list(BANDS)}, got {self.bands}")
+            raise ConfigValueError("bands", f"expected a non-empty subset of {list(BANDS)}, got {self.bands}")
 
 
 @dataclass
 class RetrainConfig:
     """Retraining a fixed architecture: §3.1's protocol (auxiliary -> BC -> PPO) with DAgger between BC and PPO."""
 
-    hidden_size: int = 256
+    hidden_size: int = bounded(256, ge=1)
     """GRU state size of the policy (SplitNet uses 256)."""
     feature_source: Literal["map", "projection"] = "map"
     """What the policy reads from the frozen encoder. ``map``: the flattened conv map, so BC, DAgger and
     PPO train the projection (the policy's first layer), as SplitNet does; ``projection``: the encoder's
-    own projection f(o_t), trained in Stage 1 by the feature-prediction loss alone (Eq. 8) and frozen."""
+    own projection f(o_t), trained in Stage 1 by the feature-prediction loss alone (AN-Eq. 8) and frozen."""
     prev_action: bool = False
     """Feed the previous action to the GRU. Off by default: under behavioural cloning it invites copycat
     causal confusion (the blind agent learned to repeat its last turn forever); the seed's actor has none."""
-    max_steps: int = 500
+    max_steps: int = bounded(500, ge=1)
     """Episode step limit in PPO, validation and ``autonav eval`` (seed §4.1: 500)."""
-    temperature: float = 1.0
+    temperature: float = bounded(1.0, ge=0.0, le=10.0)
     """How the agent acts in validation, DAgger collection and evaluation: actions sampled from
     ``softmax(logits / temperature)``; 0 takes the argmax. Sampled by default: an argmax GRU policy facing
     an unchanging frame (pushed against a door jamb) repeats the same action to the step limit, and on
@@ -271,8 +255,8 @@ class RetrainConfig:
     the sampled policy (temperature 1), so that is also what it improves. Recorded in ``agent.pt``, and
     the default of ``autonav eval``."""
     reward: RewardConfig = field(default_factory=RewardConfig)
-    """Eq. 1: ``d_{t-1} - d_t + slack``, plus ``success_bonus`` on success."""
-    aux_iterations: int | None = None
+    """AN-Eq. 1: ``d_{t-1} - d_t + slack``, plus ``success_bonus`` on success."""
+    aux_iterations: int | None = bounded(None, ge=1)
     """Stage 1 steps of the standalone encoder; None: the search's ``auxiliary.iterations``."""
     bc: RetrainBCConfig = field(default_factory=RetrainBCConfig)
     dagger: RetrainDaggerConfig = field(default_factory=RetrainDaggerConfig)
@@ -280,14 +264,7 @@ class RetrainConfig:
     validation: ValidationConfig = field(default_factory=ValidationConfig)
 
     def __post_init__(self) -> None:
-        if self.hidden_size < 1:
-            raise ValueError(f"hidden_size: expected >= 1, got {self.hidden_size}")
-        if self.max_steps < 1:
-            raise ValueError(f"max_steps: expected >= 1, got {self.max_steps}")
-        if not 0.0 <= self.temperature <= 10.0:
-            raise ValueError(f"temperature: expected 0 (argmax) or a value in (0, 10], got {self.temperature}")
-        if self.aux_iterations is not None and self.aux_iterations < 1:
-            raise ValueError(f"aux_iterations: expected >= 1 or null, got {self.aux_iterations}")
+        check_bounds(self)
 
 
 __all__ = ["STAGES", "RetrainBCConfig", "RetrainConfig", "RetrainDaggerConfig", "RetrainPPOConfig",

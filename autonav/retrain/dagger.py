@@ -54,8 +54,8 @@ from autonav.utils.workers import ignore_sigint
 from autonav.episodes import Episode, episode_from_dict, generate_episodes
 from autonav.errors import ConfigError
 from autonav.policy import Demonstration, NO_ACTION, observations_to_image, pointgoal_from_observations
+from autonav.policy.demos import DemoSet
 from autonav.retrain.agent import TrainedAgent, load_agent, save_agent, state_digest
-from autonav.search.demos import DemoSet
 from autonav.sim.splits import parse_scene_id
 
 EPISODES_PER_SHARD = 8
@@ -234,70 +234,76 @@ def _collect_batched(jobs: Sequence[ShardJob], agent: TrainedAgent, spec: RoundS
     are the same up to the float rounding of a batch; a shard is written when its last episode ends."""
     from functools import partial
 
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    from autonav.envs.vector import SharedMemoryVecEnv
-    from autonav.evaluation import EpisodeSlots
+    from autonav.evaluation import EpisodeSlots, drive_slots, make_env_groups
     from autonav.retrain.agent import BatchedAgentPolicy
 
     episodes = [_EpisodeRows(job, k) for job in jobs for k in range(len(job.episodes))]
     shard_of = [n for n, job in enumerate(jobs) for _ in job.episodes]
     left = [len(job.episodes) for job in jobs]
     num_envs = max(1, min(spec.envs, len(episodes)))
-    factory = partial(_labelled_env, task)
-    vec = (SharedMemoryVecEnv([factory] * num_envs, min(spec.workers, num_envs)) if spec.workers > 0
-           else DummyVecEnv([factory] * num_envs))
     policy = BatchedAgentPolicy(agent, temperature=spec.temperature)
+    infos: list[dict[str, Any]] = [{} for _ in range(num_envs)]  # each slot's last step (or reset) info
     written = 0
 
     def start(slot: int, index: int) -> None:
         policy.start_episode(slot, episode_from_dict(episodes[index].record), episodes[index].sampler)
 
+    def on_reset() -> None:
+        for group, sl in zip(vec.groups, vec.slices):
+            infos[sl] = list(group.reset_infos)
+        slots.start(start)
+
+    def act(obs: dict[str, np.ndarray], sl: slice) -> np.ndarray:
+        """The learner's actions for one group, mixed with the expert's at rate beta; records every step."""
+        learner = policy.act(obs, sl)
+        features = policy.last_features
+        assert features is not None
+        executed = learner.copy()
+        for local, index in enumerate(slots.playing[sl]):
+            if index is None:
+                continue
+            slot = sl.start + local
+            rows, label = episodes[index], infos[slot]["expert_label"]
+            if spec.beta > 0 and rows.rng.random() < spec.beta:
+                executed[local] = int(np.argmax(label))  # the expert's action (ties: forward, left, right)
+                rows.expert_steps += 1
+            cols, t = rows.columns, len(rows.columns["action"])
+            cols["feature"].append(features[local].float().numpy())
+            cols["pointgoal"].append(np.asarray(obs["pointgoal_with_gps_compass"][local], dtype=np.float32))
+            cols["action"].append(np.int64(executed[local]))
+            cols["label"].append(label)
+            cols["learner"].append(np.int64(learner[local]))
+            cols["pose"].append(infos[slot]["pose"])
+            cols["episode"].append(np.int64(rows.index))
+            cols["step"].append(np.int64(t))
+            cols["scene"].append(np.int64(rows.scene))
+        policy.prev[sl] = torch.as_tensor(executed, dtype=torch.long)  # the GRU's previous action: the executed one
+        return executed
+
+    def stepped(sl: slice, dones: np.ndarray, step_infos: list[dict]) -> None:
+        nonlocal written
+        infos[sl] = step_infos
+        group = vec.groups[vec.slices.index(sl)]
+        for local in map(int, np.flatnonzero(dones)):
+            index = slots.finish(sl.start + local, start)
+            rows, end = episodes[index], step_infos[local]
+            steps = len(rows.columns["action"])
+            rows.outcome = {"success": float(end.get("success", 0.0)), "spl": float(end.get("spl", 0.0)),
+                            "steps": float(steps), "collisions": float(end.get("collisions", 0.0)),
+                            "expert_share": rows.expert_steps / max(steps, 1)}
+            infos[sl.start + local] = group.reset_infos[local]
+            shard = shard_of[index]
+            left[shard] -= 1
+            if left[shard] == 0:
+                _write_rows(Path(jobs[shard].path), [e for e, n in zip(episodes, shard_of) if n == shard])
+                written += 1
+                shard_written(written)
+
+    vec = make_env_groups(partial(_labelled_env, task), num_envs, spec.workers, spec.groups)
     try:
         slots = EpisodeSlots(vec, num_envs, len(episodes), lambda index: episode_from_dict(episodes[index].record))
-        obs = vec.reset()
-        infos: list[dict[str, Any]] = list(vec.reset_infos)
         policy.begin(num_envs)
-        slots.start(start)
-        while slots.active:
-            learner = policy.act(obs)
-            features = policy.last_features
-            assert features is not None
-            executed = learner.copy()
-            for slot, index in enumerate(slots.playing):
-                if index is None:
-                    continue
-                rows, label = episodes[index], infos[slot]["expert_label"]
-                if spec.beta > 0 and rows.rng.random() < spec.beta:
-                    executed[slot] = int(np.argmax(label))  # the expert's action (ties: forward, left, right)
-                    rows.expert_steps += 1
-                cols, t = rows.columns, len(rows.columns["action"])
-                cols["feature"].append(features[slot].float().numpy())
-                cols["pointgoal"].append(np.asarray(obs["pointgoal_with_gps_compass"][slot], dtype=np.float32))
-                cols["action"].append(np.int64(executed[slot]))
-                cols["label"].append(label)
-                cols["learner"].append(np.int64(learner[slot]))
-                cols["pose"].append(infos[slot]["pose"])
-                cols["episode"].append(np.int64(rows.index))
-                cols["step"].append(np.int64(t))
-                cols["scene"].append(np.int64(rows.scene))
-            policy.prev = torch.as_tensor(executed, dtype=torch.long)  # the GRU's previous action: the executed one
-            obs, _, dones, step_infos = vec.step(executed)
-            infos = list(step_infos)
-            for slot in map(int, np.flatnonzero(dones)):
-                index = slots.finish(slot, start)
-                rows, end = episodes[index], step_infos[slot]
-                steps = len(rows.columns["action"])
-                rows.outcome = {"success": float(end.get("success", 0.0)), "spl": float(end.get("spl", 0.0)),
-                                "steps": float(steps), "collisions": float(end.get("collisions", 0.0)),
-                                "expert_share": rows.expert_steps / max(steps, 1)}
-                infos[slot] = vec.reset_infos[slot]
-                shard = shard_of[index]
-                left[shard] -= 1
-                if left[shard] == 0:
-                    _write_rows(Path(jobs[shard].path), [e for e, n in zip(episodes, shard_of) if n == shard])
-                    written += 1
-                    shard_written(written)
+        drive_slots(vec, slots, act, stepped, on_reset=on_reset)
     finally:
         vec.close()
 
@@ -345,6 +351,8 @@ class RoundSpec:
     envs: int = 0
     """Envs stepped side by side by the workers, one batched forward per step here (0: whole shards per
     worker, each with one env and a batch-1 forward)."""
+    groups: int = 1
+    """With ``envs > 0``: env groups stepped as a pipeline (:func:`autonav.evaluation.drive_slots`)."""
 
 
 def round_episodes(spec: RoundSpec, sim: Any) -> list[Episode]:

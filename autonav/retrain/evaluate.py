@@ -8,13 +8,14 @@ band and per episode (:func:`summarize`).
 
 from __future__ import annotations
 
+import argparse
 import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from autonav.config import from_dict
 from autonav.envs import PointNavConfig
-from autonav.episodes import BANDS, Episode, generate_episodes
+from autonav.episodes import BANDS, Episode, generate_episodes, scene_ids_of
 from autonav.errors import CheckpointError, ConfigError, EpisodeError
 from autonav.evaluation import EvalResult, evaluate, evaluate_batched
 from autonav.metrics import EpisodeMetrics, aggregate, aggregate_by
@@ -27,7 +28,7 @@ HEADLINE: tuple[str, ...] = ("success", "spl", "soft_spl", "distance_to_goal", "
 
 
 def task_config(config: SearchConfig) -> PointNavConfig:
-    """PointNav settings of a retrain: the search's camera, the retrain's step limit and reward (Eq. 1)."""
+    """PointNav settings of a retrain: the search's camera, the retrain's step limit and reward (AN-Eq. 1)."""
     return PointNavConfig(sim=config.sim, max_steps=config.retrain.max_steps, reward=config.retrain.reward)
 
 
@@ -57,6 +58,12 @@ def check_split(episodes: Sequence[Episode], split: str, source: str) -> None:
                                f"not {split!r} (pass --split {actual} to evaluate there)")
 
 
+def scene_record(args: argparse.Namespace, episodes: Sequence[Episode]) -> dict[str, object]:
+    """What results.json says about the scenes behind the score: which, and how they were chosen."""
+    return {"scenes": scene_ids_of(episodes), "scene_offset": args.scene_offset,
+            "episodes_per_scene": args.episodes_per_scene}
+
+
 def evaluate_agent(
     agent: TrainedAgent,
     episodes: Sequence[Episode],
@@ -69,17 +76,19 @@ def evaluate_agent(
     split: str = "test",
     record_trajectories: bool = False,
     progress: Callable[[int], None] | None = None,
+    groups: int = 1,
 ) -> EvalResult:
     """Run ``agent`` on ``episodes``: argmax at ``temperature`` 0, else actions sampled at that temperature.
 
     ``envs > 0`` takes the batched path (:func:`~autonav.evaluation.evaluate_batched`): ``envs`` envs
-    stepped by ``workers`` processes (0: in this one) and one batched forward per step here. ``envs == 0``
-    plays whole episodes in ``workers`` processes, one env and one forward per step each.
+    stepped by ``workers`` processes (0: in this one) and one batched forward per step here, pipelined
+    over ``groups`` env groups. ``envs == 0`` plays whole episodes in ``workers`` processes, one env and
+    one forward per step each.
     """
     if envs > 0:
         batched = BatchedAgentPolicy(agent, temperature=temperature, seed=seed)
         return evaluate_batched(batched, episodes, "pointnav", task, split=split, num_envs=envs, num_workers=workers,
-                                record_trajectories=record_trajectories, progress=progress)
+                                record_trajectories=record_trajectories, progress=progress, groups=groups)
     policy = AgentPolicy.from_agent(agent, temperature=temperature, seed=seed)
     return evaluate(policy, episodes, "pointnav", task, split=split, num_workers=workers,
                     record_trajectories=record_trajectories, progress=progress)
@@ -132,4 +141,4 @@ def format_table(report: Mapping[str, Any]) -> str:
 
 
 __all__ = ["HEADLINE", "agent_search_config", "check_split", "evaluate_agent", "format_table", "headline",
-           "json_safe", "make_episodes", "summarize", "task_config"]
+           "json_safe", "make_episodes", "scene_record", "summarize", "task_config"]

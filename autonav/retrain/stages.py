@@ -1,10 +1,10 @@
 """`autonav retrain` end to end: seed §3.1's protocol, with DAgger between BC and PPO, for one fixed architecture.
 
-1. ``aux``: the standalone encoder on the auxiliary tasks (Eq. 4-10) over frames from ``collect_frames``;
+1. ``aux``: the standalone encoder on the auxiliary tasks (AN-Eq. 4-10) over frames from ``collect_frames``;
 2. ``bc``: the GRU policy by behavioural cloning of shortest paths, encoder frozen (features precomputed);
 3. ``dagger``: rounds of DAgger (:mod:`autonav.retrain.dagger`): the policy's own rollouts labelled by the
    expert, aggregated with the demonstrations, the policy retrained on them;
-4. ``ppo``: the policy fine-tuned with recurrent PPO on Eq. 1's reward, encoder still frozen, from the
+4. ``ppo``: the policy fine-tuned with recurrent PPO on AN-Eq. 1's reward, encoder still frozen, from the
    DAgger agent (or the BC agent when there was no DAgger stage).
 
 Each stage writes its files under ``out_dir``, and a later stage reads an earlier one's output from
@@ -52,6 +52,7 @@ from torch import nn
 from autonav.config import to_dict
 from autonav.errors import ArchitectureError, ConfigError
 from autonav.metrics import mean_ci95
+from autonav.policy.demos import DemoSet
 from autonav.retrain.agent import (
     RGBD,
     TrainedAgent,
@@ -73,7 +74,6 @@ from autonav.retrain.evaluate import (
     task_config,
 )
 from autonav.search.config import SearchConfig, config_difference
-from autonav.search.demos import DemoSet
 from autonav.search_space import (
     Architecture,
     build_encoder,
@@ -315,7 +315,7 @@ class Retrain:
     def _features(self, view: nn.Module) -> DemoSet:
         """Frozen features of every demonstration, computed once and cached in ``bc/features.pt``."""
         from autonav.policy import Demonstration
-        from autonav.search.demos import collect_demonstrations, load_demonstrations
+        from autonav.policy.demos import collect_demonstrations, load_demonstrations
 
         path = self.layout.bc / "features.pt"
         digest = f"{state_digest(view)}/{self.config.retrain.feature_source}/blind={self.blind}"
@@ -416,7 +416,7 @@ class Retrain:
                 beta = dagger.mixing_rate(r, cfg.beta, cfg.beta_decay)
                 digest = dagger.save_collector(folder / "collector.pt", agent)
                 spec = dagger.RoundSpec(r, cfg.episodes, cfg.episodes_per_scene, tuple(cfg.bands), beta, self.seed,
-                                        cfg.workers, retrain.temperature, cfg.envs)
+                                        cfg.workers, retrain.temperature, cfg.envs, cfg.groups)
                 bar = _ShardBar(f"dagger round {r}", self.progress)
                 try:
                     dagger.collect_round(folder / "data", spec, folder / "collector.pt", digest, task,
@@ -461,7 +461,7 @@ class Retrain:
         from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
         from autonav.envs import PointNavEnv
-        from autonav.envs.vector import make_vec_env
+        from autonav.envs.vector import make_vec_env, make_vec_env_groups
         from autonav.utils.threads import configure_threads
 
         ppo = self.config.retrain.ppo
@@ -474,6 +474,8 @@ class Retrain:
             return SubprocVecEnv(fns, start_method="spawn")
         workers = min(ppo.env_workers, ppo.num_envs)
         configure_threads(processes=1 + workers)  # the learner beside its env workers: threads x processes <= cores
+        if ppo.env_groups > 1:
+            return make_vec_env_groups(fns, workers, ppo.env_groups, start_method="spawn")
         return make_vec_env(fns, num_workers=workers, start_method="spawn")
 
     def stage_ppo(self) -> dict[str, Any]:
@@ -521,7 +523,8 @@ class Retrain:
             if not any(int(v["update"]) == num_updates for v in validations):  # resumed after the last update
                 record(num_updates, int(summary["global_step"]))
         finally:
-            env.close()
+            for group in env if isinstance(env, list) else [env]:
+                group.close()
             writer.close()
         info = {"ppo_updates": num_updates, "ppo_steps": num_updates * batch, "ppo_started_from": start_stage,
                 "encoder_digest_after_ppo": state_digest(agent.encoder)}

@@ -10,76 +10,60 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from autonav.config import ConfigValueError, bounded, check_bounds
+
 
 @dataclass
 class PPOConfig:
     """One field per knob of the PPO update and its rollouts; loads from YAML via ``autonav.config.from_dict``."""
 
-    num_steps: int = 128
+    num_steps: int = bounded(128, ge=1, integer=True)
     """Rollout length: steps collected per environment before each update."""
-    num_epochs: int = 4
+    num_epochs: int = bounded(4, ge=1, integer=True)
     """Passes over each rollout in the update."""
-    num_minibatches: int = 1
+    num_minibatches: int = bounded(1, ge=1, integer=True)
     """Minibatches per epoch; each holds whole environment sequences (``num_envs`` must be >= this)."""
-    gamma: float = 0.99
+    gamma: float = bounded(0.99, ge=0.0, le=1.0)
     """Discount factor."""
-    gae_lambda: float = 0.95
+    gae_lambda: float = bounded(0.95, ge=0.0, le=1.0)
     """GAE's tau / lambda: bias-variance trade-off of the advantage estimate."""
-    clip_coef: float = 0.2
+    clip_coef: float = bounded(0.2, gt=0.0)
     """Clipping range of the probability ratio in the surrogate objective."""
     clip_value_loss: bool = True
     """Also clip the value update to ``clip_coef`` around the rollout's value (PPO2 / habitat-baselines)."""
-    value_coef: float = 0.5
+    value_coef: float = bounded(0.5, ge=0.0)
     """Weight of the value loss."""
-    entropy_coef: float = 0.01
+    entropy_coef: float = bounded(0.01, ge=0.0)
     """Weight of the entropy bonus."""
     norm_adv: bool = True
     """Normalise advantages to zero mean and unit std within each minibatch."""
-    max_grad_norm: float = 0.5
+    max_grad_norm: float = bounded(0.5, gt=0.0)
     """Global gradient-norm clip of the policy's parameters."""
-    lr: float = 2.5e-4
+    lr: float = bounded(2.5e-4, gt=0.0)
     """Adam learning rate."""
-    adam_eps: float = 1e-5
+    adam_eps: float = bounded(1e-5, gt=0.0)
     """Adam epsilon."""
     adam_betas: tuple[float, float] = (0.5, 0.999)
     """Adam betas: seed §4.1 fine-tunes with "the same configuration as BC", i.e. (0.5, 0.999)."""
-    critic_warmup_updates: int = 0
+    critic_warmup_updates: int = bounded(0, ge=0, integer=True)
     """Rollouts before the first policy update that train the critic alone (value head only, so the policy
     is untouched): a BC start has a critic that knows nothing, and its advantages would be noise."""
-    critic_warmup_epochs: int = 10
+    critic_warmup_epochs: int = bounded(10, ge=1, integer=True)
     """Passes over each warm-up rollout."""
-    critic_warmup_lr: float = 1e-3
+    critic_warmup_lr: float = bounded(1e-3, gt=0.0)
     """Adam learning rate of the critic warm-up."""
-    weight_decay: float = 1e-3
+    weight_decay: float = bounded(1e-3, ge=0.0)
     """Adam weight decay (L2) on the policy's parameters."""
     anneal_lr: bool = False
     """Decay the learning rate linearly to 0 over the run."""
-    target_kl: float | None = None
+    target_kl: float | None = bounded(None, gt=0.0)
     """Stop an update's remaining epochs once the mean approx-KL of an epoch exceeds this (None: never)."""
-    checkpoint_interval: int = 10
+    checkpoint_interval: int = bounded(10, ge=1, integer=True)
     """Write the resumable checkpoint every this many updates (and after the last one)."""
     seed: int = 0
     """Seeds action sampling, minibatch shuffling and the vector env's resets."""
 
     def __post_init__(self) -> None:
-        positive_ints = ("num_steps", "num_epochs", "num_minibatches", "checkpoint_interval", "critic_warmup_epochs")
-        for name in positive_ints:
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name}: expected an int >= 1, got {value!r}")
-        for name in ("gamma", "gae_lambda"):
-            value = getattr(self, name)
-            if not 0.0 <= value <= 1.0:
-                raise ValueError(f"{name}: expected a value in [0, 1], got {value!r}")
-        if not isinstance(self.critic_warmup_updates, int) or self.critic_warmup_updates < 0:
-            raise ValueError(f"critic_warmup_updates: expected an int >= 0, got {self.critic_warmup_updates!r}")
+        check_bounds(self)
         if not all(0.0 <= b < 1.0 for b in self.adam_betas) or len(self.adam_betas) != 2:
-            raise ValueError(f"adam_betas: expected two values in [0, 1), got {list(self.adam_betas)}")
-        for name in ("clip_coef", "lr", "adam_eps", "max_grad_norm", "critic_warmup_lr"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)!r}")
-        for name in ("value_coef", "entropy_coef", "weight_decay"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)!r}")
-        if self.target_kl is not None and self.target_kl <= 0:
-            raise ValueError(f"target_kl: expected > 0 or null, got {self.target_kl!r}")
+            raise ConfigValueError("adam_betas", f"expected two values in [0, 1), got {list(self.adam_betas)}")

@@ -91,30 +91,45 @@ class EpisodeRecord(NamedTuple):
 
 
 class RolloutCollector:
-    """Steps a vector env with an :class:`Agent` and fills :class:`Rollout` s, carrying state between them.
+    """Steps vector envs with an :class:`Agent` and fills :class:`Rollout` s, carrying state between them.
 
-    The collector owns the env's current observation, the GRU state, the previous action and the masks, so
-    consecutive :meth:`collect` calls continue the same episodes (as PPO requires). Call :meth:`reset` once
-    before the first :meth:`collect`.
+    The collector owns the envs' current observations, the GRU state, the previous actions and the masks,
+    so consecutive :meth:`collect` calls continue the same episodes (as PPO requires). Call :meth:`reset`
+    once before the first :meth:`collect`.
+
+    **Env groups (pipelining).** ``env`` may be a sequence of vector envs, the *groups*; env ``i`` of the
+    rollout is then the ``i``-th env of their concatenation. Each step acts on one group and sends its
+    actions (``step_async``) before waiting for the next group's observations, so the learner's encoder
+    forward for one group runs while the other group's workers render. On 2 cores this is what lifts a
+    rollout from the sum of render and forward time towards the larger of the two (issue 12). With one
+    group the order of operations, and so every random draw, is that of a plain step loop. The groups'
+    envs are seeded as one vector env of their concatenation would be (env ``i`` gets ``seed + i``).
     """
 
     def __init__(
         self,
         agent: Agent,
-        env: VecEnv,
+        env: VecEnv | Sequence[VecEnv],
         num_steps: int,
         generator: torch.Generator | None = None,
     ) -> None:
         if num_steps < 1:
             raise ValueError(f"num_steps: expected >= 1, got {num_steps}")
         self.agent = agent
-        self.env = env
+        self.groups: list[VecEnv] = [env] if isinstance(env, VecEnv) else list(env)
+        if not self.groups:
+            raise ValueError("RolloutCollector: no vector env given")
+        if len(self.groups) > 1 and not getattr(agent, "pipelines", True):
+            raise ValueError(f"{type(agent).__name__} keeps one perception state for all envs; "
+                             f"it cannot act on {len(self.groups)} env groups")
+        offsets = np.cumsum([0] + [g.num_envs for g in self.groups])
+        self._slices = [slice(int(a), int(b)) for a, b in zip(offsets[:-1], offsets[1:])]
+        self.env = self.groups[0] if len(self.groups) == 1 else None
         self.num_steps = num_steps
-        self.num_envs = env.num_envs
+        self.num_envs = int(offsets[-1])
         self.generator = generator
         self.device = agent.policy.actor.weight.device
-        self._obs: Observations | None = None
-        self._encoded: tuple[Tensor, Tensor] | None = None
+        self._encoded: list[tuple[Tensor, Tensor] | None] = [None] * len(self.groups)
         self.hidden = agent.policy.initial_hidden(self.num_envs, self.device)
         self.prev_action = torch.full((self.num_envs,), NO_ACTION, dtype=torch.long, device=self.device)
         self.masks = torch.zeros(self.num_envs, device=self.device)
@@ -123,99 +138,126 @@ class RolloutCollector:
 
     def reset(self, seed: int | None = None) -> None:
         """Reset every env (seeded if ``seed`` is given) and start from zero state: all envs begin an episode."""
-        if seed is not None:
-            self.env.seed(seed)
-        obs = self.env.reset()
-        if not isinstance(obs, Mapping):
-            raise TypeError(f"RolloutCollector needs a Dict observation space, got {type(obs).__name__}")
-        self._obs = obs
         self.hidden = self.agent.policy.initial_hidden(self.num_envs, self.device)
         self.prev_action.fill_(NO_ACTION)
         self.masks.zero_()
-        with torch.no_grad():
-            self._encoded = self.agent.encode_step(obs, self.masks)
+        for g, (env, sl) in enumerate(zip(self.groups, self._slices)):
+            if seed is not None:
+                env.seed(seed + sl.start)
+            obs = env.reset()
+            if not isinstance(obs, Mapping):
+                raise TypeError(f"RolloutCollector needs a Dict observation space, got {type(obs).__name__}")
+            with torch.no_grad():
+                self._encoded[g] = self._encode(obs, sl)
         self._return[:] = 0.0
         self._length[:] = 0
+
+    def _encode(self, obs: Observations, sl: slice) -> tuple[Tensor, Tensor]:
+        """``agent.encode_step`` for the envs ``sl`` (the whole batch when there is one group)."""
+        return self.agent.encode_step(obs, self.masks[sl])
 
     @torch.no_grad()
     def collect(self) -> tuple[Rollout, list[EpisodeRecord]]:
         """Run ``num_steps`` steps in every env; return the rollout and the episodes that ended in it."""
-        if self._obs is None or self._encoded is None:
+        if any(e is None for e in self._encoded):
             raise RuntimeError("RolloutCollector.collect: call reset() first")
-        t_len, n = self.num_steps, self.num_envs
+        t_len, groups = self.num_steps, len(self.groups)
         policy = self.agent.policy
         hidden0 = self.hidden.clone()
-        steps: dict[str, list[Tensor]] = {name: [] for name in (
-            "features", "goals", "prev_actions", "masks", "actions", "log_probs", "values", "rewards", "bootstrap"
-        )}
+        names = ("features", "goals", "prev_actions", "masks", "actions", "log_probs", "values", "rewards", "bootstrap")
+        steps: dict[str, list[list[Tensor]]] = {name: [[] for _ in range(t_len)] for name in names}
         episodes: list[EpisodeRecord] = []
-        for _ in range(t_len):
-            features, goals = self._encoded
-            act = policy.act(features, goals, self.prev_action, self.hidden, self.masks, generator=self.generator)
-            next_obs, rewards, dones, infos = self.env.step(act.action.cpu().numpy())
+        pending: list[Any] = [None] * groups  # the act result whose step is in flight, per group
 
-            bootstrap = self._truncation_values(act.action, act.hidden, dones, infos)
-            episodes.extend(self._track_episodes(rewards, dones, infos))
-            for name, value in (
-                ("features", features), ("goals", goals), ("prev_actions", self.prev_action),
-                ("masks", self.masks), ("actions", act.action), ("log_probs", act.log_prob),
-                ("values", act.value), ("rewards", torch.as_tensor(rewards, dtype=torch.float32)),
-                ("bootstrap", bootstrap),
-            ):
-                steps[name].append(value.to(self.device))
+        def start(g: int, t: int) -> None:
+            """Act on group ``g``'s current observation (step ``t``) and send its actions."""
+            sl = self._slices[g]
+            features, goals = self._encoded[g]  # type: ignore[misc]
+            act = policy.act(features, goals, self.prev_action[sl], self.hidden[:, sl], self.masks[sl],
+                             generator=self.generator)
+            self.groups[g].step_async(act.action.cpu().numpy())
+            for name, value in (("features", features), ("goals", goals),
+                                ("prev_actions", self.prev_action[sl].clone()), ("masks", self.masks[sl].clone()),
+                                ("actions", act.action), ("log_probs", act.log_prob), ("values", act.value)):
+                steps[name][t].append(value.to(self.device))
+            pending[g] = act
 
+        def finish(g: int, t: int) -> None:
+            """Receive group ``g``'s step ``t``; book rewards and episode ends; encode its next observation."""
+            sl, act = self._slices[g], pending[g]
+            next_obs, rewards, dones, infos = self.groups[g].step_wait()
+            steps["rewards"][t].append(torch.as_tensor(rewards, dtype=torch.float32, device=self.device))
+            steps["bootstrap"][t].append(self._truncation_values(act.action, act.hidden, dones, infos, sl.start))
+            episodes.extend(self._track_episodes(rewards, dones, infos, sl))
             # Episodes that ended restart from zero state with no previous action.
-            self.masks = torch.as_tensor(1.0 - dones.astype(np.float32), device=self.device)
-            self.hidden = act.hidden * self.masks.view(1, n, 1)
-            self.prev_action = torch.where(self.masks > 0, act.action, torch.full_like(act.action, NO_ACTION))
-            self._obs = next_obs
-            self._encoded = self.agent.encode_step(next_obs, self.masks)
+            masks = torch.as_tensor(1.0 - dones.astype(np.float32), device=self.device)
+            self.masks[sl] = masks
+            self.hidden[:, sl] = act.hidden * masks.view(1, -1, 1)
+            self.prev_action[sl] = torch.where(masks > 0, act.action, torch.full_like(act.action, NO_ACTION))
+            self._encoded[g] = self._encode(next_obs, sl)
 
-        features, goals = self._encoded
+        for t in range(t_len):
+            for g in range(groups):
+                if t > 0:
+                    finish(g, t - 1)
+                start(g, t)
+        for g in range(groups):
+            finish(g, t_len - 1)
+
+        features = torch.cat([e[0] for e in self._encoded])  # type: ignore[index]
+        goals = torch.cat([e[1] for e in self._encoded])  # type: ignore[index]
         last = policy.forward_step(features, goals, self.prev_action, self.hidden, self.masks)
         rollout = Rollout(
-            **{name: torch.stack(values) for name, values in steps.items()},
+            **{name: torch.stack([torch.cat(parts) for parts in per_step]) for name, per_step in steps.items()},
             hidden0=hidden0,
             last_value=last.value,
             last_mask=self.masks.clone(),
         )
         return rollout, episodes
 
-    def _truncation_values(self, actions: Tensor, hidden: Tensor, dones: np.ndarray, infos: Sequence[dict]) -> Tensor:
-        """``V(terminal observation)`` for envs cut off by their time limit this step (0 elsewhere)."""
-        out = torch.zeros(self.num_envs, device=self.device)
-        cut = [i for i in range(self.num_envs) if dones[i] and infos[i].get("TimeLimit.truncated", False)]
+    def _truncation_values(self, actions: Tensor, hidden: Tensor, dones: np.ndarray, infos: Sequence[dict],
+                           offset: int = 0) -> Tensor:
+        """``V(terminal observation)`` for envs of one group cut off by their time limit this step (0 elsewhere).
+
+        ``actions`` / ``hidden`` / ``dones`` / ``infos`` are the group's; ``offset`` is its first env's index
+        in the rollout (what ``encode_terminal`` is told).
+        """
+        out = torch.zeros(len(dones), device=self.device)
+        cut = [i for i in range(len(dones)) if dones[i] and infos[i].get("TimeLimit.truncated", False)]
         if not cut:
             return out
         missing = [i for i in cut if "terminal_observation" not in infos[i]]
         if missing:
-            raise KeyError(f"env {missing[0]}: truncated but infos has no 'terminal_observation' (not an SB3 VecEnv?)")
+            raise KeyError(f"env {offset + missing[0]}: truncated but infos has no 'terminal_observation' "
+                           "(not an SB3 VecEnv?)")
         terminal = _stack([infos[i]["terminal_observation"] for i in cut])
         idx = torch.as_tensor(cut, dtype=torch.long, device=self.device)
-        features, goals = self.agent.encode_terminal(terminal, idx)
+        features, goals = self.agent.encode_terminal(terminal, idx + offset)
         ones = torch.ones(len(cut), device=self.device)
         value = self.agent.policy.forward_step(features, goals, actions[idx], hidden[:, idx], ones).value
         out[idx] = value
         return out
 
-    def _track_episodes(self, rewards: np.ndarray, dones: np.ndarray, infos: Sequence[dict]) -> list[EpisodeRecord]:
-        """Accumulate returns and lengths; emit a record for each env whose episode ended this step."""
-        self._return += rewards
-        self._length += 1
+    def _track_episodes(self, rewards: np.ndarray, dones: np.ndarray, infos: Sequence[dict],
+                        sl: slice = slice(None)) -> list[EpisodeRecord]:
+        """Accumulate returns and lengths of the envs ``sl``; a record for each whose episode ended this step."""
+        returns, lengths = self._return[sl], self._length[sl]  # views: updated in place
+        returns += rewards
+        lengths += 1
         finished = []
         for i in np.flatnonzero(dones):
             info = infos[i]
             finished.append(
                 EpisodeRecord(
-                    episode_return=float(self._return[i]),
-                    length=int(self._length[i]),
+                    episode_return=float(returns[i]),
+                    length=int(lengths[i]),
                     success=_optional_float(info.get("success")),
                     spl=_optional_float(info.get("spl")),
                     truncated=bool(info.get("TimeLimit.truncated", False)),
                 )
             )
-            self._return[i] = 0.0
-            self._length[i] = 0
+            returns[i] = 0.0
+            lengths[i] = 0
         return finished
 
 

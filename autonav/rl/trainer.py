@@ -26,7 +26,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -56,7 +56,7 @@ EPISODE_WINDOW = 100
 
 def train_ppo(
     agent: Agent,
-    env: VecEnv,
+    env: VecEnv | Sequence[VecEnv],
     config: PPOConfig,
     total_steps: int,
     out_dir: str | Path,
@@ -67,6 +67,8 @@ def train_ppo(
     callback_every: int = 0,
 ) -> dict[str, Any]:
     """Fine-tune ``agent.policy`` with recurrent PPO on ``env`` for at least ``total_steps`` env steps.
+
+    ``env`` may be several vector envs, stepped as pipelined groups (:class:`RolloutCollector`).
 
     ``agent.encoder`` must be frozen (``Agent(freeze_encoder=True)``): it runs in eval mode under no-grad,
     is not given to the optimiser, and its weights are bitwise unchanged afterwards. With ``resume`` the run
@@ -80,7 +82,7 @@ def train_ppo(
         raise ValueError("train_ppo: Stage 3 fine-tunes the policy only; build the Agent with freeze_encoder=True")
     if total_steps < 1:
         raise ValueError(f"total_steps: expected >= 1, got {total_steps}")
-    num_envs = env.num_envs
+    num_envs = env.num_envs if isinstance(env, VecEnv) else sum(group.num_envs for group in env)
     if config.num_minibatches > num_envs:
         raise ValueError(
             f"num_minibatches={config.num_minibatches} > num_envs={num_envs}: minibatches hold whole envs"

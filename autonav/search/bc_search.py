@@ -5,20 +5,20 @@ Read top to bottom:
 1. the supernet's weights ω_f come from Stage 1 and are frozen throughout (no grad, no optimiser);
 2. until the budget is spent, alternate
    (a) a β update on a D_V batch: two paths per layer drawn from softmax(β), their outputs mixed by the
-       softmax of the two drawn logits (Eq. 11 with N = 2), BC loss back-propagated to β (Eq. 12);
-   (b) a policy update on a D_T batch: one path drawn uniformly (SPOS, Eq. 13), features computed
+       softmax of the two drawn logits (AN-Eq. 11 with N = 2), BC loss back-propagated to β (AN-Eq. 12);
+   (b) a policy update on a D_T batch: one path drawn uniformly (SPOS, AN-Eq. 13), features computed
        without grad, BC loss back-propagated to the GRU policy ω_π only;
-3. derive α* = argmax β per layer (Eq. 14).
+3. derive α* = argmax β per layer (AN-Eq. 14).
 
 Step (a) runs only after ``warmup_iterations`` policy updates and then once every ``arch_every`` policy
-updates. Its optimiser is :class:`MaskedAdam`: Eq. 11-12 update the two drawn logits of a layer "as if
+updates. Its optimiser is :class:`MaskedAdam`: AN-Eq. 11-12 update the two drawn logits of a layer "as if
 the others did not exist", so an undrawn logit keeps its value, its Adam moments and its step count
 bitwise (plain Adam would still move it by momentum and weight decay: 30 % of all β motion, issue 11).
 
 Both splits are walked in truncated-BPTT chunks (:func:`autonav.policy.bc.plan_chunks`); each split
 carries its own detached GRU state from chunk to chunk of the same lanes, so long episodes keep their
 context. The carried state was computed under the previous update's path: that is inherent to
-re-sampling the path at every update (Eq. 13), and the hidden state is detached anyway.
+re-sampling the path at every update (AN-Eq. 13), and the hidden state is detached anyway.
 
 The whole loop state (iteration, policy, β, both optimisers, the path generator, each split's position
 and carried state, the β history) goes into one atomic checkpoint, so a killed search resumes to exactly
@@ -39,9 +39,10 @@ from torch import Tensor, nn
 from tqdm import tqdm
 
 from autonav.policy.bc import SequenceBatch, bc_accuracy, bc_loss, gather_batch, plan_chunks
+from autonav.policy.chunks import ChunkStream
+from autonav.policy.demos import DemoSet
 from autonav.policy.recurrent import POINTGOAL_DIM, RecurrentPolicy, encode_pointgoal
 from autonav.search.config import BCSearchConfig
-from autonav.search.demos import DemoSet
 from autonav.search_space.spaces import sample_architectures
 from autonav.search_space.strategies import FixedPath, PathChoice, SamplingStrategy, TwoPath, UniformPath
 from autonav.search_space.supernet import Supernet
@@ -51,51 +52,10 @@ NUM_ACTIONS = 3  # PointNav without STOP (the seed's setting)
 _SPLIT_SALT = {"train": 11, "val": 13}
 
 
-class ChunkStream:
-    """Endless, seeded walk over one demonstration split in (T, N) chunks, with its carried GRU state.
-
-    Epoch ``e`` lays the episodes into lanes with ``rng = default_rng([seed, salt, e])``; the position is
-    ``(epoch, batch)``, so the stream's state is two integers and a hidden tensor.
-    """
-
-    def __init__(self, demos: DemoSet, chunk_len: int, lanes: int, hidden_size: int, seed: int, salt: int) -> None:
-        self.demos = demos.demos
-        self.chunk_len, self.lanes, self.seed, self.salt = chunk_len, lanes, seed, salt
-        self.epoch, self.batch = 0, 0
-        self.hidden = torch.zeros(1, lanes, hidden_size)
-        self._plan_epoch = -1
-        self._plan = None
-
-    def _current_plan(self):  # noqa: ANN202 - ChunkPlan
-        if self._plan_epoch != self.epoch:
-            rng = np.random.default_rng([self.seed, self.salt, self.epoch])
-            self._plan = plan_chunks([len(d) for d in self.demos], self.chunk_len, self.lanes, rng)
-            self._plan_epoch = self.epoch
-        return self._plan
-
-    def next(self) -> tuple[SequenceBatch, Tensor]:
-        """The next batch and the GRU state to start it from."""
-        plan = self._current_plan()
-        if self.batch >= plan.num_batches:
-            self.epoch, self.batch = self.epoch + 1, 0
-            self.hidden = torch.zeros_like(self.hidden)
-            plan = self._current_plan()
-        batch = gather_batch(self.demos, plan, self.batch)
-        self.batch += 1
-        return batch, self.hidden
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"epoch": self.epoch, "batch": self.batch, "hidden": self.hidden.clone()}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.epoch, self.batch = int(state["epoch"]), int(state["batch"])
-        self.hidden = state["hidden"].clone()
-
-
 class MaskedAdam(torch.optim.Optimizer):
     """Adam (L2 weight decay, as ``torch.optim.Adam``) that updates only the entries a step's masks name.
 
-    Eq. 11-12 restrict the β update to the two drawn paths of each layer "as if the others did not
+    AN-Eq. 11-12 restrict the β update to the two drawn paths of each layer "as if the others did not
     exist". With one logit vector per layer, plain Adam cannot do that: an undrawn logit has gradient 0,
     but its momentum and the decay term still move it. Here every entry has its own first and second
     moments *and its own step count* (the bias correction), and a step reads and writes only the masked
@@ -145,7 +105,7 @@ class MaskedAdam(torch.optim.Optimizer):
 
 
 def drawn_masks(paths: Sequence[PathChoice], logits: Sequence[Tensor]) -> list[Tensor]:
-    """One bool mask per layer's β vector: True at the candidates ``paths`` ran (Eq. 11's drawn paths)."""
+    """One bool mask per layer's β vector: True at the candidates ``paths`` ran (AN-Eq. 11's drawn paths)."""
     masks = []
     for choice, beta in zip(paths, logits, strict=True):
         mask = torch.zeros(beta.shape, dtype=torch.bool, device=beta.device)
@@ -182,7 +142,7 @@ class SearchResult:
     """What Stage 2 produced."""
 
     arch: tuple[int, ...]
-    """α*, one op index per searchable layer (Eq. 14)."""
+    """α*, one op index per searchable layer (AN-Eq. 14)."""
     probabilities: list[list[float]]
     """softmax(β) per layer at the end."""
     history: list[dict[str, Any]]
@@ -209,7 +169,7 @@ class BCSearch:
         self.policy_optimizer = torch.optim.Adam(
             self.policy.parameters(), lr=config.policy_lr, betas=config.policy_betas
         )
-        # Adam on the drawn logits only (Eq. 11-12): undrawn ones keep value, moments and step count.
+        # Adam on the drawn logits only (AN-Eq. 11-12): undrawn ones keep value, moments and step count.
         self.arch_optimizer = MaskedAdam(
             supernet.arch_parameters(), lr=config.arch_lr, betas=config.arch_betas,
             weight_decay=config.arch_weight_decay,
@@ -225,7 +185,7 @@ class BCSearch:
 
     # -- the two alternating steps -------------------------------------------------------------------
     def arch_step(self) -> float:
-        """Step (a): update β on a D_V batch with two sampled paths per layer (Eq. 11-12)."""
+        """Step (a): update β on a D_V batch with two sampled paths per layer (AN-Eq. 11-12)."""
         batch, hidden = self.val_stream.next()
         with _frozen(self.policy):
             loss, _, self.val_stream.hidden = policy_loss(
@@ -233,13 +193,13 @@ class BCSearch:
             )
             self.arch_optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            # Eq. 12 on the two drawn logits per layer only, "as if the others did not exist" (Eq. 11)
+            # AN-Eq. 12 on the two drawn logits per layer only, "as if the others did not exist" (AN-Eq. 11)
             beta = self.supernet.arch_parameters()
             self.arch_optimizer.step(drawn_masks(self.two_path.last_paths, beta))
         return float(loss.detach())
 
     def policy_step(self) -> tuple[float, float]:
-        """Step (b): update ω_π on a D_T batch through one uniformly sampled path (Eq. 13)."""
+        """Step (b): update ω_π on a D_T batch through one uniformly sampled path (AN-Eq. 13)."""
         batch, hidden = self.train_stream.next()
         loss, acc, self.train_stream.hidden = policy_loss(
             self.supernet, self.policy, self.uniform, batch, hidden, grad_to_encoder=False

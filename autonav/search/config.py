@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from autonav.auxiliary.config import AuxiliaryConfig
-from autonav.config import load_config
+from autonav.config import bounded, check_bounds, load_config
 from autonav.retrain.config import RetrainConfig
 from autonav.sim.simulator import SimConfig
 from autonav.topological.config import TopologicalConfig
@@ -26,87 +26,79 @@ class EncoderConfig:
 
     space: Literal["S", "L"] = "S"
     """Auto-Navigator-S (4 cells x 5 ops) or -L (7 layers x 9 ops), seed §3.3."""
-    feature_dim: int = 256
+    feature_dim: int = bounded(256, ge=1)
     """Size of the flat feature handed to the policy (and to the egomotion/prediction heads)."""
 
     def __post_init__(self) -> None:
-        if self.feature_dim < 1:
-            raise ValueError(f"feature_dim: expected >= 1, got {self.feature_dim}")
+        check_bounds(self)
 
 
 @dataclass
 class FramesConfig:
     """Stage 1 data: frames from expert and random-walk trajectories (train scenes) plus a val hold-out."""
 
-    train_scenes: int = 8
+    train_scenes: int = bounded(8, ge=1)
     """Scenes of the ``train`` split to collect from."""
-    train_frames: int = 4000
+    train_frames: int = bounded(4000, ge=1)
     """Frames collected from the train scenes in total."""
-    val_scenes: int = 2
+    val_scenes: int = bounded(2, ge=1)
     """Scenes of the ``val`` split for the held-out frames."""
-    val_frames: int = 512
+    val_frames: int = bounded(512, ge=1)
     """Held-out frames in total."""
-    workers: int = 2
+    workers: int = bounded(2, ge=1)
     """Collection worker processes (one simulator each)."""
 
     def __post_init__(self) -> None:
-        for name in ("train_scenes", "train_frames", "val_scenes", "val_frames", "workers"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        check_bounds(self)
 
 
 @dataclass
 class DemoConfig:
     """Stage 2 data: shortest-path demonstrations on train scenes, split into D_T and D_V."""
 
-    episodes: int = 160
+    episodes: int = bounded(160, ge=2)
     """PointNav episodes demonstrated in total (mixed difficulty bands)."""
-    scenes: int = 16
+    scenes: int = bounded(16, ge=1)
     """Train scenes the episodes are spread over."""
     bands: list[str] = field(default_factory=lambda: ["easy", "medium", "hard"])
     """Difficulty bands by geodesic distance (easy 1.5-3 m, medium 3-5 m, hard 5-10 m)."""
-    val_fraction: float = 0.3
+    val_fraction: float = bounded(0.3, gt=0.0, lt=1.0)
     """Share of episodes (or of scenes, with ``split_by_scene``) that go to D_V."""
     split_by_scene: bool = False
     """Make D_T and D_V disjoint by scene, not only by episode."""
-    action_noise: float = 0.1
+    action_noise: float = bounded(0.1, ge=0.0, lt=1.0)
     """Probability of taking a random action instead of the expert's; the label stays the expert's
     (DART-style noise, so the policy sees how to recover from off-path states)."""
-    max_steps: int = 500
+    max_steps: int = bounded(500, ge=1)
     """Episode step limit while demonstrating."""
-    workers: int = 2
+    workers: int = bounded(2, ge=1)
     """Collection worker processes."""
 
     def __post_init__(self) -> None:
-        if self.episodes < 2 or self.scenes < 1 or self.workers < 1 or self.max_steps < 1:
-            raise ValueError("episodes >= 2, scenes >= 1, workers >= 1 and max_steps >= 1 are required")
-        if not 0.0 < self.val_fraction < 1.0:
-            raise ValueError(f"val_fraction: expected in (0, 1), got {self.val_fraction}")
-        if not 0.0 <= self.action_noise < 1.0:
-            raise ValueError(f"action_noise: expected in [0, 1), got {self.action_noise}")
+        check_bounds(self)
 
 
 @dataclass
 class BCSearchConfig:
-    """Stage 2, Algorithm 1: alternate beta updates on D_V (Eq. 12) and policy updates on D_T (Eq. 13)."""
+    """Stage 2, Algorithm 1: alternate beta updates on D_V (AN-Eq. 12) and policy updates on D_T (AN-Eq. 13)."""
 
-    iterations: int = 400
+    iterations: int = bounded(400, ge=1)
     """Policy updates in total; a resumed search continues up to this count."""
-    warmup_iterations: int = 100
+    warmup_iterations: int = bounded(100, ge=0)
     """Policy-only updates before beta starts to move (beta needs a policy that can tell paths apart)."""
-    arch_every: int = 1
+    arch_every: int = bounded(1, ge=1)
     """One beta update after every this many policy updates (the ratio of the two steps)."""
-    chunk_len: int = 16
+    chunk_len: int = bounded(16, ge=1)
     """Steps per truncated-BPTT chunk."""
-    lanes: int = 8
+    lanes: int = bounded(8, ge=1)
     """Sequences per batch (the N of a (T, N) batch)."""
-    hidden_size: int = 256
+    hidden_size: int = bounded(256, ge=1)
     """GRU state size (SplitNet uses 256)."""
-    policy_lr: float = 2.5e-4
+    policy_lr: float = bounded(2.5e-4, gt=0.0)
     """Adam learning rate of the policy (seed §4.1)."""
     policy_betas: tuple[float, float] = (0.5, 0.999)
     """Adam betas of the policy (seed §4.1)."""
-    arch_lr: float = 0.03
+    arch_lr: float = bounded(0.03, gt=0.0)
     """Adam learning rate of the architecture logits beta (larger than DARTS's 3e-4: a CPU search makes few
     beta updates, and at 3e-3 beta barely left uniform on the quick budget)."""
     arch_betas: tuple[float, float] = (0.5, 0.999)
@@ -115,22 +107,15 @@ class BCSearchConfig:
     """L2 on beta (as DARTS), keeps the logits from running away on a small D_V."""
     grad_clip: float = 1.0
     """Max gradient norm of the policy update."""
-    checkpoint_every: int = 100
+    checkpoint_every: int = bounded(100, ge=1)
     """Write ``stage2/checkpoint.pt`` every this many policy updates (and at the end)."""
-    log_every: int = 10
+    log_every: int = bounded(10, ge=1)
     """TensorBoard scalars and the beta history every this many policy updates."""
-    eval_random_archs: int = 8
+    eval_random_archs: int = bounded(8, ge=0)
     """At the end, D_V loss of this many uniformly random architectures, for the summary's rank."""
 
     def __post_init__(self) -> None:
-        for name in ("iterations", "arch_every", "chunk_len", "lanes", "hidden_size", "checkpoint_every", "log_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
-        if self.warmup_iterations < 0 or self.eval_random_archs < 0:
-            raise ValueError("warmup_iterations and eval_random_archs must be >= 0")
-        for name in ("policy_lr", "arch_lr"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
+        check_bounds(self)
 
 
 @dataclass

@@ -9,7 +9,7 @@ re-run with ``resume=True`` skips what is complete and continues what was interr
       stage1/                      checkpoint.pt, encoder.pt (supernet ω_f), heads.pt, tb/, eval/
       data/demos                   Stage 2 demonstration shards
       stage2/                      checkpoint.pt, beta_history.json, tb/
-      architecture.json            α* (Eq. 14) with β, probabilities, params/MACs/FLOPs, provenance
+      architecture.json            α* (AN-Eq. 14) with β, probabilities, params/MACs/FLOPs, provenance
       beta_history.png             softmax(β) per layer over the search
       search_summary.json          D_V loss of α* and of random architectures, where everything is
 """
@@ -30,9 +30,9 @@ from autonav.auxiliary.collect import collect_frames
 from autonav.auxiliary.trainer import train_auxiliary
 from autonav.config import to_dict
 from autonav.errors import ConfigError
+from autonav.policy.demos import collect_demonstrations, load_demonstrations, split_demonstrations
 from autonav.search.bc_search import BCSearch, RandomComparison, compare_with_random
 from autonav.search.config import SearchConfig, config_difference
-from autonav.search.demos import collect_demonstrations, load_demonstrations, split_demonstrations
 from autonav.search.plots import plot_beta_history
 from autonav.search_space import build_supernet, save_architecture
 from autonav.utils.checkpoint import atomic_write_bytes, atomic_write_json, load_checkpoint
@@ -100,7 +100,7 @@ def run_search(config: SearchConfig, out_dir: str | Path, resume: bool = False, 
     val_frames = collect_frames(out / "data" / "frames_val", "val", frames.val_scenes, frames.val_frames,
                                 image_size, frames.workers, seed + 1, sim_config=sim, progress=progress)
 
-    # Stage 1 (Eq. 10): the supernet's shared weights on the auxiliary tasks, one uniform path per step.
+    # Stage 1 (AN-Eq. 10): the supernet's shared weights on the auxiliary tasks, one uniform path per step.
     supernet = build_supernet(config.encoder.space, IN_CHANNELS, config.encoder.feature_dim, image_size)
     aux_config = dataclasses.replace(config.auxiliary, progress=config.auxiliary.progress and progress)
     stage1 = train_auxiliary(supernet, aux_config, train_frames, out / "stage1", resume=True, eval_data=val_frames)

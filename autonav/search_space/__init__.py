@@ -5,7 +5,7 @@ Torch only. The binding contract is ``docs/interfaces.md`` (section ``autonav.se
 >>> arch = baseline_architecture(in_channels=4, image_size=64)          # SplitNet, S:c7-c3-c3-c3
 >>> supernet = build_supernet("S", in_channels=4, feature_dim=512, image_size=64)
 >>> out = supernet(x, arch.indices)                                     # EncoderOutput(feature_map, feature)
->>> out = UniformPath(seed=0)(supernet, x)                              # SPOS, Eq. 10 / 13
+>>> out = UniformPath(seed=0)(supernet, x)                              # SPOS, AN-Eq. 10 / AN-Eq. 13
 >>> encoder = build_encoder(arch, 512, supernet=supernet)               # standalone, inherited weights
 >>> ref = reference_architecture("resnet18", 4, 64)                      # R18:b3-b3-..., a fixed reference
 """

@@ -95,7 +95,7 @@ class Architecture:
         return cls(space, tuple(body.split("-")), in_channels, image_size)  # type: ignore[arg-type]
 
     def probabilities(self) -> tuple[tuple[float, ...], ...] | None:
-        """softmax(β) per layer (Eq. 11's weights), or None without β."""
+        """softmax(β) per layer (AN-Eq. 11's weights), or None without β."""
         if self.beta is None:
             return None
         return tuple(_softmax(b) for b in self.beta)

@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, NamedTuple
 
+import torch
 from torch import Tensor, nn
 
 from autonav.errors import ArchitectureError
@@ -88,8 +89,14 @@ class Encoder(nn.Module):
         flat = self.feature_map_shape[0] * self.feature_map_shape[1] * self.feature_map_shape[2]
         self.projection = nn.Linear(flat, feature_dim)
 
+    channels_last: bool = True
+    """Feed the convolutions channels-last input: oneDNN runs them 25-30 % faster on it here (issue 12),
+    forward and backward, fp32 and bf16; the values are the same up to summation order."""
+
     def forward_features(self, x: Tensor) -> Tensor:
         check_input(x, self.in_channels, self.image_size)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
         return self.features(x)
 
     def forward_head(self, feature_map: Tensor) -> Tensor:

@@ -6,9 +6,9 @@ sums them with the given weights. The cell never knows which search algorithm is
 item 8, avoid item 3), and a new estimator is a new class here.
 
 * ``FixedPath`` — one given op per layer; gradient reaches its weights.
-* ``UniformPath`` — one op per layer drawn uniformly (SPOS, Eq. 10 and 13); gradient reaches its weights.
+* ``UniformPath`` — one op per layer drawn uniformly (SPOS, AN-Eq. 10 and AN-Eq. 13); gradient reaches its weights.
 * ``TwoPath`` — two ops drawn from softmax(β) without replacement, mixed by the softmax of their two
-  logits (the paper, Eq. 11 with N = 2); gradient reaches their weights and exactly those two logits.
+  logits (the paper, AN-Eq. 11 with N = 2); gradient reaches their weights and exactly those two logits.
 * ``FullMixture`` — all N ops mixed by softmax(β) (DARTS); gradient reaches all weights and all of β.
 * ``ProxylessBinaryGate`` — two ops drawn as in ``TwoPath``, the forward value is one gated op;
   gradient reaches the two drawn logits.
@@ -90,7 +90,7 @@ class FixedPath(SamplingStrategy):
 
 
 class UniformPath(SamplingStrategy):
-    """Mode 2: SPOS — one op per layer drawn uniformly, ``α_i ~ U`` (Eq. 10 for ω_f, Eq. 13 for ω_π)."""
+    """Mode 2: SPOS — one op per layer drawn uniformly, ``α_i ~ U`` (AN-Eq. 10 for ω_f, AN-Eq. 13 for ω_π)."""
 
     def __init__(self, seed: int | None = None, generator: torch.Generator | None = None) -> None:
         self.generator = _generator(seed, generator)
@@ -102,10 +102,10 @@ class UniformPath(SamplingStrategy):
 
 
 class TwoPath(SamplingStrategy):
-    """Mode 3: the paper's path sampling (Sec. 3.3) — Eq. 11 restricted to paths drawn from softmax(β).
+    """Mode 3: the paper's path sampling (Sec. 3.3) — AN-Eq. 11 restricted to paths drawn from softmax(β).
 
     Per layer, ``num_paths`` (2 in the paper) distinct ops are drawn from the multinomial softmax(β), and
-    the layer outputs ``Σ_k softmax(β_drawn)_k · g_k(x)`` (Eq. 11 with N = 2). Only the drawn logits enter
+    the layer outputs ``Σ_k softmax(β_drawn)_k · g_k(x)`` (AN-Eq. 11 with N = 2). Only the drawn logits enter
     the graph, so ``∂L/∂β`` is non-zero for exactly those two entries; undrawn ops are not run at all,
     which is where the memory saving over DARTS (N paths) comes from.
     """
@@ -124,13 +124,13 @@ class TwoPath(SamplingStrategy):
             probs = torch.softmax(logits.detach().float().cpu(), dim=0)
             k = min(self.num_paths, logits.numel())
             drawn = torch.multinomial(probs, k, replacement=False, generator=self.generator)
-            weights = torch.softmax(logits[drawn.to(logits.device)], dim=0)  # Eq. 11, N = 2
+            weights = torch.softmax(logits[drawn.to(logits.device)], dim=0)  # AN-Eq. 11, N = 2
             choices.append(PathChoice(tuple(int(i) for i in drawn), weights))
         return choices
 
 
 class FullMixture(SamplingStrategy):
-    """Mode 4: DARTS — every candidate runs, weighted by softmax(β) (Eq. 11 over all N ops)."""
+    """Mode 4: DARTS — every candidate runs, weighted by softmax(β) (AN-Eq. 11 over all N ops)."""
 
     def sample(self, supernet: Supernet) -> list[PathChoice]:
         return [

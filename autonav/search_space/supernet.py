@@ -36,7 +36,7 @@ from autonav.search_space.strategies import PathChoice
 class MixedLayer(nn.Module):
     """One searchable layer: every candidate op built for the same :class:`LayerSpec`.
 
-    Several weighted paths (Eq. 11) are summed as ``m = g_r + Σ_{k≠r} w_k (g_k - g_r)`` with ``r`` the last
+    Several weighted paths (AN-Eq. 11) are summed as ``m = g_r + Σ_{k≠r} w_k (g_k - g_r)`` with ``r`` the last
     path, which equals ``Σ_k w_k g_k`` because the weights sum to one (softmax). Autograd then keeps the
     ``n - 1`` differences and ``m`` for backward instead of the ``n`` outputs and ``m``, so two paths
     hold two ops' worth of activations, not two and a half; ``∂L/∂β`` is unchanged because
@@ -50,7 +50,7 @@ class MixedLayer(nn.Module):
         self.candidates = nn.ModuleList(build_op(name, spec) for name in self.op_names)
 
     def forward(self, x: Tensor, choice: PathChoice) -> Tensor:
-        """Run the chosen candidates; several are summed with their weights (Eq. 11)."""
+        """Run the chosen candidates; several are summed with their weights (AN-Eq. 11)."""
         if choice.weights is None:
             return self.candidates[choice.indices[0]](x)
         weights = choice.weights
@@ -104,7 +104,7 @@ class Supernet(nn.Module):
         return self.space.num_choices
 
     def arch_parameters(self) -> list[nn.Parameter]:
-        """β, one logit vector per searchable layer (optimised by Eq. 12)."""
+        """β, one logit vector per searchable layer (optimised by AN-Eq. 12)."""
         return list(self.arch_logits)
 
     def weight_parameters(self) -> list[nn.Parameter]:
@@ -121,7 +121,7 @@ class Supernet(nn.Module):
             p.requires_grad_(trainable)
 
     def arch_probabilities(self) -> list[Tensor]:
-        """softmax(β) per layer (the weights of Eq. 11)."""
+        """softmax(β) per layer (the weights of AN-Eq. 11)."""
         return [torch.softmax(b.detach(), dim=0) for b in self.arch_logits]
 
     # -- forward ---------------------------------------------------------------------------------------
@@ -146,13 +146,13 @@ class Supernet(nn.Module):
 
     # -- deriving the result ---------------------------------------------------------------------------
     def derive(self) -> tuple[int, ...]:
-        """Eq. 14: the op with the largest β in every layer."""
+        """AN-Eq. 14: the op with the largest β in every layer."""
         return tuple(int(torch.argmax(b.detach()).item()) for b in self.arch_logits)
 
     def architecture(
         self, arch: Sequence[int] | None = None, provenance: Mapping[str, Any] | None = None
     ) -> Architecture:
-        """An :class:`Architecture` for path ``arch`` (default: Eq. 14), carrying the current β."""
+        """An :class:`Architecture` for path ``arch`` (default: AN-Eq. 14), carrying the current β."""
         indices = self.derive() if arch is None else check_indices(self.space, arch)
         return Architecture(
             space=self.space.name,

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from autonav.config import ConfigValueError, bounded, check_bounds
 from autonav.errors import EpisodeError
 from autonav.sim.agent import Action, AgentState, step_agent
 from autonav.sim.geodesic import GeodesicCache
@@ -25,48 +26,33 @@ from autonav.sim.splits import scene_id
 class SimConfig:
     """Sensor and agent settings of the simulator (all lengths in metres, angles in degrees)."""
 
-    width: int = 64
+    width: int = bounded(64, ge=1, le=MAX_SIZE)
     """Image width in pixels (1-256)."""
-    height: int = 64
+    height: int = bounded(64, ge=1, le=MAX_SIZE)
     """Image height in pixels (1-256)."""
-    hfov: float = 90.0
+    hfov: float = bounded(90.0, gt=0.0, lt=180.0)
     """Horizontal field of view in degrees."""
-    camera_height: float = 1.25
+    camera_height: float = bounded(1.25, gt=0.0, lt=2.5)
     """Camera height above the floor."""
-    near: float = 0.05
+    near: float = bounded(0.05, gt=0.0)
     """Near clipping plane."""
     far: float = 10.0
     """Far clipping plane; depth is clipped here."""
-    agent_radius: float = 0.1
+    agent_radius: float = bounded(0.1, ge=0.0, le=0.5)
     """Radius of the agent disc; obstacles are inflated by it."""
-    forward_step: float = 0.25
+    forward_step: float = bounded(0.25, gt=0.0, le=1.0)
     """Length of MOVE_FORWARD."""
-    turn_degrees: float = 10.0
+    turn_degrees: float = bounded(10.0, gt=0.0, le=180.0)
     """Angle of TURN_LEFT / TURN_RIGHT."""
-    grid_resolution: float = 0.05
+    grid_resolution: float = bounded(0.05, gt=0.0, le=0.05)
     """Occupancy / geodesic cell side (<= 0.05 keeps geodesics accurate)."""
-    geodesic_cache_size: int = 16
+    geodesic_cache_size: int = bounded(16, ge=1)
     """Number of goal distance fields kept (LRU)."""
 
     def __post_init__(self) -> None:
-        if not (1 <= self.width <= MAX_SIZE and 1 <= self.height <= MAX_SIZE):
-            raise ValueError(f"width/height {self.width}x{self.height}: expected each in [1, {MAX_SIZE}]")
-        if not 0.0 < self.hfov < 180.0:
-            raise ValueError(f"hfov {self.hfov}: expected (0, 180) degrees")
-        if not 0.0 < self.near < self.far:
-            raise ValueError(f"near {self.near}, far {self.far}: expected 0 < near < far")
-        if not 0.0 < self.camera_height < 2.5:
-            raise ValueError(f"camera_height {self.camera_height}: expected (0, 2.5) metres")
-        if not 0.0 <= self.agent_radius <= 0.5:
-            raise ValueError(f"agent_radius {self.agent_radius}: expected [0, 0.5] metres")
-        if not 0.0 < self.forward_step <= 1.0:
-            raise ValueError(f"forward_step {self.forward_step}: expected (0, 1] metres")
-        if not 0.0 < self.turn_degrees <= 180.0:
-            raise ValueError(f"turn_degrees {self.turn_degrees}: expected (0, 180]")
-        if not 0.0 < self.grid_resolution <= 0.05:
-            raise ValueError(f"grid_resolution {self.grid_resolution}: expected (0, 0.05] metres")
-        if self.geodesic_cache_size < 1:
-            raise ValueError(f"geodesic_cache_size {self.geodesic_cache_size}: expected >= 1")
+        check_bounds(self)
+        if not self.near < self.far:
+            raise ConfigValueError("near", f"expected < far ({self.far}), got {self.near}")
 
 
 class Simulator:

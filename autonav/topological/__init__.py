@@ -4,10 +4,10 @@ Seeds: topological-memory-navigation (§3: memory module, GCN encoder, attention
 and the visual-graph-memory supplement (§2, §5: the goal-queried decoder, node limits, contrastive
 localisation, multi-goal demonstrations). Modules, each with one job:
 
-* :mod:`~autonav.topological.memory` - the online graph memory (Eq. 1), batched fixed-size tensors;
+* :mod:`~autonav.topological.memory` - the online graph memory (TM-Eq. 1), batched fixed-size tensors;
 * :mod:`~autonav.topological.localization` - F_CNN + F_Loc and their losses; :mod:`.pairs` samples
   triplets from the simulator and :mod:`.loc_train` trains and scores the network;
-* :mod:`~autonav.topological.navigation` - the navigation module (Eq. 2-6) with the PPO policy interface;
+* :mod:`~autonav.topological.navigation` - the navigation module (TM-Eq. 2-6) with the PPO policy interface;
 * :mod:`~autonav.topological.agent` - F_vis + memory + policy on raw observations (the rollout hooks);
 * :mod:`~autonav.topological.demos` and :mod:`.imitation` - multi-goal demonstrations and imitation;
   :mod:`.dagger` - DAgger rounds on the agent's own multi-goal rollouts, labelled by the expert;

@@ -4,7 +4,7 @@ Per step of ``B`` environments (:meth:`TopologicalAgent.encode_step`):
 
 1. ``s_t = F_vis(o_t)``, the searched (or any) encoder from an architecture JSON - the plug point;
 2. at an episode start, the goal picture is encoded once: ``s_goal = F_vis(o_goal)``, ``e_goal = F_CNN(o_goal)``;
-3. ``e_t = F_CNN(o_t)`` is localised in the env's graph memory by F_Loc (Eq. 1), which adds or updates a node;
+3. ``e_t = F_CNN(o_t)`` is localised in the env's graph memory by F_Loc (TM-Eq. 1), which adds or updates a node;
 4. the policy's context vector packs ``s_goal``, ``e_goal`` and the memory (:meth:`TopologicalPolicy.pack_context`).
 
 The agent implements the two hooks :class:`autonav.rl.RolloutCollector` calls (``encode_step`` once per
@@ -50,8 +50,11 @@ class TopologicalAgent(nn.Module):
         vis_encoder: F_vis, any module returning ``.feature [N, D]`` (e.g. ``build_encoder(arch, D)``).
         localization: F_CNN + F_Loc; None for the memory-less baseline (``policy.config.use_memory`` False).
         policy: the navigation module.
-        threshold: epsilon of Eq. 1 for the memory's localisation.
+        threshold: epsilon of TM-Eq. 1 for the memory's localisation.
     """
+
+    pipelines = False
+    """One memory batch for all envs: :class:`autonav.rl.RolloutCollector` may not split them into groups."""
 
     def __init__(self, vis_encoder: nn.Module, localization: LocalizationNet | None, policy: TopologicalPolicy,
                  threshold: float) -> None:

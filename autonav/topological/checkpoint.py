@@ -8,7 +8,7 @@ One atomic ``torch.save`` of plain data and tensors (``torch.load(..., weights_o
     feature_dim              F_vis's feature width D (also F_CNN's backbone width)
     embed_dim, loc_hidden    the localisation embedding width d and F_Loc's hidden width
     capacity, num_actions    memory slots N and the action count (4: ImageNav with STOP)
-    threshold                epsilon of Eq. 1
+    threshold                epsilon of TM-Eq. 1
     navigation               the NavigationConfig fields
     vis, loc, policy         state dicts
     stage                    "il", "dagger" or "ppo"

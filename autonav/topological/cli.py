@@ -52,11 +52,10 @@ def run_topological_eval(args: argparse.Namespace, state: dict[str, Any]) -> int
         raise ConfigError("--temperature: only for GRU agents (a topological agent is argmax or --sampled)")
     args.deterministic = args.deterministic is not False  # argmax unless --sampled
 
-    from autonav.retrain.evaluate import check_split, format_table, json_safe, summarize
+    from autonav.retrain.evaluate import check_split, format_table, json_safe, scene_record, summarize
     from autonav.retrain.plots import plot_spl_vs_distance
     from autonav.search.config import SearchConfig
     from autonav.topological.checkpoint import load_topological_agent
-    from autonav.commands.eval import scene_record
     from autonav.topological.evaluate import (
         evaluate_topological,
         node_statistics,

@@ -59,7 +59,7 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from autonav.config import to_dict
+from autonav.config import ConfigValueError, bounded, check_bounds, to_dict
 from autonav.data.shards import INDEX_NAME, FrameShards, field_specs, read_index, write_index, write_shard
 from autonav.envs.imagenav import normalise_depth, stitch_panorama
 from autonav.episodes import BANDS, MIN_GEODESIC_RATIO, STRAIGHT_KEEP_FRACTION
@@ -86,54 +86,42 @@ GOAL_CANDIDATES = 16
 class MultiGoalDemoConfig:
     """What to demonstrate; every field except ``workers`` is recorded in the store's provenance."""
 
-    demos: int = 96
+    demos: int = bounded(96, ge=1)
     """Number of demonstrations."""
-    scenes: int = 16
+    scenes: int = bounded(16, ge=1)
     """They come from the first ``scenes`` scenes of ``split``, in scene-major blocks."""
     split: str = "train"
-    goals_per_demo: int = 3
+    goals_per_demo: int = bounded(3, ge=1)
     """Goals searched in a row, without reset, in one demonstration."""
     bands: list[str] = field(default_factory=lambda: ["medium"])
     """Each next goal lies at a geodesic distance from the current pose in one of these bands."""
-    success_distance: float = 1.0
+    success_distance: float = bounded(1.0, gt=0.0)
     """ImageNav success radius (metres); the expert stops well inside it."""
-    stop_distance: float = 0.5
+    stop_distance: float = bounded(0.5, gt=0.0)
     """The expert calls STOP once its geodesic distance to the goal is below this."""
-    action_noise: float = 0.1
+    action_noise: float = bounded(0.1, ge=0.0, lt=1.0)
     """DART-style: probability of executing a random motion action instead of the expert's (label unchanged)."""
-    max_steps_per_goal: int = 200
+    max_steps_per_goal: int = bounded(200, ge=1)
     """A goal not reached within this many steps ends the demonstration (recorded as not reached)."""
     panorama: bool = False
     """Observe and picture the goals as 4-camera panoramas stitched like ImageNav's (needs ``sim.hfov = 90``)."""
-    demos_per_shard: int = 16
-    workers: int = 2
+    demos_per_shard: int = bounded(16, ge=1)
+    workers: int = bounded(2, ge=0)
     """Processes (spawned); 0 or 1 collects in this process. Does not change the data."""
     seed: int = 0
 
     def __post_init__(self) -> None:
+        check_bounds(self)
         if self.split not in SPLITS:
-            raise ValueError(f"split: expected one of {list(SPLITS)}, got {self.split!r}")
-        if self.demos < 1:
-            raise ValueError(f"demos: expected >= 1, got {self.demos}")
-        if not 1 <= self.scenes <= len(SPLITS[self.split]):
-            raise ValueError(f"scenes: expected 1..{len(SPLITS[self.split])} for split {self.split}, got {self.scenes}")
-        if self.goals_per_demo < 1:
-            raise ValueError(f"goals_per_demo: expected >= 1, got {self.goals_per_demo}")
+            raise ConfigValueError("split", f"expected one of {list(SPLITS)}, got {self.split!r}")
+        if self.scenes > len(SPLITS[self.split]):
+            raise ConfigValueError("scenes", f"expected 1..{len(SPLITS[self.split])} for split {self.split}, "
+                                   f"got {self.scenes}")
         if not self.bands or any(b not in BANDS for b in self.bands):
-            raise ValueError(f"bands: expected a non-empty subset of {list(BANDS)}, got {self.bands}")
-        if self.success_distance <= 0:
-            raise ValueError(f"success_distance: expected > 0, got {self.success_distance}")
-        if not 0 < self.stop_distance <= self.success_distance:
-            raise ValueError(f"stop_distance: expected in (0, success_distance={self.success_distance}], "
-                             f"got {self.stop_distance}")
-        if not 0.0 <= self.action_noise < 1.0:
-            raise ValueError(f"action_noise: expected in [0, 1), got {self.action_noise}")
-        if self.max_steps_per_goal < 1:
-            raise ValueError(f"max_steps_per_goal: expected >= 1, got {self.max_steps_per_goal}")
-        if self.demos_per_shard < 1:
-            raise ValueError(f"demos_per_shard: expected >= 1, got {self.demos_per_shard}")
-        if self.workers < 0:
-            raise ValueError(f"workers: expected >= 0, got {self.workers}")
+            raise ConfigValueError("bands", f"expected a non-empty subset of {list(BANDS)}, got {self.bands}")
+        if not self.stop_distance <= self.success_distance:
+            raise ConfigValueError("stop_distance", f"expected in (0, success_distance={self.success_distance}], "
+                                   f"got {self.stop_distance}")
 
 
 # --------------------------------------------------------------------------------------------------------

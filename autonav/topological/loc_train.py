@@ -6,8 +6,8 @@ then, by ``config.loss``:
 * ``"triplet"`` (seed §3.3): ``L_total = L_triplet + L_classify`` on the embeddings of anchor, positive
   and negative; the encoder, projection and head all learn from both terms.
 * ``"infonce"`` (supplement §5.2, unsupervised): the encoder and projection learn only from InfoNCE
-  (Eq. 2) between each anchor and a :func:`panorama_shuffle` of it, the other anchors of the batch being
-  the negatives. GraphMemory still needs a *probability* for Eq. 1, so the F_Loc head is fitted with
+  (VGM-Eq. 2) between each anchor and a :func:`panorama_shuffle` of it, the other anchors of the batch being
+  the negatives. GraphMemory still needs a *probability* for TM-Eq. 1, so the F_Loc head is fitted with
   ``L_classify`` on the triplet labels -- on detached embeddings, so those labels never reach the encoder.
   (The supplement's PCL prototypes are not implemented; this is its InfoNCE term alone.)
 
@@ -34,7 +34,7 @@ from scipy.stats import rankdata
 from torch import Tensor
 from tqdm import tqdm
 
-from autonav.config import to_dict
+from autonav.config import ConfigValueError, bounded, check_bounds, to_dict
 from autonav.data.shards import FrameShards
 from autonav.errors import ArchitectureError, CheckpointError, ConfigError
 from autonav.policy.agent import observations_to_image
@@ -67,45 +67,37 @@ class ScalarWriter(Protocol):
 class LocalizationConfig:
     """Pretraining of F_CNN + F_Loc (module docstring)."""
 
-    iterations: int = 600
+    iterations: int = bounded(600, ge=1)
     """Optimiser steps in total (a resumed run continues up to this count)."""
-    batch_size: int = 32
+    batch_size: int = bounded(32, ge=1)
     """Triplets per step."""
-    lr: float = 5e-4
+    lr: float = bounded(5e-4, gt=0.0)
     """Adam learning rate (encoder, projection and head)."""
-    margin: float = 0.5
+    margin: float = bounded(0.5, ge=0.0)
     """m of L_triplet; embeddings are unit vectors, so distances lie in [0, 2]."""
     loss: Literal["triplet", "infonce"] = "triplet"
-    """``triplet``: L_triplet + L_classify (seed §3.3); ``infonce``: Eq. 2 on panorama shuffles + L_classify
+    """``triplet``: L_triplet + L_classify (seed §3.3); ``infonce``: VGM-Eq. 2 on panorama shuffles + L_classify
     for the head only."""
-    temperature: float = 0.1
-    """tau of InfoNCE (Eq. 2)."""
-    patches: int = 8
+    temperature: float = bounded(0.1, gt=0.0)
+    """tau of InfoNCE (VGM-Eq. 2)."""
+    patches: int = bounded(8, ge=1)
     """Strips of :func:`panorama_shuffle` for ``infonce`` (12 in the supplement's 252-px panoramas); must
     divide the image width."""
-    embed_dim: int = 128
+    embed_dim: int = bounded(128, ge=1)
     """d of the embedding e; must match the network's."""
-    buffer_shards: int = 4
+    buffer_shards: int = bounded(4, ge=1)
     """Shards held in memory by the stream; triplets are shuffled within this buffer."""
-    checkpoint_every: int = 100
+    checkpoint_every: int = bounded(100, ge=1)
     """Write ``checkpoint.pt`` every this many steps (and at the end)."""
-    log_every: int = 20
+    log_every: int = bounded(20, ge=1)
     """Loss window (history entry, TensorBoard scalars) every this many steps."""
     seed: int = 0
     """Seeds the data order and the panorama offsets."""
 
     def __post_init__(self) -> None:
-        for name in ("iterations", "batch_size", "patches", "embed_dim", "buffer_shards", "checkpoint_every",
-                     "log_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        check_bounds(self)
         if self.loss not in ("triplet", "infonce"):
-            raise ValueError(f"loss: expected 'triplet' or 'infonce', got {self.loss!r}")
-        for name in ("lr", "temperature"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
-        if self.margin < 0:
-            raise ValueError(f"margin: expected >= 0, got {self.margin}")
+            raise ConfigValueError("loss", f"expected 'triplet' or 'infonce', got {self.loss!r}")
 
 
 def triplet_images(batch: Mapping[str, np.ndarray], device: torch.device | str | None = None) -> dict[str, Tensor]:

@@ -2,10 +2,10 @@
 
 ``F_CNN`` is any autonav encoder (``build_encoder(arch, feature_dim)``) followed by a linear map to
 ``embed_dim`` and L2 normalisation, so embeddings live on the unit sphere: Euclidean distances lie in
-[0, 2] (a triplet margin of 0.5 means something) and dot products are cosines (InfoNCE, supplement Eq. 2).
+[0, 2] (a triplet margin of 0.5 means something) and dot products are cosines (InfoNCE, VGM-Eq. 2).
 ``F_Loc`` is two fully connected layers on the concatenated pair (seed §3.3). Whether two views are close
 does not depend on which one is the node and which one the current view, so the head is made symmetric by
-averaging its logits over both orders; :meth:`LocalizationNet.similarity` is the probability of Eq. 1 that
+averaging its logits over both orders; :meth:`LocalizationNet.similarity` is the probability of TM-Eq. 1 that
 ``GraphMemory.update`` thresholds.
 
 Losses (seed §3.3 and supplement §5.2):
@@ -13,7 +13,7 @@ Losses (seed §3.3 and supplement §5.2):
 * :func:`triplet_loss` -- ``max(0, m + d(e, e_pos) - d(e, e_neg))`` with Euclidean ``d``;
 * :func:`classification_loss` -- the seed's ``L_classify`` as a binary cross-entropy to be minimised:
   ``-log F_Loc([e, e_pos]) - log(1 - F_Loc([e, e_neg]))``;
-* :func:`info_nce_loss` -- supplement Eq. 2, the other items of the batch being the negatives;
+* :func:`info_nce_loss` -- VGM-Eq. 2, the other items of the batch being the negatives;
 * :func:`panorama_shuffle` -- the supplement's augmentation: vertical strips rotated by a random offset,
   i.e. the same place seen with another heading.
 """
@@ -60,7 +60,7 @@ class LocalizationNet(nn.Module):
         return (0.5 * (forward + backward)).squeeze(-1)
 
     def similarity(self, nodes: Tensor, e: Tensor) -> Tensor:
-        """Eq. 1's F_Loc([e_node, e_t]) as probabilities: nodes ``[B, N, d]``, current ``[B, d]`` -> ``[B, N]``."""
+        """TM-Eq. 1's F_Loc([e_node, e_t]) as probabilities: nodes ``[B, N, d]``, current ``[B, d]`` -> ``[B, N]``."""
         if nodes.dim() != 3 or e.dim() != 2 or nodes.shape[0] != e.shape[0] or nodes.shape[2] != e.shape[1]:
             raise ValueError(f"similarity: expected nodes [B, N, d] and e [B, d], got {list(nodes.shape)} "
                              f"and {list(e.shape)}")
@@ -94,7 +94,7 @@ def classification_loss(net: LocalizationNet, anchor: Tensor, positive: Tensor, 
 
 
 def info_nce_loss(e: Tensor, e_pos: Tensor, temperature: float = 0.1) -> Tensor:
-    """Supplement Eq. 2: ``-log exp(e_i.e'_i / t) / sum_j exp(e_i.e'_j / t)``, mean over the batch.
+    """VGM-Eq. 2: ``-log exp(e_i.e'_i / t) / sum_j exp(e_i.e'_j / t)``, mean over the batch.
 
     ``e_pos[i]`` is the positive of ``e[i]``; the other ``e_pos[j]`` are its negatives. The inputs are used
     as given (``LocalizationNet.embed`` already returns unit vectors, so the dot products are cosines).

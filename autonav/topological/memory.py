@@ -1,9 +1,9 @@
-"""The online topological graph memory (topological seed Sec. 3.1, Eq. 1; supplement Table 3 eviction).
+"""The online topological graph memory (topological seed Sec. 3.1, TM-Eq. 1; supplement Table 3 eviction).
 
 The memory holds, per environment, up to ``capacity`` nodes: each node is a localisation embedding ``e``
 (from F_CNN / F_Loc's encoder), the step at which the agent last stood at it, and undirected edges to the
 nodes visited just before or after it. Every step the new embedding ``e_t`` is compared with the stored
-nodes by a similarity probability (F_Loc): if the best node is *close* (Eq. 1, ``sim > threshold``), the
+nodes by a similarity probability (F_Loc): if the best node is *close* (TM-Eq. 1, ``sim > threshold``), the
 agent is localised there and the node takes ``e_t`` and the current time; otherwise ``e_t`` becomes a new
 node. An edge joins the previously localised node and the current one. When every slot is taken, the node
 visited longest ago is evicted to make room (supplement, Table 3: "we erase the oldest node").
@@ -26,6 +26,8 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from autonav.config import bounded, check_bounds
+
 Similarity = Callable[[Tensor, Tensor], Tensor]
 """``similarity(nodes [B, N, d], e_t [B, d]) -> [B, N]`` probabilities in [0, 1] (F_Loc)."""
 
@@ -34,20 +36,13 @@ Similarity = Callable[[Tensor, Tensor], Tensor]
 class MemoryConfig:
     """Size and localisation threshold of the graph memory; loads from YAML via ``autonav.config.from_dict``."""
 
-    max_nodes: int | None = 100
+    max_nodes: int | None = bounded(100, ge=1, integer=True)
     """Most nodes kept per episode; the oldest is evicted beyond it. None: unbounded (see :meth:`capacity`)."""
-    threshold: float = 0.75
-    """epsilon of Eq. 1: a node is "close" when F_Loc's similarity probability exceeds it."""
+    threshold: float = bounded(0.75, gt=0.0, lt=1.0)
+    """epsilon of TM-Eq. 1: a node is "close" when F_Loc's similarity probability exceeds it."""
 
     def __post_init__(self) -> None:
-        if self.max_nodes is not None and (
-            isinstance(self.max_nodes, bool) or not isinstance(self.max_nodes, int) or self.max_nodes < 1
-        ):
-            raise ValueError(f"max_nodes: expected an int >= 1 or null, got {self.max_nodes!r}")
-        if isinstance(self.threshold, bool) or not isinstance(self.threshold, (int, float)) or not (
-            0.0 < float(self.threshold) < 1.0
-        ):
-            raise ValueError(f"threshold: expected a float in (0, 1), got {self.threshold!r}")
+        check_bounds(self)
 
     def capacity(self, max_episode_steps: int) -> int:
         """Slots to allocate: ``max_nodes``, or enough that nothing is ever evicted when unbounded.
@@ -142,7 +137,7 @@ class MemorySnapshot:
 
 
 def normalized_adjacency(adjacency: Tensor, valid: Tensor) -> Tensor:
-    """``D^-1/2 (A + I) D^-1/2`` restricted to valid nodes (Eq. 2's A~, Kipf & Welling 2017), ``[..., N, N]``.
+    """``D^-1/2 (A + I) D^-1/2`` restricted to valid nodes (TM-Eq. 2's A~, Kipf & Welling 2017), ``[..., N, N]``.
 
     Edges touching an invalid node are ignored and invalid nodes get no self-loop, so their rows and
     columns are all zero: a GCN layer then neither reads from nor writes to empty slots.
@@ -169,7 +164,7 @@ class GraphMemory:
         num_envs: ``B``.
         capacity: ``N`` slots per env (:meth:`MemoryConfig.capacity`).
         embed_dim: ``d``, size of the localisation embedding.
-        threshold: epsilon of Eq. 1.
+        threshold: epsilon of TM-Eq. 1.
         device: where the state lives.
         dtype: float type of the stored embeddings.
     """
@@ -227,7 +222,7 @@ class GraphMemory:
 
     @torch.no_grad()
     def update(self, e_t: Tensor, similarity: Similarity) -> MemoryUpdate:
-        """Localise every env's new embedding ``e_t [B, d]`` in its graph, adding or replacing a node (Eq. 1).
+        """Localise every env's new embedding ``e_t [B, d]`` in its graph, adding or replacing a node (TM-Eq. 1).
 
         Per env: an empty memory stores ``e_t`` in slot 0. Otherwise the best valid node by ``similarity``
         is taken if its probability exceeds the threshold (its embedding becomes ``e_t``, its visit time the

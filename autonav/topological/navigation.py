@@ -1,16 +1,16 @@
-"""The navigation module of the topological-memory agent (topological seed Sec. 3.2, Eq. 2-6; supplement's
+"""The navigation module of the topological-memory agent (topological seed Sec. 3.2, TM-Eq. 2-6; supplement's
 F_dec1 / F_dec2).
 
 Per step the policy gets the current visual feature ``s_t = F_vis(o_t)`` and a *context* vector holding
 the goal's visual feature ``s_goal``, the goal's localisation embedding ``e_goal`` and the packed graph
 memory (:func:`TopologicalPolicy.pack_context`). Then:
 
-* **Encoder** (Eq. 3): each node ``[V_i; e_goal]`` -> FC -> ``K`` graph convolutions
-  ``ReLU(A~ H W)`` (Eq. 2) with the normalised adjacency of :func:`normalized_adjacency`, giving ``M``.
-* **Decoders** (Eq. 4-5): ``F_dec1`` queries ``M`` (plus a sinusoidal encoding of each node's visit time)
+* **Encoder** (TM-Eq. 3): each node ``[V_i; e_goal]`` -> FC -> ``K`` graph convolutions
+  ``ReLU(A~ H W)`` (TM-Eq. 2) with the normalised adjacency of :func:`normalized_adjacency`, giving ``M``.
+* **Decoders** (TM-Eq. 4-5): ``F_dec1`` queries ``M`` (plus a sinusoidal encoding of each node's visit time)
   with ``s_t`` and ``F_dec2`` with ``s_goal``: multi-head attention over the valid nodes,
   ``C = LayerNorm(M' + q)``, ``C = FC(C)``; they give the contexts ``c_t`` and ``c_goal``.
-* **Actor** (Eq. 6): ``v = FC(ReLU(FC([c_t, c_goal, s_t, s_goal])))`` -> one-layer GRU (the seed uses an
+* **Actor** (TM-Eq. 6): ``v = FC(ReLU(FC([c_t, c_goal, s_t, s_goal])))`` -> one-layer GRU (the seed uses an
   LSTM; a GRU keeps the ``[1, N, H]`` hidden state of :mod:`autonav.policy.recurrent`, so the PPO
   rollout and update code drive this policy unchanged) -> actor and critic.
 
@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from autonav.config import ConfigValueError, bounded, check_bounds
 from autonav.policy.recurrent import ActorCriticMixin, PolicyOutput
 from autonav.topological.memory import MemorySnapshot, normalized_adjacency, packed_size
 
@@ -43,35 +44,29 @@ from autonav.topological.memory import MemorySnapshot, normalized_adjacency, pac
 class NavigationConfig:
     """Widths of the navigation module; loads from YAML via ``autonav.config.from_dict``."""
 
-    hidden_dim: int = 128
+    hidden_dim: int = bounded(128, ge=1, integer=True)
     """d_m: width of the GCN layers and of the attention (the seed uses 512)."""
-    gcn_layers: int = 3
+    gcn_layers: int = bounded(3, ge=1, integer=True)
     """K: graph convolutions in the memory encoder."""
-    heads: int = 4
+    heads: int = bounded(4, ge=1, integer=True)
     """J: attention heads of each decoder (must divide ``hidden_dim``)."""
-    actor_dim: int = 256
+    actor_dim: int = bounded(256, ge=1, integer=True)
     """Width of the actor's FC-ReLU-FC input block."""
-    hidden_size: int = 256
+    hidden_size: int = bounded(256, ge=1, integer=True)
     """State size of the recurrent cell."""
     use_memory: bool = True
     """False: the memory-less baseline (seed Table 1 "LSTM"), whose context holds no memory."""
-    max_time: int = 1000
+    max_time: int = bounded(1000, ge=1, integer=True)
     """Rows of the sinusoidal visit-time table; later visit times use the last row."""
-    prev_action_dim: int = 16
+    prev_action_dim: int = bounded(16, ge=0, integer=True)
     """Width of a learned embedding of the previous action fed to the recurrent cell beside ``v`` (0: none,
     the seed's actor). On by default: expert actions repeat (64% of demonstration steps), and in our
     data-starved imitation the previous action is the cheapest cue, as in SplitNet's and habitat's policies."""
 
     def __post_init__(self) -> None:
-        for name in ("hidden_dim", "gcn_layers", "heads", "actor_dim", "hidden_size", "max_time"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name}: expected an int >= 1, got {value!r}")
-        if isinstance(self.prev_action_dim, bool) or not isinstance(self.prev_action_dim, int) \
-                or self.prev_action_dim < 0:
-            raise ValueError(f"prev_action_dim: expected an int >= 0, got {self.prev_action_dim!r}")
+        check_bounds(self)
         if self.hidden_dim % self.heads != 0:
-            raise ValueError(f"heads: expected a divisor of hidden_dim ({self.hidden_dim}), got {self.heads}")
+            raise ConfigValueError("heads", f"expected a divisor of hidden_dim ({self.hidden_dim}), got {self.heads}")
 
 
 def sinusoidal_table(length: int, dim: int) -> Tensor:
@@ -85,13 +80,13 @@ def sinusoidal_table(length: int, dim: int) -> Tensor:
 
 
 class MemoryEncoder(nn.Module):
-    """Eq. 3: ``GCN^K(FC([V; e_goal]), A)``, each layer ``ReLU(A~ H W)`` (Eq. 2); empty slots stay zero."""
+    """TM-Eq. 3: ``GCN^K(FC([V; e_goal]), A)``, each layer ``ReLU(A~ H W)`` (TM-Eq. 2); empty slots stay zero."""
 
     def __init__(self, embed_dim: int, hidden_dim: int, num_layers: int) -> None:
         super().__init__()
         self.input_fc = nn.Linear(2 * embed_dim, hidden_dim)
         self.layers = nn.ModuleList(nn.Linear(hidden_dim, hidden_dim, bias=False) for _ in range(num_layers))
-        # Unit-scale node states, so that the attention's output is on the scale of its query in Eq. 5's
+        # Unit-scale node states, so that the attention's output is on the scale of its query in TM-Eq. 5's
         # residual: without it the GCN output of unit-norm embeddings was ~100x smaller than the projected
         # F_vis feature, LayerNorm(M' + q) ignored the memory and imitation learned to ignore c_t.
         self.norm = nn.LayerNorm(hidden_dim)
@@ -109,7 +104,7 @@ class MemoryEncoder(nn.Module):
 
 
 class MemoryDecoder(nn.Module):
-    """Eq. 4-5: attention of a visual query over the encoded memory, ``C = FC(LayerNorm(M' + q))``.
+    """TM-Eq. 4-5: attention of a visual query over the encoded memory, ``C = FC(LayerNorm(M' + q))``.
 
     Rows without any valid node get a zero context; their attention is run unmasked (on zeros) only so
     that no softmax over an all-masked row produces NaN values or gradients.

@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from autonav.config import ConfigValueError, bounded, check_bounds
 from autonav.data.shards import INDEX_NAME, FrameShards, field_specs, read_index, write_index, write_shard
 from autonav.errors import ConfigError
 from autonav.sim.agent import AgentState, wrap_angle
@@ -67,43 +68,36 @@ _ANCHOR_TRIES = 200
 class PairConfig:
     """What to sample: how many triplets from which scenes, and what counts as close / far."""
 
-    scenes: int = 8
+    scenes: int = bounded(8, ge=1)
     """Number of scenes, the first ones of ``split``."""
     triplets: int = 1024
     """Triplets in total, spread evenly over the scenes."""
     split: str = "train"
     """Scene split: ``train``, ``val`` or ``test``."""
-    positive_distance: float = 1.0
+    positive_distance: float = bounded(1.0, gt=0.0)
     """A positive lies at most this far (geodesic, metres) from its anchor."""
-    positive_yaw: float = 45.0
+    positive_yaw: float = bounded(45.0, ge=0.0, le=180.0)
     """A positive's heading differs from the anchor's by at most this many degrees."""
     negative_distance: float = 3.0
     """A negative lies farther than this (geodesic, metres) from its anchor."""
-    workers: int = 2
+    workers: int = bounded(2, ge=0)
     """Collection processes (one simulator each); 0 or 1 collects in this process."""
-    triplets_per_shard: int = 128
+    triplets_per_shard: int = bounded(128, ge=1)
     """Largest shard; each scene's triplets are cut into shards of at most this many."""
     seed: int = 0
     """Seeds every draw; shard ``j`` depends only on ``(seed, j)``."""
 
     def __post_init__(self) -> None:
+        check_bounds(self)
         if self.split not in SPLITS:
-            raise ValueError(f"split: expected one of {list(SPLITS)}, got {self.split!r}")
-        if not 1 <= self.scenes <= len(SPLITS[self.split]):
-            raise ValueError(f"scenes: expected an int in [1, {len(SPLITS[self.split])}], got {self.scenes}")
+            raise ConfigValueError("split", f"expected one of {list(SPLITS)}, got {self.split!r}")
+        if self.scenes > len(SPLITS[self.split]):
+            raise ConfigValueError("scenes", f"expected an int in [1, {len(SPLITS[self.split])}], got {self.scenes}")
         if self.triplets < self.scenes:
-            raise ValueError(f"triplets: expected >= scenes ({self.scenes}), got {self.triplets}")
-        if self.triplets_per_shard < 1:
-            raise ValueError(f"triplets_per_shard: expected >= 1, got {self.triplets_per_shard}")
-        if self.workers < 0:
-            raise ValueError(f"workers: expected >= 0, got {self.workers}")
-        if not self.positive_distance > 0:
-            raise ValueError(f"positive_distance: expected > 0 metres, got {self.positive_distance}")
+            raise ConfigValueError("triplets", f"expected >= scenes ({self.scenes}), got {self.triplets}")
         if not self.negative_distance > self.positive_distance:
-            raise ValueError(f"negative_distance: expected > positive_distance ({self.positive_distance}), "
-                             f"got {self.negative_distance}")
-        if not 0 <= self.positive_yaw <= 180:
-            raise ValueError(f"positive_yaw: expected [0, 180] degrees, got {self.positive_yaw}")
+            raise ConfigValueError("negative_distance", f"expected > positive_distance ({self.positive_distance}), "
+                                   f"got {self.negative_distance}")
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,10 @@
 """The thread policy: the one place that sets torch's intra-op threads (issue 12, item 2).
 
-A run that starts ``P`` processes (itself included) on ``C`` cores gives each ``max(1, C // P)``
-threads, so threads x processes <= cores whenever P <= C: OpenMP threads that outnumber the cores spin
-against each other and a Stage 1 step slowed from 218 ms to 0.75-2.4 s. Worker processes (data, env,
-eval workers) run 1 thread: they are counted in ``P`` and spend their time in the renderer.
+A run that starts ``P`` processes (itself included) on ``C`` cores gives each ``C // P`` threads when
+that is at least :data:`MIN_PARALLEL_THREADS`, else 1; so threads x processes <= cores whenever P <= C:
+OpenMP threads that outnumber the cores spin against each other and a Stage 1 step slowed from 218 ms
+to 0.75-2.4 s. Worker processes (data, env, eval workers) run 1 thread: they are counted in ``P`` and
+spend their time in the renderer.
 
 ``OMP_WAIT_POLICY=PASSIVE`` makes idle OpenMP threads sleep instead of spinning for ~300k iterations
 after every parallel region. On this 2-core machine with other users' jobs running (load average 6-7,
@@ -33,6 +34,15 @@ CHILD_ENV = {"OMP_WAIT_POLICY": "PASSIVE"}
 
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", **CHILD_ENV}
 """Environment of a worker process: one thread from the start, before torch is imported."""
+
+
+MIN_PARALLEL_THREADS = 4
+"""Fewer threads per process than this and the policy gives 1. Our ops are small (64x64 images, batches
+of 32): on this 2-core machine 2 threads (``OMP_WAIT_POLICY=PASSIVE``) were slower than 1 even with the
+machine to themselves, for a bf16 Stage 1 step (165 against 124 ms; 786 against 171 ms next to a busy
+2-thread process; ``benchmarks/stage1_speed.py --variants new new-1thr``) and for a BC-sized GRU update
+(85-98 against 72-75 ms). With spinning waits 2 threads gained 7 % quiet and lost 16x beside a busy
+process. Larger per-process shares (a big machine) keep the plain ``C // P``; ``--threads`` overrides."""
 
 
 EVAL_ENVS = 0
@@ -84,7 +94,8 @@ def plan_threads(processes: int = 1, cores: int | None = None, threads: int | No
         if chosen < 1:
             raise ValueError(f"threads: expected >= 1, got {chosen}")
         return chosen
-    return max(1, (cores or available_cores()) // processes)
+    share = (cores or available_cores()) // processes
+    return share if share >= MIN_PARALLEL_THREADS else 1
 
 
 def configure_threads(processes: int = 1, threads: int | None = None) -> int:
