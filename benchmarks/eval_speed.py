@@ -34,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from rollout_speed import RAW_FRAMES, raw_rate, raw_views  # noqa: E402
 
 from autonav.retrain.agent import load_agent  # noqa: E402
-from autonav.retrain.evaluate import agent_search_config, evaluate_agent, make_episodes, task_config  # noqa: E402
+from autonav.retrain.evaluate import agent_task, evaluate_agent, make_episodes  # noqa: E402
 from autonav.sim.simulator import Simulator  # noqa: E402
 from autonav.sim.splits import scene_seeds  # noqa: E402
 from autonav.utils.threads import available_cores, configure_threads  # noqa: E402
@@ -62,11 +62,11 @@ def main() -> None:
     configure_threads(processes=1, threads=1)  # the learner's forward: one thread beside the env workers
     load_before = os.getloadavg()
     agent = load_agent(args.checkpoint)
-    config = agent_search_config(agent, str(args.checkpoint))
-    temperature = (float(config.retrain.temperature) if args.temperature is None else args.temperature)
-    task = task_config(config)
-    episodes = make_episodes("test", args.episodes, 0, config)
-    sim = Simulator(int(scene_seeds("test", 1)[0]), config.sim)
+    spec = agent_task(agent, str(args.checkpoint))  # the agent's own camera, step limit and reward
+    temperature = agent.acting_temperature() if args.temperature is None else args.temperature
+    task = spec.env_config()
+    episodes = make_episodes("test", args.episodes, 0, spec)
+    sim = Simulator(int(scene_seeds("test", 1)[0]), spec.sim)
     views = raw_views(sim, RAW_FRAMES, seed=0)
     raw_rate(sim, views[:20])
     cores = available_cores()

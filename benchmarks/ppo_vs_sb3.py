@@ -42,7 +42,7 @@ from autonav.evaluation import EvalState, evaluate
 from autonav.metrics import format_summary
 from autonav.retrain.agent import AgentPolicy, frozen_view, load_agent, new_policy
 from autonav.retrain.evaluate import (
-    agent_search_config,
+    agent_task,
     json_safe,
     make_episodes,
     task_config,
@@ -178,8 +178,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     config = load_search_config(args.config)
-    if args.checkpoint is not None:  # the agent's own camera and sizes
-        config = agent_search_config(load_agent(args.checkpoint), str(args.checkpoint))
+    if args.checkpoint is not None:  # the agent's own camera, step limit and reward; PPO from --config
+        spec = agent_task(load_agent(args.checkpoint), str(args.checkpoint))
+        config = dataclasses.replace(config, sim=spec.sim, retrain=dataclasses.replace(
+            config.retrain, max_steps=spec.max_steps, reward=spec.reward))
     overrides = {k: v for k, v in (("num_envs", args.num_envs), ("num_steps", args.num_steps),
                                     ("num_epochs", args.epochs), ("num_minibatches", args.minibatches))
                  if v is not None}

@@ -45,7 +45,6 @@ from autonav.search_space import (
     FullMixture,
     Supernet,
     TwoPath,
-    build_encoder,
     build_supernet,
 )
 
@@ -157,8 +156,7 @@ def bench_space(space: str, args: argparse.Namespace, device: torch.device) -> d
         seed = args.seed + i
         paths = TwoPath(seed=seed).sample(net)
         for arch in (tuple(c.indices[0] for c in paths), tuple(c.indices[1] for c in paths)):
-            encoder = build_encoder(Architecture.from_indices(space, arch, args.in_channels, args.image_size),
-                                    args.feature_dim, supernet=net).to(device)
+            encoder = net.extract(Architecture.from_indices(space, arch, args.in_channels, args.image_size)).to(device)
             encoder.requires_grad_(not search)
             results["standalone"].append(measure(encoder, lambda: encoder(x), device, args.repeats))
             fixed = FixedPath(arch)

@@ -9,7 +9,7 @@ Layers, lowest first (same-layer imports are allowed, downward imports are the p
     auxiliary                    autonav.auxiliary
     policy                       autonav.policy
     rl                           autonav.rl
-    search/retrain/topological   autonav.search, autonav.retrain, autonav.topological
+    search/retrain/topological   autonav.search, autonav.retrain, autonav.topological, autonav.agents
     commands                     autonav.commands, autonav.cli
 
 The top-level modules sit where their imports put them: ``episodes`` (episode sets over sim scenes),
@@ -41,7 +41,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("auxiliary", ("autonav.auxiliary",)),
     ("policy", ("autonav.policy",)),
     ("rl", ("autonav.rl",)),
-    ("search/retrain/topological", ("autonav.search", "autonav.retrain", "autonav.topological")),
+    ("search/retrain/topological", ("autonav.search", "autonav.retrain", "autonav.topological", "autonav.agents")),
     ("commands", ("autonav.commands", "autonav.cli")),
 )
 

@@ -21,7 +21,6 @@ from autonav.search.config import SearchConfig
 from autonav.search_space import (
     Architecture,
     baseline_architecture,
-    build_encoder,
     build_supernet,
     save_architecture,
 )
@@ -90,7 +89,8 @@ def test_three_stages_write_the_documented_files(trained: dict[str, Path]) -> No
     raw = torch.load(out / "agent.pt", map_location="cpu", weights_only=True)  # plain data and tensors only
     assert raw["format"] == "autonav-agent" and raw["stage"] == "ppo" and raw["channels"] == ["rgb", "depth"]
     assert raw["architecture"]["arch_string"] == "S:c7-c3-c3-c3" and raw["feature_dim"] == 32
-    assert raw["hidden_size"] == 16 and raw["config"]["retrain"]["ppo"]["total_steps"] == 64
+    # agent.pt stores the task spec it needs to be evaluated (format 2), not the whole config tree
+    assert raw["hidden_size"] == 16 and raw["config"]["max_steps"] == 40 and "retrain" not in raw["config"]
     agent = load_agent(out / "agent.pt")
     assert agent.provenance["ppo_steps"] == 64 and not agent.blind
 
@@ -209,7 +209,7 @@ def test_inherit_supernet_copies_the_chosen_paths(trained: dict[str, Path]) -> N
     out = files["root"] / "inherit"
     assert retrain(files["config"], files["arch"], out, "--inherit-supernet", str(search_run), "--stages", "bc",
                    "--data-dir", str(files["out"] / "data")) == 0
-    expected = build_encoder(baseline_architecture(4, 32), 32, supernet=supernet).state_dict()
+    expected = supernet.extract(baseline_architecture(4, 32)).state_dict()
     agent = load_checkpoint(out / "bc" / "agent.pt")
     assert same_state(expected, agent["encoder"]) and "supernet" in agent["provenance"]["encoder_source"]
 

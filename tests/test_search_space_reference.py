@@ -26,7 +26,8 @@ from autonav.search_space import (
     resnet18_architecture,
     save_architecture,
 )
-from autonav.search_space.ops import BasicBlock, LayerSpec
+from autonav.search_space.blocks import BasicBlock
+from autonav.search_space.ops import LayerSpec
 
 R18_STRING = "R18:" + "-".join(["b3"] * 8)
 

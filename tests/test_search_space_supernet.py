@@ -235,7 +235,7 @@ def test_standalone_encoder_with_inherited_weights_matches_single_path(space: st
     x = _x(seed=4)
     for indices in sample_architectures(space, 3, 0):
         arch = net.architecture(indices)
-        encoder = build_encoder(arch, feature_dim=16, supernet=net)
+        encoder = net.extract(arch)
         with torch.no_grad():
             mine, theirs = encoder(x), net(x, indices)
         # The standalone encoder runs channels-last kernels: the same function up to summation order.
@@ -246,7 +246,7 @@ def test_standalone_encoder_with_inherited_weights_matches_single_path(space: st
     with torch.no_grad():
         assert not torch.allclose(fresh(x).feature, net(x, indices).feature)
     with pytest.raises(ArchitectureError, match="image_size: architecture has"):
-        build_encoder(Architecture(space, arch.ops, 4, 96), feature_dim=16, supernet=net)
+        net.extract(Architecture(space, arch.ops, 4, 96))
 
 
 def test_derive_is_argmax_beta_and_carries_beta(net_s: Supernet) -> None:

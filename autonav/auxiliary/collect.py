@@ -27,19 +27,16 @@ starts with a new episode (the last episode of a shard is cut at the shard's end
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import multiprocessing as mp
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from autonav.config import ConfigValueError, bounded, check_bounds
-from autonav.data.shards import INDEX_NAME, FrameShards, field_specs, read_index, write_index, write_shard
+from autonav.data.collect import ShardJob, collect_shards, json_plain, shard_file
 from autonav.errors import ConfigError
 from autonav.sim.agent import Action, AgentState
 from autonav.sim.expert import ShortestPathExpert
@@ -47,7 +44,6 @@ from autonav.sim.normals import normals_from_depth
 from autonav.sim.simulator import SimConfig, Simulator
 from autonav.sim.worker_cache import close_worker_simulator, worker_simulator
 from autonav.sim.splits import SPLITS, scene_seeds
-from autonav.utils.workers import ignore_sigint
 
 COLLECTION_VERSION = 1
 RANDOM_WALK_PROBS = (0.5, 0.25, 0.25)
@@ -79,12 +75,11 @@ class CollectionSettings:
 
 
 @dataclass(frozen=True)
-class _Job:
-    shard: int
+class _Work:
+    """What the worker needs for one shard besides its number and frame count (``ShardJob.work``)."""
+
     scene: int
-    frames: int
     seed: int
-    path: str
     sim: dict[str, Any]
     settings: dict[str, Any]
 
@@ -101,13 +96,14 @@ def _pick_goal(sim: Simulator, start: tuple[float, float], rng: np.random.Genera
     return None
 
 
-def _collect_shard(job: _Job) -> dict[str, Any]:
-    """Generate and write one shard; returns its index entry (runs in a worker process)."""
-    settings = CollectionSettings(**{**job.settings, "random_walk_steps": tuple(job.settings["random_walk_steps"])})
-    sim = worker_simulator(job.scene, job.sim)
-    far = float(job.sim["far"])
-    hfov = float(job.sim["hfov"])
-    rng = np.random.default_rng(np.random.SeedSequence([job.seed, job.shard]))
+def _collect_shard(job: ShardJob) -> dict[str, np.ndarray]:
+    """Generate one shard's arrays (runs in a worker process; :func:`collect_shards` writes them)."""
+    work: _Work = job.work
+    assert job.frames is not None
+    settings = CollectionSettings(**{**work.settings, "random_walk_steps": tuple(work.settings["random_walk_steps"])})
+    sim = worker_simulator(work.scene, work.sim)
+    hfov = float(work.sim["hfov"])
+    rng = np.random.default_rng(np.random.SeedSequence([work.seed, job.shard]))
     rows: dict[str, list[Any]] = {k: [] for k in ("rgb", "depth", "normals", "action", "episode_start",
                                                     "collided", "expert", "episode", "pose")}
     episode_id = job.shard * 100_000
@@ -163,12 +159,15 @@ def _collect_shard(job: _Job) -> dict[str, Any]:
         "collided": np.asarray(rows["collided"][:n], dtype=bool),
         "expert": np.asarray(rows["expert"][:n], dtype=bool),
         "episode": np.asarray(rows["episode"][:n], dtype=np.int32),
-        "scene": np.full(n, job.scene, dtype=np.int32),
+        "scene": np.full(n, work.scene, dtype=np.int32),
         "pose": np.asarray(rows["pose"][:n], dtype=np.float32),
     }
-    write_shard(job.path, arrays)
-    return {"shard": job.shard, "file": Path(job.path).name, "frames": n, "scene": job.scene,
-            "stats": _shard_stats(arrays, far), "fields": field_specs(arrays)}
+    return arrays
+
+
+def _summarise(job: ShardJob, arrays: Sequence[dict[str, np.ndarray]]) -> dict[str, Any]:
+    """The shard's index entry beyond ``file`` and ``frames``: its scene and summary statistics."""
+    return {"scene": job.work.scene, "stats": _shard_stats(arrays[-1], float(job.work.sim["far"]))}
 
 
 def _shard_stats(arrays: dict[str, np.ndarray], far: float) -> dict[str, float]:
@@ -183,21 +182,6 @@ def _shard_stats(arrays: dict[str, np.ndarray], far: float) -> dict[str, float]:
     }
 
 
-def _existing_entry(path: Path, frames: int, scene: int, far: float) -> dict[str, Any] | None:
-    """Index entry of an already written shard, or None if it is missing or unreadable."""
-    if not path.is_file():
-        return None
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except Exception:  # a foreign or damaged file: regenerate it
-        return None
-    if any(v.shape[0] != frames for v in arrays.values()) or "depth" not in arrays:
-        return None
-    return {"shard": -1, "file": path.name, "frames": frames, "scene": scene, "stats": _shard_stats(arrays, far),
-            "fields": field_specs(arrays)}
-
-
 def collect_frames(
     out_dir: str | Path,
     split: str,
@@ -210,13 +194,15 @@ def collect_frames(
     settings: CollectionSettings | None = None,
     sim_config: SimConfig | None = None,
     progress: bool = True,
+    resume: bool = True,
 ) -> Path:
     """Collect ``frames`` frames from the first ``num_scenes`` scenes of ``split`` into ``out_dir``; returns it.
 
-    Reuse: if ``out_dir`` holds a complete index made with the same arguments, nothing is collected; a
-    partial one (interrupted run) is resumed, keeping the shards already written. An index made with other
-    arguments is an error (pick another folder). ``workers`` > 1 runs that many processes, each with one
-    simulator; 0 or 1 collects in this process. ``image_size`` is ``S`` or ``(H, W)``.
+    Reuse (the rule of :mod:`autonav.data.collect`): if ``out_dir`` holds a complete index made with the
+    same arguments, nothing is collected; a partial one (interrupted run) is resumed, keeping the shards
+    already written (``resume=False`` refuses it instead). An index made with other arguments is an error
+    (pick another folder). ``workers`` > 1 runs that many processes, each with one simulator; 0 or 1
+    collects in this process. ``image_size`` is ``S`` or ``(H, W)``.
     """
     settings = settings or CollectionSettings()
     if split not in SPLITS:
@@ -232,62 +218,14 @@ def collect_frames(
     num_shards = math.ceil(frames / settings.shard_frames)
     counts = [settings.shard_frames] * (num_shards - 1) + [frames - settings.shard_frames * (num_shards - 1)]
     shard_scene = [scenes[j * len(scenes) // num_shards] for j in range(num_shards)]  # scene-major blocks
-    provenance = json.loads(json.dumps({
+    provenance = json_plain({
         "kind": "auxiliary-frames", "version": COLLECTION_VERSION, "split": split, "num_scenes": num_scenes,
         "scenes": scenes, "frames": frames, "image_size": list(size), "seed": seed,
         "settings": dataclasses.asdict(settings), "sim": sim_dict,
-    }))
-    out_dir = Path(out_dir)
-    index_path = out_dir / INDEX_NAME
-    if index_path.is_file():
-        index = read_index(out_dir)
-        if index.get("provenance") != provenance:
-            raise ConfigError(f"{index_path}: frames were collected with other settings "
-                              f"({_first_difference(index.get('provenance', {}), provenance)}); "
-                              "use another folder or delete this one")
-        if index["complete"]:
-            return out_dir
-    out_dir.mkdir(parents=True, exist_ok=True)
-    names = [f"shard_{j:05d}.npz" for j in range(num_shards)]
-    planned = [{"file": names[j], "frames": counts[j], "scene": shard_scene[j]} for j in range(num_shards)]
-    write_index(out_dir, shards=planned, fields={}, image_size=size, provenance=provenance, complete=False)
-
-    entries: list[dict[str, Any] | None] = [
-        _existing_entry(out_dir / names[j], counts[j], shard_scene[j], sim_cfg.far) for j in range(num_shards)]
-    jobs = [_Job(j, shard_scene[j], counts[j], seed, str(out_dir / names[j]), sim_dict, dataclasses.asdict(settings))
-            for j in range(num_shards) if entries[j] is None]
-    done = sum(counts[j] for j in range(num_shards) if entries[j] is not None)
-    bar = tqdm(total=frames, initial=done, unit="frame", desc=f"collect {split}", disable=not progress,
-               dynamic_ncols=True)
-    try:
-        if workers > 1 and len(jobs) > 1:
-            ctx = mp.get_context("spawn")  # no fork after torch / PyBullet state exists in the parent
-            with ctx.Pool(min(workers, len(jobs)), initializer=ignore_sigint) as pool:
-                for entry in pool.imap_unordered(_collect_shard, jobs):
-                    entries[entry["shard"]] = entry
-                    bar.update(entry["frames"])
-        else:
-            try:
-                for job in jobs:
-                    entries[job.shard] = _collect_shard(job)
-                    bar.update(job.frames)
-            finally:
-                close_worker_simulator()
-    finally:
-        bar.close()
-    final = [e for e in entries if e is not None]
-    fields = final[0]["fields"]
-    for e in final:
-        e.pop("shard")
-        if e.pop("fields") != fields:
-            raise ConfigError(f"{out_dir / e['file']}: fields differ from the other shards (delete it and rerun)")
-    write_index(out_dir, shards=final, fields=fields, image_size=size, provenance=provenance, complete=True)
-    FrameShards(out_dir)  # the index we just wrote must read back
-    return out_dir
-
-
-def _first_difference(old: dict[str, Any], new: dict[str, Any]) -> str:
-    for key in sorted(set(old) | set(new)):
-        if old.get(key) != new.get(key):
-            return f"{key}: {old.get(key)!r} there, {new.get(key)!r} now"
-    return "unknown difference"
+    })
+    work = {scene: _Work(scene, seed, sim_dict, dataclasses.asdict(settings)) for scene in set(shard_scene)}
+    jobs = [ShardJob(j, (shard_file(j),), work[shard_scene[j]], counts[j]) for j in range(num_shards)]
+    collect_shards(out_dir, jobs, provenance, _collect_shard, summarise=_summarise, cleanup=close_worker_simulator,
+                   image_size=size, workers=workers, resume=resume, progress=progress, desc=f"collect {split}",
+                   unit="frame")
+    return Path(out_dir)

@@ -12,7 +12,8 @@ Each iteration:
 Everything random is either seeded from ``config.seed`` (data order, path sampling, augmentation, head
 initialisation) or saved in the checkpoint (torch / numpy / python global RNG states, the training
 generator, the stream position), so ``resume=True`` after an interruption ends at exactly the weights of an
-uninterrupted run with the same seed.
+uninterrupted run with the same seed. The loop is :class:`autonav.utils.training.TrainingLoop` (checkpoint
+kind ``supernet`` or ``encoder``; evaluation is its validation, every ``eval_every`` steps and at the end).
 
 Files under ``out_dir``: ``checkpoint.pt`` (latest, atomic), ``encoder.pt`` and ``heads.pt`` (final
 weights), ``tb/`` (TensorBoard scalars), ``eval/`` (metrics JSON and PNG grids).
@@ -22,7 +23,7 @@ from __future__ import annotations
 
 import math
 import random
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,7 +32,6 @@ import numpy as np
 import torch
 from torch import nn
 from torch.utils.tensorboard import SummaryWriter
-from tqdm import tqdm
 
 from autonav.auxiliary.batch import augment, pairs_from_numpy
 from autonav.auxiliary.config import AuxiliaryConfig
@@ -48,8 +48,9 @@ from autonav.config import to_dict
 from autonav.data.shards import FrameShards
 from autonav.errors import ArchitectureError, CheckpointError, ConfigError
 from autonav.search_space.strategies import UniformPath
-from autonav.utils.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
+from autonav.utils.checkpoint import atomic_write_json, save_checkpoint
 from autonav.utils.precision import autocast_context, fp32_modules, resolve_precision
+from autonav.utils.training import StepCallback, TrainingLoop
 
 CHECKPOINT = "checkpoint.pt"
 # Settings that change what a step computes: a resumed run must use the values it was started with.
@@ -58,8 +59,6 @@ _RESUME_KEYS = ("batch_size", "lr", "weight_decay", "weights", "decoder_width", 
                 "precision")
 _BEFORE_KEY = {"decoder_bilinear_levels": 0, "precision": "fp32"}
 """What a checkpoint written before a key existed computed with."""
-
-StepCallback = Callable[[int, dict[str, float]], None]
 
 
 @dataclass
@@ -160,7 +159,7 @@ def _set_rng_state(state: dict[str, Any], generator: torch.Generator) -> None:
     generator.set_state(state["generator"])
 
 
-def _check_resume(state: dict[str, Any], config: AuxiliaryConfig, kind: str, data: FrameShards, path: Path) -> None:
+def _check_resume(state: dict[str, Any], config: AuxiliaryConfig, data: FrameShards, path: Path) -> None:
     saved = state.get("config", {})
     now = to_dict(config)
     for key in _RESUME_KEYS:
@@ -168,8 +167,6 @@ def _check_resume(state: dict[str, Any], config: AuxiliaryConfig, kind: str, dat
         if before != now[key]:
             raise CheckpointError(f"{path}: config.{key} was {before!r} when this run started, now "
                                   f"{now[key]!r} (use the original value or a fresh out_dir)")
-    if state.get("kind") != kind:
-        raise CheckpointError(f"{path}: checkpoint holds a {state.get('kind')}, but a {kind} was passed")
     if state.get("data_frames") != data.num_frames:
         raise CheckpointError(f"{path}: trained on {state.get('data_frames')} frames, data now has "
                               f"{data.num_frames} (use the same frame store)")
@@ -223,13 +220,14 @@ def train_auxiliary(
     optimizer = torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay)
     generator = torch.Generator().manual_seed(config.seed)
     stream = pair_stream(data, config.batch_size, config.seed, buffer_shards=config.buffer_shards)
-    history: list[dict[str, float]] = []
     evaluations: list[dict[str, Any]] = []
-    start = 0
     ckpt_path = out_dir / CHECKPOINT
-    if resume and ckpt_path.is_file():
-        state = load_checkpoint(ckpt_path)
-        _check_resume(state, config, kind, data, ckpt_path)
+    loop = TrainingLoop(kind, ckpt_path, config.iterations, log_every=config.log_every,
+                        checkpoint_every=config.checkpoint_every, validate_every=config.eval_every, prefix="loss",
+                        progress=config.progress, desc=f"aux {kind}")
+
+    def load(state: dict[str, Any]) -> None:
+        _check_resume(state, config, data, ckpt_path)
         _load_into(model, state["model"], kind, ckpt_path)
         _load_into(heads, state["heads"], "heads", ckpt_path)
         try:
@@ -238,22 +236,34 @@ def train_auxiliary(
             raise CheckpointError(f"{ckpt_path}: optimiser state does not match ({err})") from None
         stream.load_state_dict(state["stream"])
         _set_rng_state(state["rng"], generator)
-        start = int(state["iteration"])
-        history = list(state.get("history", []))
-        evaluations = list(state.get("evaluations", []))
+        evaluations[:] = state.get("evaluations", [])
+
+    if resume:
+        loop.resume(load)
     mean_depth = training_mean_depth(data) if eval_shards is not None else float("nan")
 
-    def save(iteration: int) -> None:
-        save_checkpoint(ckpt_path, {
-            "iteration": iteration, "kind": kind, "config": to_dict(config), "data_frames": data.num_frames,
-            "model": model.state_dict(), "heads": heads.state_dict(), "optimizer": optimizer.state_dict(),
-            "rng": _rng_state(generator), "stream": stream.state_dict(),
-            "history": history, "evaluations": evaluations,
-        })
+    def state() -> dict[str, Any]:
+        return {"config": to_dict(config), "data_frames": data.num_frames, "model": model.state_dict(),
+                "heads": heads.state_dict(), "optimizer": optimizer.state_dict(), "rng": _rng_state(generator),
+                "stream": stream.state_dict(), "evaluations": evaluations}
 
-    def evaluate(iteration: int) -> None:
-        if eval_shards is None:
-            return
+    def step() -> dict[str, float]:
+        np_batch = stream.next_batch()
+        batch = pairs_from_numpy(np_batch, far, config.mask_collisions)
+        batch = augment(batch, generator, flip=config.hflip, jitter=config.color_jitter)
+        arch = sample_path(model, generator) if supernet else None  # a_i ~ U (AN-Eq. 10)
+        optimizer.zero_grad(set_to_none=True)  # unsampled ops keep grad None: no Adam step for them
+        with autocast_context(precision, device), fp32_modules(model, heads):
+            out = encode(model, batch.encoder_input(), arch)
+            losses = heads.losses(out.feature_map, out.feature, batch)  # AN-Eq. 4-8, in fp32
+        loss = total_loss(losses, config.weights)  # AN-Eq. 9
+        loss.backward()
+        optimizer.step()
+        return {k: float(v.detach()) for k, v in losses.items()} | {"total": float(loss.detach())}
+
+    def evaluate(iteration: int) -> dict[str, float]:
+        """Metrics and a PNG grid per evaluated path; recorded here (``evaluations``), so the loop logs nothing."""
+        assert eval_shards is not None
         archs: list[list[int] | None] = [None]
         if supernet:
             # the same paths at every evaluation, drawn from their own seed, not from the training RNG
@@ -270,51 +280,12 @@ def train_auxiliary(
             for name, value in metrics.items():
                 writer.add_scalar(f"eval{j}/{name}", value, iteration)
         atomic_write_json(out_dir / "eval" / "metrics.json", evaluations)
+        return {}
 
-    writer = SummaryWriter(str(out_dir / "tb"), purge_step=start if start > 0 else None)
-    window: dict[str, list[float]] = {}
-    bar = tqdm(total=config.iterations, initial=start, desc=f"aux {kind}", disable=not config.progress,
-               dynamic_ncols=True, leave=False)
+    writer = loop.writer = SummaryWriter(str(out_dir / "tb"), purge_step=loop.iteration or None)
     try:
-        for it in range(start, config.iterations):
-            np_batch = stream.next_batch()
-            batch = pairs_from_numpy(np_batch, far, config.mask_collisions)
-            batch = augment(batch, generator, flip=config.hflip, jitter=config.color_jitter)
-            arch = sample_path(model, generator) if supernet else None  # a_i ~ U (AN-Eq. 10)
-            optimizer.zero_grad(set_to_none=True)  # unsampled ops keep grad None: no Adam step for them
-            with autocast_context(precision, device), fp32_modules(model, heads):
-                out = encode(model, batch.encoder_input(), arch)
-                losses = heads.losses(out.feature_map, out.feature, batch)  # AN-Eq. 4-8, in fp32
-            loss = total_loss(losses, config.weights)  # AN-Eq. 9
-            loss.backward()
-            optimizer.step()
-
-            step_values = {k: float(v.detach()) for k, v in losses.items()} | {"total": float(loss.detach())}
-            for k, v in step_values.items():
-                window.setdefault(k, []).append(v)
-            iteration = it + 1
-            if iteration % config.log_every == 0 or iteration == config.iterations:
-                means = {k: float(np.mean(v)) for k, v in window.items()}
-                for k, v in means.items():
-                    writer.add_scalar(f"loss/{k}", v, iteration)
-                history.append({"iteration": iteration, **means})
-                bar.set_postfix(total=f"{means['total']:.3f}")
-                window = {}
-            if config.eval_every and iteration % config.eval_every == 0 and iteration != config.iterations:
-                evaluate(iteration)
-            if iteration % config.checkpoint_every == 0 and iteration != config.iterations:
-                save(iteration)
-            bar.update(1)
-            if callback is not None:
-                callback(iteration, step_values)
-        finished_before = start >= config.iterations
-        if eval_shards is not None and not (evaluations and evaluations[-1]["iteration"] == config.iterations):
-            evaluate(config.iterations)
-            finished_before = False
-        if not finished_before:
-            save(config.iterations)
+        loop.run(step, state, None if eval_shards is None else evaluate, callback)
     finally:
-        bar.close()
         writer.close()
 
     encoder_path = out_dir / "encoder.pt"
@@ -322,10 +293,9 @@ def train_auxiliary(
     meta = {"kind": kind, "iterations": config.iterations, "config": to_dict(config), "precision": precision}
     save_checkpoint(encoder_path, {"model": model.state_dict(), **meta})
     save_checkpoint(heads_path, {"heads": heads.state_dict(), "tasks": heads.tasks, **meta})
-    last = history[-1] if history else {}
     return AuxiliaryResult(
         model=model, heads=heads, iterations=config.iterations, out_dir=out_dir, checkpoint=ckpt_path,
         precision=precision,
         encoder_path=encoder_path, heads_path=heads_path,
-        losses={k: v for k, v in last.items() if k != "iteration"}, history=history, evaluations=evaluations,
+        losses=loop.last, history=loop.history, evaluations=evaluations,
     )

@@ -6,6 +6,10 @@
 Writes ``results.json`` (Success, SPL, SoftSPL, distance to goal, path length, collisions: mean and 95%
 CI overall and per difficulty band, and every episode's record), ``<stem>_spl_vs_distance.png`` (seed
 Figure 4, bottom) and top-down trajectory maps of the first few episodes in ``<stem>_maps/``.
+
+The checkpoint's format names its agent kind in the registry (:func:`autonav.agents.kind_of_checkpoint`);
+the kind loads it, reads the task spec it carries (env, step limit, reward, success distance, bands: no
+search config is parsed) and scores it on episodes made from that spec. Flags of another kind are refused.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ EPISODES_PER_SCENE = 5
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from autonav.utils.threads import EVAL_ENVS
+    from autonav.agents import add_option_flags
 
     parser = subparsers.add_parser("eval", help="evaluate agent.pt on unseen episodes; write results.json and plots",
                                    description=__doc__.splitlines()[0],
@@ -44,21 +48,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                       help="argmax actions")
     mode.add_argument("--sampled", dest="deterministic", action="store_false",
                       help="sample actions from the policy (at --temperature)")
-    parser.add_argument("--temperature", type=float, default=None,
-                        help="sample from softmax(logits / T) (default: as the agent was validated, its "
-                             "retrain.temperature; 0 = argmax). GRU agents only")
     parser.add_argument("--seed", type=int, default=0, help="seed of sampled actions (default 0)")
     parser.add_argument("--workers", type=int, default=2, help="worker processes (0: this process; default 2)")
-    parser.add_argument("--envs", type=int, default=EVAL_ENVS,
-                        help="GRU agents: envs stepped side by side by the workers, with one batched forward per "
-                             f"step (default {EVAL_ENVS}; 0: each worker plays whole episodes one at a time)")
-    parser.add_argument("--maps", type=int, default=4, help="trajectory maps to draw (default 4)")
+    parser.add_argument("--maps", type=int, default=4,
+                        help="trajectory maps (topological agent: graph pictures) to draw (default 4)")
     parser.add_argument("--bands", default=None,
-                        help="topological agent: comma-separated difficulty bands of generated episodes "
-                             "(default: the agent's task bands, medium = 3-5 m)")
-    parser.add_argument("--max-nodes", default=None,
-                        help="topological agent: node limit N of the graph memory for this evaluation "
-                             "(an integer or 'inf'; default: as trained)")
+                        help="comma-separated difficulty bands of generated episodes (default: the agent's task "
+                             "bands: all three for a GRU agent, medium = 3-5 m for the topological agent)")
+    add_option_flags(parser, "eval")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
@@ -66,101 +63,84 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from autonav.episodes import BANDS, generate_episodes, load_episodes
-    from autonav.errors import ConfigError
-    from autonav.retrain.agent import load_agent
-    from autonav.retrain.evaluate import (
-        agent_search_config,
-        check_split,
-        evaluate_agent,
-        format_table,
-        json_safe,
-        scene_record,
-        summarize,
-        task_config,
-    )
-    from autonav.retrain.plots import plot_spl_vs_distance, save_trajectory_maps
-    from autonav.utils.checkpoint import atomic_write_json
+    from autonav.agents import EvalRun, kind_of_checkpoint, options_from_args
+    from autonav.episodes import generate_episodes, load_episodes, parse_bands
+    from autonav.errors import ConfigError, EpisodeError
+    from autonav.retrain.evaluate import check_split, format_table, json_safe, scene_record, summarize
+    from autonav.retrain.plots import plot_spl_vs_distance
+    from autonav.utils.checkpoint import atomic_write_json, load_checkpoint
 
     check_episode_options(args)
-    if args.workers < 0 or args.maps < 0 or args.envs < 0:
-        raise ConfigError("--workers, --envs and --maps: expected >= 0")
+    if args.workers < 0 or args.maps < 0:
+        raise ConfigError("--workers and --maps: expected >= 0")
     out = Path(args.out)
     if out.suffix != ".json":
         raise ConfigError(f"--out {out}: expected a .json file name")
-    from autonav.utils.checkpoint import load_checkpoint
+    try:
+        bands = parse_bands(args.bands) if args.bands is not None else None
+    except EpisodeError as err:
+        raise ConfigError(f"--{err}") from None
 
     state = load_checkpoint(args.checkpoint)
-    from autonav.topological.checkpoint import is_topological_checkpoint
-
-    if is_topological_checkpoint(state):
-        from autonav.topological.cli import run_topological_eval
-
-        return run_topological_eval(args, state)
-    if args.bands is not None or args.max_nodes is not None:
-        raise ConfigError("--bands and --max-nodes: only for topological agents")
-    agent = load_agent(args.checkpoint)
-    temperature = acting_temperature(args, agent.config)
-    config = agent_search_config(agent, args.checkpoint)
-    task = task_config(config)
+    kind = kind_of_checkpoint(state, args.checkpoint)
+    options = options_from_args(kind, "eval", args, f"{args.checkpoint} is a {kind.name} agent")
+    agent = kind.load(args.checkpoint, state)
+    task = kind.task_spec(agent, args.checkpoint)
+    settings = EvalRun(checkpoint=str(args.checkpoint), split=args.split, deterministic=args.deterministic,
+                       seed=args.seed, workers=args.workers, maps=args.maps)
+    evaluation = kind.evaluator(agent, task, options, settings)
+    bands = bands or list(task.bands)
     if args.episodes_file is not None:
-        episodes = load_episodes(args.episodes_file, sim_config=config.sim)
+        episodes = load_episodes(args.episodes_file, sim_config=task.sim)
         episodes = episodes[: args.episodes] if args.episodes is not None else episodes
         check_split(episodes, args.split, args.episodes_file)
+        if task.task == "imagenav" and any(ep.goal_image_pose is None for ep in episodes):
+            raise ConfigError(f"{args.episodes_file}: ImageNav needs goal_image_pose in every episode")
     else:
-        episodes = generate_episodes(args.split, args.episodes or 100, seed=args.episode_seed, bands=list(BANDS),
-                                     episodes_per_scene=args.episodes_per_scene, sim_config=config.sim,
+        episodes = generate_episodes(args.split, args.episodes or 100, seed=args.episode_seed, bands=bands,
+                                     episodes_per_scene=args.episodes_per_scene, sim_config=task.sim,
                                      scene_offset=args.scene_offset)
 
     start, load = time.perf_counter(), _load_average()
     with tqdm(total=len(episodes), desc=f"eval {args.split}", unit="ep", disable=args.no_progress) as bar:
-        result = evaluate_agent(agent, episodes, task, temperature=temperature, workers=args.workers,
-                                envs=args.envs, seed=args.seed, split=args.split,
-                                record_trajectories=args.maps > 0, progress=bar.update)
+        result = evaluation.run(episodes, bar.update)
     seconds = time.perf_counter() - start
 
     report = summarize(result.records)
-    plot = plot_spl_vs_distance({f"{agent.arch.to_string()} ({agent.stage})": result.records},
-                                out.with_name(f"{out.stem}_spl_vs_distance.png"))
-    maps = save_trajectory_maps(episodes, result.records, result.trajectories or {}, config.sim,
-                                out.with_name(f"{out.stem}_maps"), args.maps, task.success_distance)
+    plot = plot_spl_vs_distance({evaluation.label: result.records}, out.with_name(f"{out.stem}_spl_vs_distance.png"))
+    pictures = evaluation.pictures(episodes, result, out)
     document = {
-        "checkpoint": str(args.checkpoint), "arch_string": agent.arch.to_string(), "stage": agent.stage,
-        "blind": agent.blind, "split": args.split, "mode": "deterministic" if temperature == 0 else "sampled",
-        "temperature": temperature, "seed": args.seed, "episodes_file": args.episodes_file, "episode_seed": args.episode_seed,
-        **scene_record(args, episodes),
+        "checkpoint": str(args.checkpoint), "agent": kind.name, **evaluation.fields(result), "split": args.split,
+        "seed": args.seed, "episodes_file": args.episodes_file, "episode_seed": args.episode_seed,
+        "bands": bands, **scene_record(args, episodes),
         "num_episodes": len(episodes), "workers": args.workers, "seconds": round(seconds, 2),
-        "load_average": load, **report, "files": {"spl_vs_distance": str(plot), "maps": [str(p) for p in maps]},
+        "load_average": load, **report, "files": {"spl_vs_distance": str(plot), **pictures},
     }
     atomic_write_json(out, json_safe(document))
-    print(f"{agent.arch.to_string()} after {agent.stage}{' (blind)' if agent.blind else ''}: {len(episodes)} "
-          f"{args.split} episodes, {document['mode']} actions, {seconds:.1f} s with {args.workers} workers "
-          f"(load average {load})")
+    first, notes = evaluation.console(result, len(episodes), seconds, load)
+    print(first)
     print(format_table(report))
-    print(f"results {out}\nplot    {plot}\nmaps    {out.with_name(f'{out.stem}_maps')}")
+    for line in notes:
+        print(line)
+    print(f"results {out}\nplot    {plot}")
+    for name, files in pictures.items():
+        if files:
+            print(f"{name:<8}{out.with_name(f'{out.stem}_{name}')}")
     return 0
 
 
-def acting_temperature(args: argparse.Namespace, agent_config: dict | None) -> float:
+def acting_temperature(args: argparse.Namespace, trained: float | dict | None) -> float:
     """The evaluation's action rule: 0 (argmax) or a sampling temperature.
 
     ``--deterministic`` is 0, ``--sampled`` is ``--temperature`` or 1; with neither, ``--temperature`` or the
-    agent's own ``retrain.temperature`` (agents written before that setting existed were validated argmax).
+    agent's own: ``trained`` is its validated temperature, or a format-1 config tree whose
+    ``retrain.temperature`` it is (agents written before that setting existed were validated argmax).
     """
-    from autonav.errors import ConfigError
+    from autonav.retrain.agent import legacy_temperature
+    from autonav.retrain.evaluate import acting_temperature as rule
 
-    if args.temperature is not None:
-        if args.deterministic:
-            raise ConfigError("--temperature: not with --deterministic (argmax)")
-        if not 0.0 <= args.temperature <= 10.0:
-            raise ConfigError(f"--temperature: expected 0 (argmax) or a value in (0, 10], got {args.temperature}")
-        return float(args.temperature)
-    if args.deterministic is True:
-        return 0.0
-    if args.deterministic is False:
-        return 1.0
-    retrain = (agent_config or {}).get("retrain") or {}
-    return float(retrain.get("temperature", 0.0))
+    validated = float(trained) if isinstance(trained, (int, float)) else legacy_temperature(trained)
+    return rule(args.deterministic, getattr(args, "temperature", None), validated)
 
 
 def check_episode_options(args: argparse.Namespace) -> None:

@@ -18,7 +18,7 @@ import argparse
 from typing import Any
 
 from autonav.errors import ArchitectureError
-from autonav.search_space.architecture import (
+from autonav.search_space import (
     REFERENCE_ARCHITECTURES,
     Architecture,
     architecture_to_dict,

@@ -10,28 +10,27 @@ holds whole episodes; its arrays are per step:
 (taken), ``label`` float32 [3] (expert soft label), ``episode`` int64 (index in the episode list),
 ``step`` int64, ``scene`` int64 (scene seed).
 
-Shards are written atomically and collection skips shards that already exist, so an interrupted
-collection resumes where it stopped and yields the same data.
+Collection runs through :func:`autonav.data.collect.collect_shards` and follows its resume rule: shards are
+written atomically and collection skips shards that already exist, so an interrupted collection resumes
+where it stopped and yields the same data; a store made with other settings is refused.
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
-from autonav.data.shards import FrameShards, field_specs, read_index, write_index, write_shard
+from autonav.data.collect import ShardJob, collect_shards, shard_file
+from autonav.data.shards import FrameShards
 from autonav.episodes import Episode, episode_from_dict, generate_episodes
 from autonav.config import to_dict
-from autonav.errors import ConfigError, EpisodeError
+from autonav.errors import EpisodeError
 from autonav.policy.bc import Demonstration
 from autonav.sim.simulator import SimConfig
 from autonav.sim.splits import parse_scene_id
-from autonav.utils.workers import ignore_sigint
 
 NUM_MOTION_ACTIONS = 3
 EPISODES_PER_SHARD = 8
@@ -51,9 +50,12 @@ class DemoSet:
         return len(self.demos)
 
 
-def _demonstrate_shard(job: tuple[str, list[dict], int, dict, float, int, int]) -> int:
-    """Worker: walk the episodes of one shard with the expert and write the shard; returns its step count."""
-    path, records, first_index, sim_fields, noise, max_steps, seed = job
+def _demonstrate_shard(job: ShardJob) -> dict[str, np.ndarray]:
+    """Worker: walk the episodes of one shard with the expert; returns the shard's arrays.
+
+    ``job.work`` is ``(episode records, index of the first, SimConfig fields, action_noise, max_steps, seed)``.
+    """
+    records, first_index, sim_fields, noise, max_steps, seed = job.work
     from autonav.envs import PointNavEnv
     from autonav.envs.config import PointNavConfig
     from autonav.sim.expert import ShortestPathExpert
@@ -89,7 +91,7 @@ def _demonstrate_shard(job: tuple[str, list[dict], int, dict, float, int, int]) 
                 t += 1
     finally:
         env.close()
-    return write_shard(path, {k: np.stack(v) for k, v in columns.items()})
+    return {k: np.stack(v) for k, v in columns.items()}
 
 
 def collect_demonstrations(
@@ -104,58 +106,33 @@ def collect_demonstrations(
     max_steps: int = 500,
     workers: int = 2,
     progress: bool = True,
+    resume: bool = True,
 ) -> Path:
-    """Demonstrate ``num_episodes`` train episodes into the shard store ``out_dir`` (resumable, seeded)."""
-    out = Path(out_dir)
+    """Demonstrate ``num_episodes`` train episodes into the shard store ``out_dir`` (seeded); returns it.
+
+    The rule of :mod:`autonav.data.collect`: a complete store made with the same settings is reused, a
+    partial one is resumed shard by shard (``resume=False`` refuses it instead), and a store made with
+    other settings is a ConfigError naming the first differing setting.
+    """
     provenance = {"kind": "demonstrations", "seed": seed, "num_episodes": num_episodes, "num_scenes": num_scenes,
                   "split": "train", "action_noise": action_noise, "bands": list(bands), "max_steps": max_steps,
                   "sim": to_dict(sim)}
-    if (out / "index.json").is_file():
-        index = read_index(out)
-        old = index.get("provenance", {})
-        changed = sorted(k for k in provenance if old.get(k) != provenance[k])
-        if changed:
-            raise ConfigError(f"{out}: holds demonstrations made with other settings ({changed[0]} differs); "
-                              "use another folder")
-        if index.get("complete"):
-            return out
-    out.mkdir(parents=True, exist_ok=True)
-    per_scene = max(1, -(-num_episodes // num_scenes))
-    episodes: list[Episode] = generate_episodes(
-        "train", num_episodes, seed=seed, bands=list(bands), episodes_per_scene=per_scene, sim_config=sim
-    )
-    sim_fields = to_dict(sim)
-    jobs = []
-    for shard, first in enumerate(range(0, len(episodes), EPISODES_PER_SHARD)):
-        records = [ep.to_dict() for ep in episodes[first : first + EPISODES_PER_SHARD]]
-        jobs.append((str(out / f"shard_{shard:05d}.npz"), records, first, sim_fields, action_noise, max_steps, seed))
-    todo = [j for j in jobs if not Path(j[0]).is_file()]
-    # An incomplete index first, so that a resumed (or mistaken) collection can be checked against it.
-    write_index(out, shards=[], fields={}, image_size=[sim.height, sim.width], provenance=provenance, complete=False)
-    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="demonstrations", unit="shard", disable=not progress)
-    if todo:
-        if workers > 1 and len(todo) > 1:
-            with mp.get_context("spawn").Pool(min(workers, len(todo)), initializer=ignore_sigint) as pool:
-                for _ in pool.imap_unordered(_demonstrate_shard, todo):
-                    bar.update(1)
-        else:
-            for job in todo:
-                _demonstrate_shard(job)
-                bar.update(1)
-    bar.close()
-    shards = []
-    fields = None
-    for job in jobs:
-        with np.load(job[0]) as data:
-            shards.append({"file": Path(job[0]).name, "frames": int(data["action"].shape[0])})
-            if fields is None:
-                fields = field_specs({k: data[k] for k in data.files})
-    write_index(
-        out, shards=shards, fields=fields or {}, image_size=[sim.height, sim.width],
-        provenance=provenance,
-        complete=True,
-    )
-    return out
+
+    def plan() -> list[ShardJob]:  # sampling the episodes costs scene builds: only when collecting
+        per_scene = max(1, -(-num_episodes // num_scenes))
+        episodes: list[Episode] = generate_episodes(
+            "train", num_episodes, seed=seed, bands=list(bands), episodes_per_scene=per_scene, sim_config=sim
+        )
+        sim_fields = to_dict(sim)
+        starts = range(0, len(episodes), EPISODES_PER_SHARD)
+        return [ShardJob(shard, (shard_file(shard),),
+                         ([ep.to_dict() for ep in episodes[first:first + EPISODES_PER_SHARD]], first, sim_fields,
+                          action_noise, max_steps, seed))
+                for shard, first in enumerate(starts)]
+
+    collect_shards(out_dir, plan, provenance, _demonstrate_shard, image_size=[sim.height, sim.width], workers=workers,
+                   resume=resume, progress=progress, desc="demonstrations")
+    return Path(out_dir)
 
 
 def load_demonstrations(path: str | Path) -> DemoSet:

@@ -3,7 +3,7 @@
 ``agent.pt`` is what `autonav retrain` writes after each stage and what `autonav eval` loads. It is one
 atomic ``torch.save`` of plain data and tensors, so ``torch.load(..., weights_only=True)`` reads it::
 
-    format, format_version      "autonav-agent", 1
+    format, format_version      "autonav-agent", 2
     architecture                the architecture JSON document (space, ops, in/out sizes, params, MACs)
     feature_dim                 width of the encoder's flat feature
     encoder                     state dict of the standalone encoder (``build_encoder(arch, feature_dim)``)
@@ -16,8 +16,17 @@ atomic ``torch.save`` of plain data and tensors, so ``torch.load(..., weights_on
     action_embed_dim            width of the policy's previous-action embedding (0: no such input;
                                 absent in older files: 32)
     stage                       the last stage the agent went through: "bc", "dagger" or "ppo"
-    config                      the resolved search config (with its ``retrain`` section)
+    config                      the agent's task spec (:class:`~autonav.agents.task.TaskSpec` as plain data:
+                                the env, step limit, reward, success distance and episode bands `autonav eval`
+                                rebuilds), not the search config tree
+    temperature                 the action rule it was validated with (0: argmax; else sampled at that
+                                temperature), the default of `autonav eval`
     provenance                  free-form plain data (seed, stages, encoder source, validation)
+
+Format 1 (still read) stored the whole resolved search config tree under ``config``: the loader derives the
+task spec from its ``sim`` and ``retrain`` sections alone (:func:`task_from_search_tree`, no
+``SearchConfig`` is built, so a later change of the config schema cannot make such an agent unloadable)
+and the temperature from ``retrain.temperature`` (absent: argmax).
 
 Loading rebuilds the encoder from the architecture and checks the weights against it tensor by tensor,
 so a checkpoint whose weights belong to another architecture is a one-line
@@ -37,6 +46,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from autonav.agents.task import TaskSpec, parse_section, tree_section
 from autonav.episodes import Episode
 from autonav.errors import AutonavError, CheckpointError
 from autonav.evaluation import EvalState
@@ -56,7 +66,9 @@ from autonav.search_space import (
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
 
 AGENT_FORMAT = "autonav-agent"
-AGENT_FORMAT_VERSION = 1
+AGENT_FORMAT_VERSION = 2
+READABLE_VERSIONS: tuple[int, ...] = (1, 2)
+"""Format versions :func:`load_agent` reads (1: the config tree instead of the task spec)."""
 NUM_ACTIONS = 3  # PointNav without STOP (the seed's setting)
 RGBD: tuple[str, ...] = ("rgb", "depth")
 FEATURE_SOURCES: tuple[str, ...] = ("map", "projection")
@@ -137,16 +149,61 @@ class TrainedAgent:
     config: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
     feature_source: str = "projection"
+    task: TaskSpec | None = None
+    """The task it is trained for; None: derived from ``config`` (the search config tree the retrain passes)."""
+    temperature: float | None = None
+    """Its validated action rule (0: argmax); None: ``config``'s ``retrain.temperature`` (absent: 0)."""
 
     @property
     def view(self) -> nn.Module:
         """The encoder as the policy sees it (its map or projection; zero input when blind)."""
         return frozen_view(self.encoder, self.blind, self.feature_source)
 
+    def task_spec(self, where: str = "agent") -> TaskSpec:
+        """The task spec ``agent.pt`` stores: ``task``, else derived from the ``config`` tree."""
+        return self.task if self.task is not None else task_from_search_tree(self.config, where)
+
+    def acting_temperature(self) -> float:
+        """The temperature it was validated at (the default action rule of `autonav eval`)."""
+        if self.temperature is not None:
+            return float(self.temperature)
+        return legacy_temperature(self.config)
+
+
+def task_from_search_tree(tree: Mapping[str, Any], where: str) -> TaskSpec:
+    """A GRU agent's PointNav task from a search config tree (a format-1 ``config``, or the retrain's own).
+
+    Reads ``sim`` and ``retrain.max_steps`` / ``retrain.reward`` only, each with the default a search config
+    gives it; the rest of the tree is not parsed. Equals ``TaskSpec.from_env_config(task_config(config))``.
+    """
+    from autonav.envs.config import PointNavConfig, RewardConfig
+    from autonav.retrain.config import RetrainConfig
+    from autonav.sim.simulator import SimConfig
+
+    if not isinstance(tree, Mapping):
+        raise CheckpointError(f"{where}: stored config: expected a mapping, got {type(tree).__name__}")
+    sim = parse_section(SimConfig, tree_section(tree, "sim", where), "sim", where)
+    retrain = tree_section(tree, "retrain", where)
+    reward = parse_section(RewardConfig, tree_section(tree, "retrain.reward", where), "retrain.reward", where)
+    max_steps = retrain.get("max_steps", RetrainConfig().max_steps)
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int):
+        raise CheckpointError(f"{where}: stored config is invalid (retrain.max_steps: expected int, got {max_steps!r})")
+    try:
+        return TaskSpec.from_env_config(PointNavConfig(sim=sim, max_steps=max_steps, reward=reward))
+    except ValueError as err:
+        raise CheckpointError(f"{where}: stored config is invalid (retrain.{err})") from None
+
+
+def legacy_temperature(tree: Mapping[str, Any] | None) -> float:
+    """``retrain.temperature`` of a search config tree; trees from before that setting: 0 (argmax)."""
+    retrain = (tree or {}).get("retrain") or {}
+    return float(retrain.get("temperature", 0.0))
+
 
 def save_agent(path: str | Path, agent: TrainedAgent) -> None:
     """Write ``agent`` as ``agent.pt`` (atomic; format in the module docstring)."""
     record = architecture_to_dict(agent.arch, feature_dim=agent.feature_dim)
+    task = agent.task_spec(str(path))
     save_checkpoint(Path(path), {
         "format": AGENT_FORMAT,
         "format_version": AGENT_FORMAT_VERSION,
@@ -162,7 +219,8 @@ def save_agent(path: str | Path, agent: TrainedAgent) -> None:
         "feature_source": agent.feature_source,
         "action_embed_dim": agent.policy.action_embed_dim,
         "stage": agent.stage,
-        "config": agent.config,
+        "config": task.to_dict(),
+        "temperature": agent.acting_temperature(),
         "provenance": agent.provenance,
     })
 
@@ -210,20 +268,35 @@ def check_image_size(agent: TrainedAgent, height: int, width: int, where: str) -
                               f"config renders {[height, width]} (sim.height, sim.width)")
 
 
-def load_agent(path: str | Path) -> TrainedAgent:
-    """Read ``agent.pt``, rebuild encoder and policy, and check every weight against the architecture."""
+def load_agent(path: str | Path, state: Mapping[str, Any] | None = None) -> TrainedAgent:
+    """Read ``agent.pt``, rebuild encoder and policy, and check every weight against the architecture.
+
+    ``state``: the file's contents when the caller has read them already (`autonav eval` does).
+    """
     path = Path(path)
-    state = load_checkpoint(path)
+    state = state if state is not None else load_checkpoint(path)
     if state.get("format") != AGENT_FORMAT:
         raise CheckpointError(f"{path}: not an agent checkpoint (format={state.get('format')!r}; "
                               "expected the agent.pt that `autonav retrain` writes)")
-    if state.get("format_version") != AGENT_FORMAT_VERSION:
-        raise CheckpointError(f"{path}: format_version {state.get('format_version')!r} is not supported "
-                              f"(expected {AGENT_FORMAT_VERSION})")
-    for key in ("architecture", "feature_dim", "encoder", "policy", "hidden_size", "num_actions", "goal_dim",
-                "channels", "blind", "stage"):
+    version = state.get("format_version")
+    if isinstance(version, bool) or version not in READABLE_VERSIONS:
+        raise CheckpointError(f"{path}: format_version {version!r} is not supported (this autonav reads agent "
+                              f"format versions {', '.join(map(str, READABLE_VERSIONS))})")
+    required = ("architecture", "feature_dim", "encoder", "policy", "hidden_size", "num_actions", "goal_dim",
+                "channels", "blind", "stage") + (("config", "temperature") if version >= 2 else ())
+    for key in required:
         if key not in state:
             raise CheckpointError(f"{path}: {key}: required field is missing")
+    if version >= 2:
+        config: dict[str, Any] = {}
+        task = TaskSpec.parse(state["config"], str(path))
+        temperature = state["temperature"]
+        if isinstance(temperature, bool) or not isinstance(temperature, (int, float)) or not temperature >= 0:
+            raise CheckpointError(f"{path}: temperature: expected a number >= 0, got {temperature!r}")
+    else:  # format 1: the whole search config tree; only its task settings are read
+        config = dict(state.get("config") or {})
+        task = task_from_search_tree(config, str(path))
+        temperature = legacy_temperature(config)
     source = state.get("feature_source", "projection")
     if source not in FEATURE_SOURCES:
         raise CheckpointError(f"{path}: feature_source: expected one of {list(FEATURE_SOURCES)}, got {source!r}")
@@ -243,8 +316,8 @@ def load_agent(path: str | Path) -> TrainedAgent:
     policy.eval()
     return TrainedAgent(arch=arch, feature_dim=int(state["feature_dim"]), encoder=encoder, policy=policy,
                         channels=tuple(state["channels"]), blind=bool(state["blind"]), stage=str(state["stage"]),
-                        config=dict(state.get("config") or {}), provenance=dict(state.get("provenance") or {}),
-                        feature_source=source)
+                        config=config, provenance=dict(state.get("provenance") or {}),
+                        feature_source=source, task=task, temperature=float(temperature))
 
 
 def _episode_generator(episode_id: str, seed: int) -> torch.Generator:
@@ -386,15 +459,18 @@ __all__ = [
     "BlindEncoder",
     "FEATURE_SOURCES",
     "MapView",
+    "READABLE_VERSIONS",
     "TrainedAgent",
     "check_image_size",
     "check_sensors",
     "check_weights",
     "choose_actions",
     "frozen_view",
+    "legacy_temperature",
     "load_agent",
     "new_policy",
     "save_agent",
     "state_digest",
+    "task_from_search_tree",
     "view_dim",
 ]

@@ -8,8 +8,9 @@ BPTT chunks with the hidden state carried from chunk to chunk of the same lanes
 (:class:`autonav.policy.chunks.ChunkStream`, the same walk the search's policy step uses), with the
 expert's soft labels as targets (:func:`autonav.policy.bc_loss`).
 
-The whole loop state (iteration, policy, Adam, the stream position and carried state, the validation
-history) is one atomic checkpoint, so a resumed run ends at exactly the weights of an uninterrupted one.
+The loop is :class:`autonav.utils.training.TrainingLoop`; its checkpoint (kind ``retrain-bc``) holds the
+policy, Adam, the stream position and carried state besides the loop's own (iteration, log window,
+validations), so a resumed run ends at exactly the weights of an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from autonav.errors import CheckpointError
 from autonav.policy import (
@@ -40,12 +40,14 @@ from autonav.policy.chunks import ChunkStream
 from autonav.policy.demos import DemoSet
 from autonav.retrain.agent import check_weights
 from autonav.retrain.config import RetrainBCConfig
-from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
+from autonav.utils.training import TrainingLoop
 
 CHECKPOINT = "checkpoint.pt"
+KIND = "retrain-bc"
 _STREAM_SALT = 17
 Validator = Callable[[int], dict[str, Any]]
-"""``validate(iteration) -> summary``: called every ``validation.every`` updates and at the end."""
+"""``validate(iteration) -> summary``: called every ``validate_every`` updates and at the end of the run
+(the :mod:`autonav.utils.training` rule)."""
 
 
 @torch.no_grad()
@@ -90,7 +92,7 @@ class BCTrainer:
     """Behavioural cloning of ``policy`` on precomputed features (module docstring).
 
     ``writer`` (a TensorBoard ``SummaryWriter``) gets ``bc/loss``, ``bc/accuracy`` and the validation's
-    ``val/<metric>``; ``validate`` runs every ``validate_every`` updates and after the last one.
+    ``val/<metric>``; ``validate`` runs every ``validate_every`` updates and at the end of the run.
     """
 
     def __init__(
@@ -104,20 +106,31 @@ class BCTrainer:
                              " (run encode_demonstrations first)")
         self.policy, self.config, self.seed = policy, config, seed
         self.out_dir = Path(out_dir)
-        self.writer, self.validate, self.validate_every, self.progress = writer, validate, validate_every, progress
+        self.writer, self.validate = writer, validate
         self.optimizer = torch.optim.Adam(policy.parameters(), lr=config.lr, betas=config.betas,
                                           weight_decay=config.weight_decay)
         self.stream = ChunkStream(demos, config.chunk_len, config.lanes, policy.hidden_size, seed, _STREAM_SALT)
         self.inflection_coefficient = inflection_coefficient(demos.demos) if config.inflection_weighting else None
         self.blocked = BlockedWeights(demos.demos, config.blocked_weight) if config.blocked_weight != 1.0 else None
-        self.iteration = 0
-        self.validations: list[dict[str, Any]] = []
-        self._window: list[tuple[float, float]] = []
-        self._last = (float("nan"), float("nan"))
+        self.loop = TrainingLoop(KIND, self.out_dir / CHECKPOINT, config.iterations, log_every=config.log_every,
+                                 checkpoint_every=config.checkpoint_every, validate_every=validate_every,
+                                 writer=writer, prefix="bc", progress=progress, desc="retrain bc")
+
+    @property
+    def iteration(self) -> int:
+        return self.loop.iteration
+
+    @iteration.setter
+    def iteration(self, value: int) -> None:
+        self.loop.iteration = value
+
+    @property
+    def validations(self) -> list[dict[str, Any]]:
+        return self.loop.validations
 
     @property
     def checkpoint_path(self) -> Path:
-        return self.out_dir / CHECKPOINT
+        return self.loop.path
 
     def step(self) -> tuple[float, float]:
         """One update on the next (T, N) chunk batch; the carried hidden state is detached."""
@@ -151,61 +164,31 @@ class BCTrainer:
 
     def run(self, resume: bool = True) -> BCResult:
         """Train up to ``config.iterations`` updates, checkpointing and validating on the way."""
-        cfg = self.config
-        if resume and self.checkpoint_path.is_file():
-            self.load_state_dict(load_checkpoint(self.checkpoint_path))
+        if resume:
+            self.loop.resume(self.load_state_dict)
         self.policy.train()
-        bar = tqdm(total=cfg.iterations, initial=self.iteration, desc="retrain bc", unit="it",
-                   disable=not self.progress, leave=False)
-        try:
-            while self.iteration < cfg.iterations:
-                loss, acc = self.step()
-                self.iteration += 1
-                self._window.append((loss, acc))
-                if self.iteration % cfg.log_every == 0:
-                    self._log()
-                    bar.set_postfix(loss=f"{loss:.3f}", acc=f"{acc:.2f}")
-                last = self.iteration == cfg.iterations
-                if self.validate is not None and (last or (self.validate_every and
-                                                            self.iteration % self.validate_every == 0)):
-                    self._validate()
-                if self.iteration % cfg.checkpoint_every == 0 or last:
-                    self.save()
-                bar.update(1)
-        finally:
-            bar.close()
-        if self._window:  # updates since the last log line
-            self._log()
-        loss, acc = self._last
-        return BCResult(policy=self.policy, iterations=self.iteration, loss=loss, accuracy=acc,
-                        validations=list(self.validations))
+        self.loop.run(self._update, self.state_dict, None if self.validate is None else self._validate)
+        last = self.loop.last
+        return BCResult(policy=self.policy, iterations=self.iteration, loss=last.get("loss", float("nan")),
+                        accuracy=last.get("accuracy", float("nan")), validations=list(self.validations))
 
-    def _log(self) -> None:
-        self._last = (float(np.mean([w[0] for w in self._window])), float(np.mean([w[1] for w in self._window])))
-        if self.writer is not None:
-            self.writer.add_scalar("bc/loss", self._last[0], self.iteration)
-            self.writer.add_scalar("bc/accuracy", self._last[1], self.iteration)
-        self._window = []
+    def _update(self) -> dict[str, float]:
+        loss, accuracy = self.step()  # looked up per call: a test may replace ``step`` on the instance
+        return {"loss": loss, "accuracy": accuracy}
 
-    def _validate(self) -> None:
+    def _validate(self, iteration: int) -> dict[str, Any]:
         assert self.validate is not None
-        summary = self.validate(self.iteration)
-        self.validations.append({"iteration": self.iteration, **summary})
-        if self.writer is not None:
-            for name, value in summary.items():
-                self.writer.add_scalar(f"val/{name}", value, self.iteration)
+        summary = self.validate(iteration)
         self.policy.train()
+        return summary
 
-    # -- checkpointing ---------------------------------------------------------------------------------
+    # -- checkpointing (the loop adds its kind, iteration, log window and validations) ------------------
     def state_dict(self) -> dict[str, Any]:
-        return {"kind": "retrain-bc", "iteration": self.iteration, "policy": self.policy.state_dict(),
-                "optimizer": self.optimizer.state_dict(), "stream": self.stream.state_dict(),
-                "validations": self.validations, "seed": self.seed}
+        return {"policy": self.policy.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "stream": self.stream.state_dict(), "seed": self.seed}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         where = str(self.checkpoint_path)
-        if state.get("kind") != "retrain-bc":
-            raise CheckpointError(f"{where}: not a BC checkpoint (kind={state.get('kind')!r})")
         if state.get("seed") != self.seed:
             raise CheckpointError(f"{where}: written with seed {state.get('seed')}, this run has seed {self.seed}")
         check_weights(self.policy, state["policy"], "policy", where)
@@ -214,11 +197,9 @@ class BCTrainer:
         except (ValueError, KeyError) as err:
             raise CheckpointError(f"{where}: optimiser state does not match ({err})") from None
         self.stream.load_state_dict(state["stream"])
-        self.iteration = int(state["iteration"])
-        self.validations = list(state["validations"])
 
     def save(self) -> None:
-        save_checkpoint(self.checkpoint_path, self.state_dict())
+        self.loop.save(self.state_dict)
 
 
 __all__ = ["BCResult", "BCTrainer", "Validator", "encode_demonstrations"]

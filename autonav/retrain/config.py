@@ -24,6 +24,7 @@ from autonav.envs.config import RewardConfig
 from autonav.episodes import BANDS
 from autonav.rl.config import PPOConfig
 from autonav.utils.threads import EVAL_ENVS
+from autonav.utils.training import TruncatedBPTTConfig
 
 STAGES: tuple[str, ...] = ("aux", "bc", "dagger", "ppo")
 """The stages in order: §3.1's auxiliary pretraining, behavioural cloning and PPO fine-tuning, with DAgger
@@ -35,15 +36,12 @@ LR_DECAYS: tuple[str, ...] = ("linear", "constant")
 
 
 @dataclass
-class RetrainBCConfig:
-    """Stage 2 of the retrain: behavioural cloning of the GRU policy on frozen-encoder features."""
+class RetrainBCConfig(TruncatedBPTTConfig):
+    """Stage 2 of the retrain: behavioural cloning of the GRU policy on frozen-encoder features.
 
-    iterations: int = bounded(400, ge=1)
-    """Policy updates in total (one truncated-BPTT batch each); a resumed run continues up to this count."""
-    chunk_len: int = bounded(16, ge=1)
-    """Steps per truncated-BPTT chunk (the hidden state is carried, detached, from chunk to chunk)."""
-    lanes: int = bounded(8, ge=1)
-    """Sequences per batch (the N of a (T, N) batch)."""
+    ``iterations``, ``chunk_len``, ``lanes``, ``grad_clip``, ``checkpoint_every`` (``bc/checkpoint.pt``) and
+    ``log_every`` come from :class:`~autonav.utils.training.TruncatedBPTTConfig`."""
+
     lr: float = bounded(2.5e-4, gt=0.0)
     """Adam learning rate (seed §4.1)."""
     lr_decay: str = "linear"
@@ -61,12 +59,6 @@ class RetrainBCConfig:
     far from its demonstrations (seed 0: final BC loss 0.56 against 0.46 without it; the soft labels' own
     entropy is 0.19), and `benchmarks/navigation_quality.py` at ``compare.yaml`` measured test SPL after BC
     0.631 with it and 0.722 without (3 seeds). So BC and DAgger's retraining use none."""
-    grad_clip: float = bounded(1.0, gt=0.0)
-    """Max gradient norm of a policy update."""
-    checkpoint_every: int = bounded(100, ge=1)
-    """Write ``bc/checkpoint.pt`` every this many updates (and at the end)."""
-    log_every: int = bounded(10, ge=1)
-    """TensorBoard scalars every this many updates."""
     feature_batch: int = bounded(256, ge=1)
     """Frames per encoder forward when the frozen features are precomputed."""
     prev_action_dropout: float = bounded(0.0, ge=0.0, le=1.0)

@@ -48,6 +48,7 @@ import numpy as np
 import torch
 
 from autonav.config import to_dict
+from autonav.data.collect import describe_difference
 from autonav.data.shards import read_index, write_index
 from autonav.utils.files import atomic_write_bytes
 from autonav.utils.workers import ignore_sigint
@@ -373,10 +374,10 @@ def existing_round(data_dir: Path, round_index: int, provenance: dict[str, Any])
         raise ConfigError(f"{data_dir}: DAgger round {round_index} was collected by another policy "
                           f"(digest {str(old.get('collector_digest'))[:12]}, this run's is {digest[:12]}); "
                           "use another --out")
-    changed = sorted(k for k in provenance if old.get(k) != provenance[k])
-    if changed:
+    changed = describe_difference(old, provenance)  # the shard writer's one provenance comparison
+    if changed is not None:
         raise ConfigError(f"{data_dir}: DAgger round {round_index} was collected with other settings "
-                          f"({changed[0]} differs); use another --out")
+                          f"({changed}); use another --out")
     return index
 
 

@@ -2,8 +2,9 @@
 
 Everything goes through :func:`autonav.evaluation.evaluate` (the one evaluation loop every command uses);
 this module adds the agent as a policy (:class:`~autonav.retrain.agent.AgentPolicy`), the task settings
-the agent was trained with, and the aggregation of the records: means with 95% CIs overall, per difficulty
-band and per episode (:func:`summarize`).
+the agent was trained with (its :class:`~autonav.agents.task.TaskSpec`, read from ``agent.pt`` without any
+search config: :func:`agent_task`), and the aggregation of the records: means with 95% CIs overall, per
+difficulty band and per episode (:func:`summarize`).
 """
 
 from __future__ import annotations
@@ -11,8 +12,10 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
+from autonav.agents.task import TaskSpec
 from autonav.config import from_dict
 from autonav.envs import PointNavConfig
 from autonav.episodes import BANDS, Episode, generate_episodes, scene_ids_of
@@ -23,6 +26,9 @@ from autonav.retrain.agent import AgentPolicy, BatchedAgentPolicy, TrainedAgent,
 from autonav.search.config import SearchConfig
 from autonav.sim.splits import parse_scene_id, split_of
 
+if TYPE_CHECKING:
+    from autonav.agents.registry import EvalRun
+
 HEADLINE: tuple[str, ...] = ("success", "spl", "soft_spl", "distance_to_goal", "path_length", "collisions")
 """The metrics `autonav eval` reports (and validation logs), in this order."""
 
@@ -32,8 +38,30 @@ def task_config(config: SearchConfig) -> PointNavConfig:
     return PointNavConfig(sim=config.sim, max_steps=config.retrain.max_steps, reward=config.retrain.reward)
 
 
+def task_spec(config: SearchConfig) -> TaskSpec:
+    """The task spec of a retrain (what its ``agent.pt`` stores): :func:`task_config` as plain settings."""
+    return TaskSpec.from_env_config(task_config(config))
+
+
+def agent_task(agent: TrainedAgent, where: str) -> TaskSpec:
+    """The task ``agent`` was trained for (from its ``agent.pt``; no search config is parsed), checked
+    against its encoder's input size."""
+    task = agent.task_spec(where)
+    if task.task != "pointnav":
+        raise CheckpointError(f"{where}: a GRU agent's task must be pointnav, got {task.task!r}")
+    check_image_size(agent, task.sim.height, task.sim.width, where)
+    return task
+
+
 def agent_search_config(agent: TrainedAgent, where: str) -> SearchConfig:
-    """The search config stored in an agent checkpoint, validated again."""
+    """The search config stored in a format-1 agent checkpoint, validated again.
+
+    Format 2 stores the task spec instead (use :func:`agent_task`); such an agent is refused here rather
+    than given a default config.
+    """
+    if not agent.config:
+        raise CheckpointError(f"{where}: this agent.pt stores its task spec, not the search config "
+                              "(read it with autonav.retrain.evaluate.agent_task)")
     try:
         config = from_dict(SearchConfig, agent.config)
     except ConfigError as err:
@@ -42,7 +70,7 @@ def agent_search_config(agent: TrainedAgent, where: str) -> SearchConfig:
     return config
 
 
-def make_episodes(split: str, num: int, seed: int, config: SearchConfig, bands: Sequence[str] = tuple(BANDS),
+def make_episodes(split: str, num: int, seed: int, config: SearchConfig | TaskSpec, bands: Sequence[str] = tuple(BANDS),
                   episodes_per_scene: int = 10) -> list[Episode]:
     """``num`` PointNav episodes on ``split``'s scenes, bands balanced, deterministic in ``seed``."""
     return generate_episodes(split, num, seed=seed, bands=list(bands), episodes_per_scene=episodes_per_scene,
@@ -94,6 +122,62 @@ def evaluate_agent(
                     record_trajectories=record_trajectories, progress=progress)
 
 
+def acting_temperature(deterministic: bool | None, temperature: float | None, validated: float) -> float:
+    """The evaluation's action rule: 0 (argmax) or a sampling temperature.
+
+    ``deterministic`` True (``--deterministic``) is 0, False (``--sampled``) is ``temperature`` or 1; with
+    neither, ``temperature`` (``--temperature``) or the agent's ``validated`` one.
+    """
+    if temperature is not None:
+        if deterministic:
+            raise ConfigError("--temperature: not with --deterministic (argmax)")
+        if not 0.0 <= temperature <= 10.0:
+            raise ConfigError(f"--temperature: expected 0 (argmax) or a value in (0, 10], got {temperature}")
+        return float(temperature)
+    if deterministic is True:
+        return 0.0
+    if deterministic is False:
+        return 1.0
+    return float(validated)
+
+
+class GruEvaluation:
+    """A GRU agent set up for `autonav eval` (an :class:`~autonav.agents.registry.Evaluation`): PointNav
+    episodes, argmax or sampled actions, trajectory maps."""
+
+    def __init__(self, agent: TrainedAgent, task: TaskSpec, run: EvalRun, *, temperature: float | None = None,
+                 envs: int = 0) -> None:
+        self.agent, self.task, self.run_settings, self.envs = agent, task, run, envs
+        self.temperature = acting_temperature(run.deterministic, temperature, agent.acting_temperature())
+        self.mode = "deterministic" if self.temperature == 0 else "sampled"
+        self.label = f"{agent.arch.to_string()} ({agent.stage})"
+
+    def run(self, episodes: Sequence[Episode], progress: Callable[[int], None] | None) -> EvalResult:
+        run = self.run_settings
+        return evaluate_agent(self.agent, episodes, self.task.env_config(), temperature=self.temperature,
+                              workers=run.workers, envs=self.envs, seed=run.seed, split=run.split,
+                              record_trajectories=run.maps > 0, progress=progress)
+
+    def pictures(self, episodes: Sequence[Episode], result: EvalResult, out: Path) -> dict[str, list[str]]:
+        from autonav.retrain.plots import save_trajectory_maps
+
+        maps = save_trajectory_maps(episodes, result.records, result.trajectories or {}, self.task.sim,
+                                    out.with_name(f"{out.stem}_maps"), self.run_settings.maps,
+                                    self.task.success_distance)
+        return {"maps": [str(p) for p in maps]}
+
+    def fields(self, result: EvalResult) -> dict[str, Any]:
+        agent = self.agent
+        return {"arch_string": agent.arch.to_string(), "stage": agent.stage, "blind": agent.blind,
+                "mode": self.mode, "temperature": self.temperature}
+
+    def console(self, result: EvalResult, num_episodes: int, seconds: float, load: Any) -> tuple[str, list[str]]:
+        agent, run = self.agent, self.run_settings
+        return (f"{agent.arch.to_string()} after {agent.stage}{' (blind)' if agent.blind else ''}: {num_episodes} "
+                f"{run.split} episodes, {self.mode} actions, {seconds:.1f} s with {run.workers} workers "
+                f"(load average {load})"), []
+
+
 def summarize(records: Sequence[EpisodeMetrics | Mapping[str, Any]]) -> dict[str, Any]:
     """``{"summary", "by_difficulty", "episodes"}``: mean / 95% CI overall and per band, and the raw rows.
 
@@ -140,5 +224,6 @@ def format_table(report: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["HEADLINE", "agent_search_config", "check_split", "evaluate_agent", "format_table", "headline",
-           "json_safe", "make_episodes", "scene_record", "summarize", "task_config"]
+__all__ = ["HEADLINE", "GruEvaluation", "acting_temperature", "agent_search_config", "agent_task", "check_split",
+           "evaluate_agent", "format_table", "headline", "json_safe", "make_episodes", "scene_record", "summarize",
+           "task_config", "task_spec"]

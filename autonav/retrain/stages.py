@@ -26,7 +26,9 @@ there, so ``--stages`` can run a subset (``aux,bc`` today, ``ppo`` tomorrow)::
 A stage whose output exists is complete; one with only a checkpoint was interrupted. Without ``resume`` both
 are errors (nothing is silently redone or overwritten); with it, complete stages are skipped and an
 interrupted one continues from its checkpoint (BC resumes exactly; PPO as :func:`autonav.rl.train_ppo`
-documents: same weights and optimiser, fresh episodes).
+documents: same weights and optimiser, fresh episodes). :meth:`Retrain.staged_run` declares the stages to
+:mod:`autonav.utils.staged_run`, which applies these rules; the PPO stage is
+:func:`autonav.retrain.shared.run_ppo_stage`, shared with the topological agent.
 
 Options: ``blind`` feeds the encoder zeros (the control agent; no Stage 1), and ``inherit_supernet`` takes
 the encoder's weights from a search run's supernet (``RUN/stage1/encoder.pt``) instead of Stage 1.
@@ -36,7 +38,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -46,7 +47,6 @@ from typing import Any
 
 import numpy as np
 import torch
-import yaml
 from torch import nn
 
 from autonav.config import to_dict
@@ -73,21 +73,27 @@ from autonav.retrain.evaluate import (
     make_episodes,
     task_config,
 )
-from autonav.search.config import SearchConfig, config_difference
+from autonav.retrain.shared import (
+    RETRAIN,
+    CachedEpisodes,
+    PPOStage,
+    cached_by_digest,
+    run_ppo_stage,
+    summary_files,
+)
+from autonav.search.config import SearchConfig
 from autonav.search_space import (
     Architecture,
     build_encoder,
     build_supernet,
     save_architecture,
 )
-from autonav.utils.run_folder import BOOKKEEPING
-from autonav.utils.threads import stage_threads
 from autonav.utils.checkpoint import (
-    atomic_write_bytes,
     atomic_write_json,
     load_checkpoint,
     save_checkpoint,
 )
+from autonav.utils.staged_run import Need, Stage, StagedResult, StagedRun, parse_stage_names, plain
 
 IN_CHANNELS = 4  # RGB-D, the seed's input and what the frame and demonstration stores hold
 ACTION_EMBED_DIM = 32  # width of the previous-action embedding when ``retrain.prev_action`` is on
@@ -113,17 +119,9 @@ class RetrainOutcome:
 
 def parse_stages(text: str | None, blind: bool = False, inherit: bool = False) -> list[str]:
     """``"aux,bc,dagger,ppo"`` -> the stages in protocol order; None: all that apply (no aux if blind / inheriting)."""
-    if text is None:
-        return [s for s in STAGES if not (s == "aux" and (blind or inherit))]
-    names = [s.strip() for s in text.split(",") if s.strip()]
-    unknown = [s for s in names if s not in STAGES]
-    if unknown or not names:
-        raise ConfigError(f"--stages: unknown stage {unknown[0] if unknown else text!r} (known: {','.join(STAGES)})")
-    if "aux" in names and blind:
-        raise ConfigError("--stages: a --blind agent has no Stage 1 (its encoder sees zeros); leave out aux")
-    if "aux" in names and inherit:
-        raise ConfigError("--stages: --inherit-supernet replaces Stage 1; leave out aux")
-    return [s for s in STAGES if s in names]
+    excluded = ({"aux": "--stages: a --blind agent has no Stage 1 (its encoder sees zeros); leave out aux"} if blind
+                else {"aux": "--stages: --inherit-supernet replaces Stage 1; leave out aux"} if inherit else {})
+    return parse_stage_names(text, STAGES, excluded=excluded)
 
 
 def check_architecture(arch: Architecture, config: SearchConfig) -> None:
@@ -137,10 +135,6 @@ def check_architecture(arch: Architecture, config: SearchConfig) -> None:
                                 f"renders {list(size)} (sim.height, sim.width); export it at that size")
 
 
-def _plain(obj: Any) -> Any:
-    return json.loads(json.dumps(obj))
-
-
 class _Layout:
     """Paths of one retrain folder (module docstring)."""
 
@@ -149,47 +143,6 @@ class _Layout:
         self.data = data_dir if data_dir is not None else out / "data"
         self.aux, self.bc, self.dagger, self.ppo = out / "aux", out / "bc", out / "dagger", out / "ppo"
         self.agent = out / "agent.pt"
-
-    def status(self, stage: str) -> str:
-        """``done``, ``partial`` (interrupted) or ``new``."""
-        done = {"aux": self.aux / "encoder.pt", "bc": self.bc / "agent.pt", "dagger": self.dagger / "agent.pt",
-                "ppo": self.ppo / "agent.pt"}[stage]
-        started = {"aux": [self.aux / "checkpoint.pt"], "bc": [self.bc / "checkpoint.pt", self.bc / "features.pt"],
-                   "dagger": list(self.dagger.glob("round_*/collector.pt")),
-                   "ppo": [self.ppo / "checkpoints" / "ppo_last.pt"]}[stage]
-        if done.is_file():
-            return "done"
-        return "partial" if any(p.is_file() for p in started) else "new"
-
-
-def _check_out_dir(layout: _Layout, config: SearchConfig, run_info: dict[str, Any]) -> bool:
-    """Later calls on a folder must use the config and flags it was started with; True for a new folder."""
-    out = layout.out
-    saved_cfg, saved_run = out / "config.yaml", out / "run.json"
-    if saved_cfg.is_file():
-        diff = config_difference(yaml.safe_load(saved_cfg.read_text()), config)
-        if diff is not None:
-            key, before_value, now = diff
-            raise ConfigError(f"{saved_cfg}: this retrain folder was started with another config ({key}: "
-                              f"{before_value!r} there, {now!r} now); use another --out")
-        before = json.loads(saved_run.read_text()) if saved_run.is_file() else {}
-        if before.get("agent") != run_info.get("agent"):
-            raise ConfigError(f"{saved_run}: this folder holds a {before.get('agent') or 'gru'} agent's retrain, not a "
-                              f"{run_info.get('agent') or 'gru'} one (--agent); use another --out")
-        for key, value in run_info.items():
-            if before.get(key) != value:
-                raise ConfigError(f"{saved_run}: this retrain folder was started with {key}={before.get(key)!r}, "
-                                  f"not {value!r}; use another --out")
-        return False
-    if out.exists() and any(p.name not in BOOKKEEPING for p in out.iterdir()):  # the lock and kind record are ours
-        raise ConfigError(f"{out}: folder is not empty and holds no retrain; choose another --out")
-    return True
-
-
-def _init_out_dir(layout: _Layout, config: SearchConfig, run_info: dict[str, Any]) -> None:
-    layout.out.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(layout.out / "config.yaml", yaml.safe_dump(_plain(to_dict(config)), sort_keys=False).encode())
-    atomic_write_json(layout.out / "run.json", run_info)
 
 
 def _fresh_encoder(arch: Architecture, feature_dim: int, seed: int) -> nn.Module:
@@ -220,12 +173,32 @@ class Retrain:
         self.progress = progress
         self.feature_dim = config.encoder.feature_dim
         self.task = task_config(config)
-        self._val_episodes: list | None = None
+        val = config.retrain.validation
+        self._val_episodes = CachedEpisodes(self.layout.out / "val_episodes.json.gz", lambda: make_episodes(
+            "val", val.episodes, val.seed, config, val.bands, val.episodes_per_scene), config.sim)
 
     @property
     def run_info(self) -> dict[str, Any]:
         return {"arch_string": self.arch.to_string(), "image_size": list(self.arch.image_size), "blind": self.blind,
                 "inherit_supernet": str(self.inherit) if self.inherit else None, "seed": self.seed}
+
+    def staged_run(self) -> StagedRun:
+        """This folder's stages, as :class:`autonav.utils.staged_run.StagedRun` declares them."""
+        bc_agent = Need("bc", "starts from the BC agent")
+        encoder = () if self.blind or self.inherit is not None else (
+            Need("aux", "needs Stage 1's encoder", " (or pass --inherit-supernet RUN_DIR)"),)
+        stages = [
+            Stage("aux", self.stage_aux, done="aux/encoder.pt", started=("aux/checkpoint.pt",)),
+            Stage("bc", self.stage_bc, done="bc/agent.pt", started=("bc/checkpoint.pt", "bc/features.pt"),
+                  needs=encoder),
+            Stage("dagger", self.stage_dagger, done="dagger/agent.pt", started=("dagger/round_*/collector.pt",),
+                  needs=(bc_agent,)),
+            Stage("ppo", self.stage_ppo, done="ppo/agent.pt", started=("ppo/checkpoints/ppo_last.pt",),
+                  needs=(bc_agent,)),
+        ]
+        assert [s.name for s in stages] == list(STAGES)
+        return StagedRun(self.layout.out, RETRAIN, self.config, self.seed, stages, run_info=self.run_info,
+                         encode=json_safe)
 
     # -- stage 1 ---------------------------------------------------------------------------------------
     def _frames(self) -> tuple[Path, Path]:
@@ -263,7 +236,7 @@ class Retrain:
             state = load_checkpoint(path)
             supernet = build_supernet(self.arch.space, self.arch.in_channels, self.feature_dim, self.arch.image_size)
             check_weights(supernet, state.get("model", {}), "supernet", str(path))
-            return _freeze(build_encoder(self.arch, self.feature_dim, supernet=supernet)), f"supernet {path}"
+            return _freeze(supernet.extract(self.arch)), f"supernet {path}"
         path = self.layout.aux / "encoder.pt"
         if not path.is_file():
             raise ConfigError(f"{path}: stage bc needs Stage 1's encoder; run --stages aux first "
@@ -275,18 +248,7 @@ class Retrain:
     # -- validation -------------------------------------------------------------------------------------
     def validation_episodes(self) -> list:
         """The fixed ``val`` episodes (generated once, kept in ``val_episodes.json.gz``)."""
-        if self._val_episodes is None:
-            from autonav.episodes import load_episodes, save_episodes
-
-            path = self.layout.out / "val_episodes.json.gz"
-            val = self.config.retrain.validation
-            if path.is_file():
-                self._val_episodes = load_episodes(path, sim_config=self.config.sim)
-            else:
-                self._val_episodes = make_episodes("val", val.episodes, val.seed, self.config, val.bands,
-                                                   val.episodes_per_scene)
-                save_episodes(path, self._val_episodes)
-        return self._val_episodes
+        return self._val_episodes()
 
     def validate(self, agent: TrainedAgent) -> dict[str, float]:
         """Success / SPL / ... means of ``agent`` on the validation episodes, acting as it will be evaluated
@@ -307,7 +269,7 @@ class Retrain:
 
     def _agent(self, encoder: nn.Module, policy: Any, stage: str, provenance: dict[str, Any]) -> TrainedAgent:
         return TrainedAgent(arch=self.arch, feature_dim=self.feature_dim, encoder=encoder, policy=policy,
-                            channels=RGBD, blind=self.blind, stage=stage, config=_plain(to_dict(self.config)),
+                            channels=RGBD, blind=self.blind, stage=stage, config=plain(to_dict(self.config)),
                             provenance={"seed": self.seed, **provenance},
                             feature_source=self.config.retrain.feature_source)
 
@@ -317,23 +279,23 @@ class Retrain:
         from autonav.policy import Demonstration
         from autonav.policy.demos import collect_demonstrations, load_demonstrations
 
-        path = self.layout.bc / "features.pt"
+        def read(cached: dict[str, Any]) -> DemoSet:
+            demos = [Demonstration(**{k: v.numpy() for k, v in d.items()}) for d in cached["demos"]]
+            return DemoSet(demos, cached["scenes"].numpy())
+
+        def compute() -> tuple[DemoSet, dict[str, Any]]:
+            d = self.config.demos
+            store = collect_demonstrations(self.layout.data / "demos", num_episodes=d.episodes, num_scenes=d.scenes,
+                                           sim=self.config.sim, seed=self.seed, bands=d.bands,
+                                           action_noise=d.action_noise, max_steps=d.max_steps, workers=d.workers,
+                                           progress=self.progress)
+            features = encode_demonstrations(view, load_demonstrations(store), self.config.retrain.bc.feature_batch)
+            return features, {"scenes": torch.from_numpy(features.scenes), "demos": [
+                {k: torch.from_numpy(np.asarray(getattr(demo, k))) for k in ("observation", "goal", "action", "label")}
+                for demo in features.demos]}
+
         digest = f"{state_digest(view)}/{self.config.retrain.feature_source}/blind={self.blind}"
-        if path.is_file():
-            cached = load_checkpoint(path)
-            if cached.get("digest") == digest:
-                demos = [Demonstration(**{k: v.numpy() for k, v in d.items()}) for d in cached["demos"]]
-                return DemoSet(demos, cached["scenes"].numpy())
-        d = self.config.demos
-        store = collect_demonstrations(self.layout.data / "demos", num_episodes=d.episodes, num_scenes=d.scenes,
-                                       sim=self.config.sim, seed=self.seed, bands=d.bands,
-                                       action_noise=d.action_noise, max_steps=d.max_steps, workers=d.workers,
-                                       progress=self.progress)
-        features = encode_demonstrations(view, load_demonstrations(store), self.config.retrain.bc.feature_batch)
-        save_checkpoint(path, {"digest": digest, "scenes": torch.from_numpy(features.scenes), "demos": [
-            {k: torch.from_numpy(np.asarray(getattr(demo, k))) for k in ("observation", "goal", "action", "label")}
-            for demo in features.demos]})
-        return features
+        return cached_by_digest(self.layout.bc / "features.pt", digest, read, compute)
 
     def stage_bc(self) -> dict[str, Any]:
         """Stage 2: behavioural cloning of a fresh GRU policy on the frozen encoder's features."""
@@ -381,7 +343,7 @@ class Retrain:
         if agent.arch.ops != self.arch.ops or agent.blind != self.blind:
             raise ConfigError(f"{path}: holds another architecture or blind flag than this run; use another --out")
         _freeze(agent.encoder)
-        agent.config = _plain(to_dict(self.config))  # what this stage runs under (e.g. its retrain.temperature)
+        agent.config = plain(to_dict(self.config))  # what this stage runs under (e.g. its retrain.temperature)
         return agent
 
     # -- DAgger ----------------------------------------------------------------------------------------
@@ -479,79 +441,29 @@ class Retrain:
         return make_vec_env(fns, num_workers=workers, start_method="spawn")
 
     def stage_ppo(self) -> dict[str, Any]:
-        """Stage 3: PPO fine-tuning from the DAgger (or BC) agent, encoder frozen, validated in a callback.
+        """Stage 3: PPO fine-tuning from the DAgger (or BC) agent, encoder frozen, validated in a callback
+        (:func:`autonav.retrain.shared.run_ppo_stage`, under ``retrain.ppo.keep``).
 
         The starting policy is validated too (update 0), so ``ppo.keep: best`` never hands on a policy that
         validated worse than the one PPO started from.
         """
-        from torch.utils.tensorboard import SummaryWriter
-
         from autonav.policy import Agent
-        from autonav.rl import train_ppo
 
-        agent = self._start_agent("ppo")
-        start_stage = agent.stage
-        agent.stage = "ppo"
         retrain = self.config.retrain
-        ppo, val = retrain.ppo, retrain.validation
-        config = ppo.ppo_config(self.seed)
-        batch = ppo.num_envs * config.num_steps
-        num_updates = math.ceil(ppo.total_steps / batch)
-        history_path = self.layout.ppo / "validation.json"
-        validations: list[dict[str, Any]] = json.loads(history_path.read_text()) if history_path.is_file() else []
-        best_dir, last_dir = self.layout.ppo / "best", self.layout.ppo / "last"
-        writer = SummaryWriter(str(self.layout.ppo / "tb"))
-
-        def record(update: int, global_step: int) -> None:
-            means = self.validate(agent)
-            validations[:] = [v for v in validations if int(v["update"]) != update]
-            validations.append({"update": update, "global_step": global_step, **means})
-            for name, value in means.items():
-                writer.add_scalar(f"val/{name}", value, global_step)
-            best = max(validations, key=lambda v: (v["spl"], -v["update"]))
-            if best["update"] == update:
-                save_agent(best_dir / "agent.pt", agent)
-            atomic_write_json(history_path, json_safe(validations))
-
-        if not any(int(v["update"]) == 0 for v in validations):
-            record(0, 0)
-        rl_agent = Agent(agent.view, agent.policy, agent.channels, freeze_encoder=True)
-        env = self._vec_env()
-        try:
-            summary = train_ppo(rl_agent, env, config, num_updates * batch, self.layout.ppo, resume=True,
-                                writer=writer, progress=self.progress, callback=record, callback_every=val.ppo_every)
-            if not any(int(v["update"]) == num_updates for v in validations):  # resumed after the last update
-                record(num_updates, int(summary["global_step"]))
-        finally:
-            for group in env if isinstance(env, list) else [env]:
-                group.close()
-            writer.close()
-        info = {"ppo_updates": num_updates, "ppo_steps": num_updates * batch, "ppo_started_from": start_stage,
-                "encoder_digest_after_ppo": state_digest(agent.encoder)}
-        agent.provenance.update({**info, "ppo_kept_update": num_updates, "validation": validations[-1]})
-        save_agent(last_dir / "agent.pt", agent)
-        best = max(validations, key=lambda v: (v["spl"], -v["update"]))
-        kept = load_agent(best_dir / "agent.pt") if ppo.keep != "last" else agent
-        final = best if ppo.keep != "last" else validations[-1]
-        gain = None
-        if ppo.keep == "significant" and int(best["update"]) != 0:
-            start = self._start_agent("ppo")
-            gain = self.paired_gain(kept, start)
-            gain["candidate_update"] = int(best["update"])
-            if not gain["low"] > 0:  # not shown better than where PPO started: hand the start on
-                start.stage = "ppo"
-                kept, final = start, next(v for v in validations if int(v["update"]) == 0)
-            atomic_write_json(self.layout.ppo / "keep.json", json_safe(gain))
-        info["ppo_gain_over_start"] = gain
-        kept.provenance.update({**info, "ppo_kept_update": int(final["update"]), "validation": final})
-        save_agent(self.layout.ppo / "agent.pt", kept)
-        shutil.copyfile(self.layout.ppo / "agent.pt", self.layout.agent)
-        stats = summary.get("stats", {})
-        return {"updates": num_updates, "steps": num_updates * batch, "started_from": start_stage,
-                "kept": ppo.keep, "kept_update": int(final["update"]), "validation": final, "gain_over_start": gain,
-                "validation_start": next(v for v in validations if int(v["update"]) == 0),
-                "train_window": {k: summary.get(k) for k in ("episode_return", "success", "spl")},
-                "last_update": {k: stats.get(k) for k in ("approx_kl", "clip_fraction", "explained_variance")}}
+        outcome = run_ppo_stage(PPOStage(
+            folder=self.layout.ppo, agent_file=self.layout.agent, ppo=retrain.ppo, seed=self.seed,
+            validate_every=retrain.validation.ppo_every, start=lambda: self._start_agent("ppo"),
+            trainee=lambda agent: Agent(agent.view, agent.policy, agent.channels, freeze_encoder=True),
+            make_env=self._vec_env, validate=self.validate, save=save_agent,
+            info=lambda agent, started_from: {"ppo_started_from": started_from,
+                                              "encoder_digest_after_ppo": state_digest(agent.encoder)},
+            keep=retrain.ppo.keep, load=load_agent, paired_gain=self.paired_gain, progress=self.progress))
+        final = outcome.final
+        assert final is not None
+        return {"updates": outcome.updates, "steps": outcome.steps, "started_from": outcome.started_from,
+                "kept": retrain.ppo.keep, "kept_update": int(final["update"]), "validation": final,
+                "gain_over_start": outcome.gain, "validation_start": outcome.start_validation,
+                "train_window": outcome.train_window, "last_update": outcome.last_update}
 
 
 class _ShardBar:
@@ -591,52 +503,33 @@ def run_retrain(
     stages = list(stages) if stages is not None else parse_stages(None, blind, inherit_supernet is not None)
     run = Retrain(arch, config, out_dir, blind=blind, inherit_supernet=inherit_supernet, data_dir=data_dir,
                   progress=progress)
-    layout = run.layout
-    # Decide everything before touching the folder, so a refused call leaves it as it was.
-    new_folder = _check_out_dir(layout, config, run.run_info)
-    statuses = {s: layout.status(s) for s in STAGES}
-    for stage in stages:
-        if statuses[stage] == "done" and not resume:
-            raise ConfigError(f"{layout.out}: stage {stage} is already complete; pass --resume to skip it, "
-                              "or choose another --out")
-        if statuses[stage] == "partial" and not resume:
-            raise ConfigError(f"{layout.out}: stage {stage} was interrupted; pass --resume to continue it")
-    if "bc" in stages and "aux" not in stages and not (blind or inherit_supernet) and statuses["aux"] != "done":
-        raise ConfigError(f"{layout.aux / 'encoder.pt'}: stage bc needs Stage 1's encoder; run --stages aux first "
-                          "(or pass --inherit-supernet RUN_DIR)")
-    for later in ("dagger", "ppo"):
-        if later in stages and "bc" not in stages and statuses["bc"] != "done":
-            raise ConfigError(f"{layout.bc / 'agent.pt'}: stage {later} starts from the BC agent; "
-                              "run --stages bc first")
-    if new_folder:
-        _init_out_dir(layout, config, run.run_info)
-        save_architecture(arch, layout.out / "architecture.json", feature_dim=config.encoder.feature_dim)
-    record = json.loads((layout.out / "architecture.json").read_text())
+    staged = run.staged_run()
+    out = run.layout.out
+    result = staged.run(stages, resume=resume,
+                        on_new=lambda: save_architecture(arch, out / "architecture.json",
+                                                         feature_dim=config.encoder.feature_dim),
+                        header=lambda: {**_complexity(out, arch), "blind": blind, "seed": run.seed},
+                        closing=lambda result: {"files": summary_files(staged, run.layout.agent)})
+    return retrain_outcome(staged, arch, result, run.layout.agent, ("bc", "dagger", "ppo"))
 
-    summary_path = layout.out / "retrain_summary.json"
-    summary: dict[str, Any] = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
-    summary.update({"arch_string": arch.to_string(), "params": record["params"], "macs": record["macs"],
-                    "blind": blind, "seed": run.seed})
-    ran, skipped = [], []
-    for stage in stages:
-        if statuses[stage] == "done":
-            skipped.append(stage)
-            continue
-        with stage_threads():  # each stage as if run alone: same threads and global RNG (item 7)
-            torch.manual_seed(run.seed)
-            summary[stage] = getattr(run, f"stage_{stage}")()
-        ran.append(stage)
-        atomic_write_json(summary_path, json_safe(summary))
-    reached = next((s for s in reversed(STAGES) if layout.status(s) == "done"), None)
-    summary["stage_reached"] = reached
-    summary["files"] = {"agent": str(layout.agent) if layout.agent.is_file() else None,
-                        "tensorboard": [str(layout.out / s / "tb") for s in STAGES if (layout.out / s / "tb").is_dir()]}
-    atomic_write_json(summary_path, json_safe(summary))
-    validation = {s: summary[s]["validation"] for s in ("bc", "dagger", "ppo")
+
+def _complexity(out: Path, arch: Architecture) -> dict[str, Any]:
+    """The summary's head: the architecture and its size from ``architecture.json``."""
+    record = json.loads((out / "architecture.json").read_text())
+    return {"arch_string": arch.to_string(), "params": record["params"], "macs": record["macs"]}
+
+
+def retrain_outcome(staged: StagedRun, arch: Architecture, result: StagedResult, agent: Path,
+                    validated: Sequence[str]) -> RetrainOutcome:
+    """The outcome of a retrain (either agent) from its staged run; ``validated``: stages that validate."""
+    summary = result.summary
+    validation = {s: summary[s]["validation"] for s in validated
                   if isinstance(summary.get(s), dict) and summary[s].get("validation")}
-    return RetrainOutcome(out_dir=layout.out, arch_string=arch.to_string(), params=int(record["params"]),
-                          macs=int(record["macs"]), stages_run=ran, stages_skipped=skipped, stage_reached=reached,
-                          agent_path=layout.agent if layout.agent.is_file() else None, validation=validation)
+    return RetrainOutcome(out_dir=staged.out, arch_string=arch.to_string(), params=int(summary["params"]),
+                          macs=int(summary["macs"]), stages_run=result.ran, stages_skipped=result.skipped,
+                          stage_reached=result.reached, agent_path=agent if agent.is_file() else None,
+                          validation=validation)
 
 
-__all__ = ["IN_CHANNELS", "Retrain", "RetrainOutcome", "check_architecture", "parse_stages", "run_retrain"]
+__all__ = ["IN_CHANNELS", "Retrain", "RetrainOutcome", "check_architecture", "parse_stages", "retrain_outcome",
+           "run_retrain"]

@@ -20,9 +20,10 @@ carries its own detached GRU state from chunk to chunk of the same lanes, so lon
 context. The carried state was computed under the previous update's path: that is inherent to
 re-sampling the path at every update (AN-Eq. 13), and the hidden state is detached anyway.
 
-The whole loop state (iteration, policy, β, both optimisers, the path generator, each split's position
-and carried state, the β history) goes into one atomic checkpoint, so a killed search resumes to exactly
-the result an uninterrupted one gets.
+The loop is :class:`autonav.utils.training.TrainingLoop`: its checkpoint (kind ``bc-search``) holds the
+policy, β, both optimisers, the path generator, each split's position and carried state and the β history
+besides the loop's own (iteration, log window), so a killed search resumes to exactly the result an
+uninterrupted one gets. ``beta_history.json`` is rewritten whenever the β history grows.
 """
 
 from __future__ import annotations
@@ -36,7 +37,6 @@ from typing import Any
 import numpy as np
 import torch
 from torch import Tensor, nn
-from tqdm import tqdm
 
 from autonav.policy.bc import SequenceBatch, bc_accuracy, bc_loss, gather_batch, plan_chunks
 from autonav.policy.chunks import ChunkStream
@@ -46,9 +46,11 @@ from autonav.search.config import BCSearchConfig
 from autonav.search_space.spaces import sample_architectures
 from autonav.search_space.strategies import FixedPath, PathChoice, SamplingStrategy, TwoPath, UniformPath
 from autonav.search_space.supernet import Supernet
-from autonav.utils.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
+from autonav.utils.checkpoint import atomic_write_json
+from autonav.utils.training import TrainingLoop
 
 NUM_ACTIONS = 3  # PointNav without STOP (the seed's setting)
+KIND = "bc-search"
 _SPLIT_SALT = {"train": 11, "val": 13}
 
 
@@ -159,7 +161,7 @@ class BCSearch:
     ) -> None:
         self.supernet, self.config, self.seed = supernet, config, seed
         self.out_dir = Path(out_dir)
-        self.writer, self.progress = writer, progress
+        self.writer = writer
         # ω_f frozen throughout (Algorithm 1); β is the only supernet tensor that learns.
         supernet.set_weights_trainable(False)
         supernet.set_arch_trainable(True)
@@ -180,8 +182,15 @@ class BCSearch:
         h = config.hidden_size
         self.train_stream = ChunkStream(train, config.chunk_len, config.lanes, h, seed, _SPLIT_SALT["train"])
         self.val_stream = ChunkStream(val, config.chunk_len, config.lanes, h, seed, _SPLIT_SALT["val"])
-        self.iteration = 0
+        self.loop = TrainingLoop(KIND, self.out_dir / "checkpoint.pt", config.iterations, log_every=config.log_every,
+                                 checkpoint_every=config.checkpoint_every, writer=writer, prefix="stage2",
+                                 progress=progress, desc="stage 2: BC search")
         self.history: list[dict[str, Any]] = []
+        """softmax(β) at iteration 0 and every ``log_every`` policy updates."""
+
+    @property
+    def iteration(self) -> int:
+        return self.loop.iteration
 
     # -- the two alternating steps -------------------------------------------------------------------
     def arch_step(self) -> float:
@@ -210,33 +219,29 @@ class BCSearch:
         self.policy_optimizer.step()
         return float(loss.detach()), float(acc)
 
+    def step(self) -> dict[str, float]:
+        """One iteration: (b), then (a) once past the warm-up and every ``arch_every``; β history when due."""
+        cfg = self.config
+        loss, acc = self.policy_step()
+        iteration = self.iteration + 1  # the update just made
+        values = {"policy_bc_loss": loss, "policy_bc_accuracy": acc}
+        if iteration > cfg.warmup_iterations and iteration % cfg.arch_every == 0:
+            values["arch_bc_loss"] = self.arch_step()
+        if iteration % cfg.log_every == 0:
+            self._record_history(iteration)
+        return values
+
     # -- the loop --------------------------------------------------------------------------------------
     def run(self, resume: bool = True) -> SearchResult:
         """Alternate (a) and (b) up to ``config.iterations`` policy updates, checkpointing as it goes."""
-        cfg = self.config
-        if resume and self.checkpoint_path.is_file():
-            self.load_state_dict(load_checkpoint(self.checkpoint_path))
-        bar = tqdm(total=cfg.iterations, initial=self.iteration, desc="stage 2: BC search", unit="it",
-                   disable=not self.progress)
+        if resume:
+            self.loop.resume(self.load_state_dict)
         if self.iteration == 0:
-            self._record_history()
-        while self.iteration < cfg.iterations:
-            loss, acc = self.policy_step()
-            self.iteration += 1
-            arch_loss = None
-            if self.iteration > cfg.warmup_iterations and self.iteration % cfg.arch_every == 0:
-                arch_loss = self.arch_step()
-            if self.iteration % cfg.log_every == 0:
-                self._record_history()
-                self._log(loss, acc, arch_loss)
-                bar.set_postfix(loss=f"{loss:.3f}", acc=f"{acc:.2f}")
-            if self.iteration % cfg.checkpoint_every == 0 or self.iteration == cfg.iterations:
-                self.save()
-            bar.update(1)
-        bar.close()
+            self._record_history(0)
+        self.loop.run(self.step, self.state_dict)
         history = list(self.history)
         if history[-1]["iteration"] != self.iteration:  # the plot ends at the final beta
-            history.append(self._history_entry())
+            history.append(self._history_entry(self.iteration))
         return SearchResult(
             arch=self.supernet.derive(),
             probabilities=[p.tolist() for p in self.supernet.arch_probabilities()],
@@ -246,29 +251,25 @@ class BCSearch:
 
     @property
     def checkpoint_path(self) -> Path:
-        return self.out_dir / "checkpoint.pt"
+        return self.loop.path
 
-    def _history_entry(self) -> dict[str, Any]:
-        return {"iteration": self.iteration,
+    def _history_entry(self, iteration: int) -> dict[str, Any]:
+        return {"iteration": iteration,
                 "probs": [[round(v, 6) for v in p.tolist()] for p in self.supernet.arch_probabilities()]}
 
-    def _record_history(self) -> None:
-        self.history.append(self._history_entry())
+    def _record_history(self, iteration: int) -> None:
+        """Append softmax(β), rewrite ``beta_history.json`` and log the largest probability per layer."""
+        self.history.append(self._history_entry(iteration))
+        atomic_write_json(self.out_dir / "beta_history.json", {"space": self.supernet.space.name,
+                                                               "candidates": _candidates(self.supernet),
+                                                               "history": self.history})
+        if iteration > 0 and self.writer is not None:
+            for layer, probs in enumerate(self.supernet.arch_probabilities()):
+                self.writer.add_scalar(f"stage2/max_prob/layer{layer}", float(probs.max()), iteration)
 
-    def _log(self, loss: float, acc: float, arch_loss: float | None) -> None:
-        if self.writer is None:
-            return
-        self.writer.add_scalar("stage2/policy_bc_loss", loss, self.iteration)
-        self.writer.add_scalar("stage2/policy_bc_accuracy", acc, self.iteration)
-        if arch_loss is not None:
-            self.writer.add_scalar("stage2/arch_bc_loss", arch_loss, self.iteration)
-        for layer, probs in enumerate(self.supernet.arch_probabilities()):
-            self.writer.add_scalar(f"stage2/max_prob/layer{layer}", float(probs.max()), self.iteration)
-
-    # -- checkpointing ---------------------------------------------------------------------------------
+    # -- checkpointing (the loop adds its kind, iteration and log window) -----------------------------
     def state_dict(self) -> dict[str, Any]:
         return {
-            "iteration": self.iteration,
             "policy": self.policy.state_dict(),
             "beta": [b.detach().clone() for b in self.supernet.arch_parameters()],
             "policy_optimizer": self.policy_optimizer.state_dict(),
@@ -276,11 +277,10 @@ class BCSearch:
             "path_generator": self.path_generator.get_state(),
             "train_stream": self.train_stream.state_dict(),
             "val_stream": self.val_stream.state_dict(),
-            "history": self.history,
+            "beta_history": self.history,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.iteration = int(state["iteration"])
         self.policy.load_state_dict(state["policy"])
         with torch.no_grad():
             for b, saved in zip(self.supernet.arch_parameters(), state["beta"]):
@@ -290,13 +290,10 @@ class BCSearch:
         self.path_generator.set_state(state["path_generator"])
         self.train_stream.load_state_dict(state["train_stream"])
         self.val_stream.load_state_dict(state["val_stream"])
-        self.history = list(state["history"])
+        self.history = list(state["beta_history"])
 
     def save(self) -> None:
-        save_checkpoint(self.checkpoint_path, self.state_dict())
-        atomic_write_json(self.out_dir / "beta_history.json", {"space": self.supernet.space.name,
-                                                               "candidates": _candidates(self.supernet),
-                                                               "history": self.history})
+        self.loop.save(self.state_dict)
 
 
 @contextlib.contextmanager

@@ -18,6 +18,7 @@ from autonav.config import bounded, check_bounds, load_config
 from autonav.retrain.config import RetrainConfig
 from autonav.sim.simulator import SimConfig
 from autonav.topological.config import TopologicalConfig
+from autonav.utils.training import TruncatedBPTTConfig
 
 
 @dataclass
@@ -79,19 +80,17 @@ class DemoConfig:
 
 
 @dataclass
-class BCSearchConfig:
-    """Stage 2, Algorithm 1: alternate beta updates on D_V (AN-Eq. 12) and policy updates on D_T (AN-Eq. 13)."""
+class BCSearchConfig(TruncatedBPTTConfig):
+    """Stage 2, Algorithm 1: alternate beta updates on D_V (AN-Eq. 12) and policy updates on D_T (AN-Eq. 13).
 
-    iterations: int = bounded(400, ge=1)
-    """Policy updates in total; a resumed search continues up to this count."""
+    ``iterations`` (policy updates), ``chunk_len``, ``lanes``, ``grad_clip`` (of the policy update),
+    ``checkpoint_every`` (``stage2/checkpoint.pt``) and ``log_every`` (TensorBoard and the beta history) come
+    from :class:`~autonav.utils.training.TruncatedBPTTConfig`."""
+
     warmup_iterations: int = bounded(100, ge=0)
     """Policy-only updates before beta starts to move (beta needs a policy that can tell paths apart)."""
     arch_every: int = bounded(1, ge=1)
     """One beta update after every this many policy updates (the ratio of the two steps)."""
-    chunk_len: int = bounded(16, ge=1)
-    """Steps per truncated-BPTT chunk."""
-    lanes: int = bounded(8, ge=1)
-    """Sequences per batch (the N of a (T, N) batch)."""
     hidden_size: int = bounded(256, ge=1)
     """GRU state size (SplitNet uses 256)."""
     policy_lr: float = bounded(2.5e-4, gt=0.0)
@@ -105,12 +104,6 @@ class BCSearchConfig:
     """Adam betas of beta (as DARTS)."""
     arch_weight_decay: float = 1e-3
     """L2 on beta (as DARTS), keeps the logits from running away on a small D_V."""
-    grad_clip: float = 1.0
-    """Max gradient norm of the policy update."""
-    checkpoint_every: int = bounded(100, ge=1)
-    """Write ``stage2/checkpoint.pt`` every this many policy updates (and at the end)."""
-    log_every: int = bounded(10, ge=1)
-    """TensorBoard scalars and the beta history every this many policy updates."""
     eval_random_archs: int = bounded(8, ge=0)
     """At the end, D_V loss of this many uniformly random architectures, for the summary's rank."""
 

@@ -1,7 +1,9 @@
 """`autonav search` end to end: data, Stage 1, demonstrations, Stage 2, the exported architecture.
 
 Every stage writes files under ``out_dir`` that the next one reads, so each can be inspected, and a
-re-run with ``resume=True`` skips what is complete and continues what was interrupted::
+re-run with ``resume=True`` skips what is complete and continues what was interrupted. The stages
+(``frames``, ``stage1``, ``stage2`` with the derived architecture) are declared to
+:mod:`autonav.utils.staged_run` (:data:`SEARCH`), which checks the folder and writes the summary::
 
     out_dir/
       config.yaml                  the resolved config the search ran with
@@ -17,26 +19,22 @@ re-run with ``resume=True`` skips what is complete and continues what was interr
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import torch
-import yaml
 from torch.utils.tensorboard import SummaryWriter
 
 from autonav.auxiliary.collect import collect_frames
 from autonav.auxiliary.trainer import train_auxiliary
 from autonav.config import to_dict
-from autonav.errors import ConfigError
 from autonav.policy.demos import collect_demonstrations, load_demonstrations, split_demonstrations
 from autonav.search.bc_search import BCSearch, RandomComparison, compare_with_random
 from autonav.search.config import SearchConfig, config_difference
 from autonav.search.plots import plot_beta_history
 from autonav.search_space import build_supernet, save_architecture
-from autonav.utils.checkpoint import atomic_write_bytes, atomic_write_json, load_checkpoint
-from autonav.utils.run_folder import check_kind, is_empty, record_kind
+from autonav.utils.checkpoint import load_checkpoint
+from autonav.utils.staged_run import Need, RunKind, Stage, StagedRun
 
 IN_CHANNELS = 4  # RGB-D, the seed's input
 
@@ -65,90 +63,108 @@ def search_config_difference(saved: object, config: SearchConfig) -> tuple[str, 
     return config_difference(saved, dataclasses.replace(config, retrain=RetrainConfig()))
 
 
-def _check_out_dir(out_dir: Path, config: SearchConfig, resume: bool) -> None:
-    """A fresh search needs an empty folder; a resumed one a search folder with the config it started with."""
-    check_kind(out_dir, "search")
-    saved = out_dir / "config.yaml"
-    resolved = json.loads(json.dumps(to_dict(config)))  # tuples -> lists, as YAML reads them back
-    if saved.is_file():
-        if not resume:
-            raise ConfigError(f"{out_dir}: holds an earlier search; pass --resume to continue it or choose another --out")
-        difference = search_config_difference(yaml.safe_load(saved.read_text()), config)
-        if difference is not None:
-            key, before, now = difference
-            raise ConfigError(f"{saved}: the search in this folder was started with another config ({key}: "
-                              f"{before!r} there, {now!r} now); use another --out")
-    elif not is_empty(out_dir):
-        raise ConfigError(f"{out_dir}: folder is not empty and holds no search; choose another --out")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    record_kind(out_dir, "search")
-    atomic_write_bytes(saved, yaml.safe_dump(resolved, sort_keys=False).encode())
+SEARCH = RunKind("search", noun="search", owner="the search in this folder", difference=search_config_difference,
+                 summary="search_summary.json", stage_entries=False, reopen_needs_resume=True, rewrite_config=True,
+                 skip_done=False, isolate_stages=False)
+"""`autonav search`'s folders: an existing one needs ``--resume``, and then every stage is re-entered, resuming
+from its own files (data stores, checkpoints) and handing its results on in memory; the config is rewritten
+(its ``retrain:`` section may change); the global RNG is seeded once, before the first stage."""
+
+
+class _Search:
+    """The stages of one search (module docstring), passing their results on as attributes."""
+
+    def __init__(self, config: SearchConfig, out: Path, progress: bool) -> None:
+        self.config, self.out, self.progress = config, out, progress
+        self.summary: dict[str, Any] = {}
+
+    def staged_run(self) -> StagedRun:
+        stages = [
+            Stage("frames", self.stage_frames, done="data/frames_val/index.json",
+                  started=("data/frames_train/index.json",)),
+            Stage("stage1", self.stage_stage1, done="stage1/encoder.pt", started=("stage1/checkpoint.pt",),
+                  needs=(Need("frames"),)),
+            Stage("stage2", self.stage_stage2, done="architecture.json",
+                  started=("data/demos/index.json", "stage2/checkpoint.pt"), needs=(Need("stage1"),)),
+        ]
+        return StagedRun(self.out, SEARCH, self.config, self.config.seed, stages)
+
+    def stage_frames(self) -> None:
+        """Data for Stage 1: expert and random-walk frames from train scenes, held-out frames from val scenes."""
+        config, out, progress = self.config, self.out, self.progress
+        sim, seed, frames = config.sim, config.seed, config.frames
+        image_size = (sim.height, sim.width)
+        self.train_frames = collect_frames(out / "data" / "frames_train", "train", frames.train_scenes,
+                                           frames.train_frames, image_size, frames.workers, seed, sim_config=sim,
+                                           progress=progress)
+        self.val_frames = collect_frames(out / "data" / "frames_val", "val", frames.val_scenes, frames.val_frames,
+                                         image_size, frames.workers, seed + 1, sim_config=sim, progress=progress)
+
+    def stage_stage1(self) -> None:
+        """Stage 1 (AN-Eq. 10): the supernet's shared weights on the auxiliary tasks, one uniform path per step."""
+        config = self.config
+        image_size = (config.sim.height, config.sim.width)
+        self.supernet = build_supernet(config.encoder.space, IN_CHANNELS, config.encoder.feature_dim, image_size)
+        aux_config = dataclasses.replace(config.auxiliary, progress=config.auxiliary.progress and self.progress)
+        self.stage1 = train_auxiliary(self.supernet, aux_config, self.train_frames, self.out / "stage1", resume=True,
+                                      eval_data=self.val_frames)
+
+    def stage_stage2(self) -> None:
+        """Demonstrations, Stage 2 and the derived architecture α* (AN-Eq. 14)."""
+        config, out, progress, supernet, stage1 = self.config, self.out, self.progress, self.supernet, self.stage1
+        sim, seed = config.sim, config.seed
+        # Demonstrations, split into D_T (policy) and D_V (architecture), Algorithm 1.
+        demo_cfg = config.demos
+        demo_path = collect_demonstrations(
+            out / "data" / "demos", num_episodes=demo_cfg.episodes, num_scenes=demo_cfg.scenes, sim=sim, seed=seed,
+            bands=demo_cfg.bands, action_noise=demo_cfg.action_noise, max_steps=demo_cfg.max_steps,
+            workers=demo_cfg.workers, progress=progress,
+        )
+        train_demos, val_demos = split_demonstrations(load_demonstrations(demo_path), demo_cfg.val_fraction,
+                                                      demo_cfg.split_by_scene, seed)
+
+        # Stage 2: alternate β (two paths, D_V) and ω_π (one uniform path, D_T) with ω_f frozen.
+        encoder_state = load_checkpoint(stage1.encoder_path)["model"]
+        supernet.load_state_dict(encoder_state)
+        writer = SummaryWriter(str(out / "stage2" / "tb"))
+        search = BCSearch(supernet, train_demos, val_demos, config.search, seed, out / "stage2", writer, progress)
+        result = search.run(resume=True)
+        writer.close()
+
+        # Evidence that the search beats chance: D_V loss of α* against uniformly random architectures.
+        cfg = config.search
+        comparison = compare_with_random(supernet, result.policy, result.arch, val_demos, cfg.eval_random_archs,
+                                         seed + 100, cfg.chunk_len, cfg.lanes)
+
+        provenance: dict[str, Any] = {"config": to_dict(config), "seed": seed,
+                                      "stage1_iterations": stage1.iterations, "stage2_iterations": search.iteration}
+        arch = supernet.architecture(result.arch, provenance=provenance)
+        arch_path = out / "architecture.json"
+        record = save_architecture(arch, arch_path, feature_dim=config.encoder.feature_dim)
+        plot_beta_history(result.history,
+                          [list(supernet.space.candidates(i)) for i in range(supernet.space.num_layers)],
+                          out / "beta_history.png")
+        summary = {
+            "architecture": str(arch_path), "arch_string": arch.to_string(), "arch": list(result.arch),
+            "probabilities": result.probabilities,
+            "against_random": comparison.to_dict(),
+            "stage1_losses": stage1.losses,
+            "files": {"stage1": str(out / "stage1"), "stage2": str(out / "stage2"),
+                      "beta_history": str(out / "beta_history.png"), "tensorboard": [str(out / "stage1" / "tb"),
+                                                                                     str(out / "stage2" / "tb")]},
+        }
+        self.summary = summary
+        self.outcome = SearchOutcome(
+            out_dir=out, architecture_path=arch_path, arch_string=arch.to_string(),
+            params=int(record["params"]), macs=int(record["macs"]),
+            probabilities=result.probabilities,
+            candidates=[list(supernet.space.candidates(i)) for i in range(supernet.space.num_layers)],
+            comparison=comparison,
+        )
 
 
 def run_search(config: SearchConfig, out_dir: str | Path, resume: bool = False, progress: bool = True) -> SearchOutcome:
     """Run (or continue) a whole search and return where its results are."""
-    out = Path(out_dir)
-    _check_out_dir(out, config, resume)
-    sim, seed = config.sim, config.seed
-    torch.manual_seed(seed)
-
-    # Data for Stage 1: expert and random-walk frames from train scenes, held-out frames from val scenes.
-    frames = config.frames
-    image_size = (sim.height, sim.width)
-    train_frames = collect_frames(out / "data" / "frames_train", "train", frames.train_scenes, frames.train_frames,
-                                  image_size, frames.workers, seed, sim_config=sim, progress=progress)
-    val_frames = collect_frames(out / "data" / "frames_val", "val", frames.val_scenes, frames.val_frames,
-                                image_size, frames.workers, seed + 1, sim_config=sim, progress=progress)
-
-    # Stage 1 (AN-Eq. 10): the supernet's shared weights on the auxiliary tasks, one uniform path per step.
-    supernet = build_supernet(config.encoder.space, IN_CHANNELS, config.encoder.feature_dim, image_size)
-    aux_config = dataclasses.replace(config.auxiliary, progress=config.auxiliary.progress and progress)
-    stage1 = train_auxiliary(supernet, aux_config, train_frames, out / "stage1", resume=True, eval_data=val_frames)
-
-    # Demonstrations, split into D_T (policy) and D_V (architecture), Algorithm 1.
-    demo_cfg = config.demos
-    demo_path = collect_demonstrations(
-        out / "data" / "demos", num_episodes=demo_cfg.episodes, num_scenes=demo_cfg.scenes, sim=sim, seed=seed,
-        bands=demo_cfg.bands, action_noise=demo_cfg.action_noise, max_steps=demo_cfg.max_steps,
-        workers=demo_cfg.workers, progress=progress,
-    )
-    train_demos, val_demos = split_demonstrations(load_demonstrations(demo_path), demo_cfg.val_fraction,
-                                                  demo_cfg.split_by_scene, seed)
-
-    # Stage 2: alternate β (two paths, D_V) and ω_π (one uniform path, D_T) with ω_f frozen.
-    encoder_state = load_checkpoint(stage1.encoder_path)["model"]
-    supernet.load_state_dict(encoder_state)
-    writer = SummaryWriter(str(out / "stage2" / "tb"))
-    search = BCSearch(supernet, train_demos, val_demos, config.search, seed, out / "stage2", writer, progress)
-    result = search.run(resume=True)
-    writer.close()
-
-    # Evidence that the search beats chance: D_V loss of α* against uniformly random architectures.
-    cfg = config.search
-    comparison = compare_with_random(supernet, result.policy, result.arch, val_demos, cfg.eval_random_archs,
-                                     seed + 100, cfg.chunk_len, cfg.lanes)
-
-    provenance: dict[str, Any] = {"config": to_dict(config), "seed": seed, "stage1_iterations": stage1.iterations,
-                                  "stage2_iterations": search.iteration}
-    arch = supernet.architecture(result.arch, provenance=provenance)
-    arch_path = out / "architecture.json"
-    record = save_architecture(arch, arch_path, feature_dim=config.encoder.feature_dim)
-    plot_beta_history(result.history, [list(supernet.space.candidates(i)) for i in range(supernet.space.num_layers)],
-                      out / "beta_history.png")
-    summary = {
-        "architecture": str(arch_path), "arch_string": arch.to_string(), "arch": list(result.arch),
-        "probabilities": result.probabilities,
-        "against_random": comparison.to_dict(),
-        "stage1_losses": stage1.losses,
-        "files": {"stage1": str(out / "stage1"), "stage2": str(out / "stage2"),
-                  "beta_history": str(out / "beta_history.png"), "tensorboard": [str(out / "stage1" / "tb"),
-                                                                                 str(out / "stage2" / "tb")]},
-    }
-    atomic_write_json(out / "search_summary.json", summary)
-    return SearchOutcome(
-        out_dir=out, architecture_path=arch_path, arch_string=arch.to_string(),
-        params=int(record["params"]), macs=int(record["macs"]),
-        probabilities=result.probabilities,
-        candidates=[list(supernet.space.candidates(i)) for i in range(supernet.space.num_layers)],
-        comparison=comparison,
-    )
+    search = _Search(config, Path(out_dir), progress)
+    search.staged_run().run(resume=resume, closing=lambda result: search.summary)
+    return search.outcome

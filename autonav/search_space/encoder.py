@@ -8,23 +8,16 @@ need the spatial map) and the policy (which needs a flat vector) plug into any o
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
 
-from autonav.errors import ArchitectureError
+from autonav.search_space.architecture import Architecture, check_channels, check_feature_dim, image_size_pair
+from autonav.search_space.blocks import output_shape
 from autonav.search_space.complexity import Complexity, count_complexity
-from autonav.search_space.ops import build_op, output_shape
+from autonav.search_space.ops import build_op
 from autonav.search_space.spaces import SearchSpace, get_space
-
-if TYPE_CHECKING:
-    from autonav.search_space.architecture import Architecture
-    from autonav.search_space.supernet import Supernet
-
-MIN_IMAGE_SIZE = 32
-"""Smallest side at which every layer of both spaces keeps at least one pixel (the paper uses 64–256)."""
-MAX_IMAGE_SIZE = 512
 
 
 class EncoderOutput(NamedTuple):
@@ -32,29 +25,6 @@ class EncoderOutput(NamedTuple):
 
     feature_map: Tensor
     feature: Tensor
-
-
-def image_size_pair(value: object, field: str = "image_size") -> tuple[int, int]:
-    """``64`` or ``[64, 48]`` -> ``(64, 64)`` / ``(64, 48)``; raises ArchitectureError naming ``field``."""
-    items = list(value) if isinstance(value, (list, tuple)) else [value, value]
-    if len(items) != 2 or any(isinstance(v, bool) or not isinstance(v, int) for v in items):
-        raise ArchitectureError(f"{field}: expected an integer or [height, width], got {value!r}")
-    if not all(MIN_IMAGE_SIZE <= v <= MAX_IMAGE_SIZE for v in items):
-        raise ArchitectureError(f"{field}: sides must be in [{MIN_IMAGE_SIZE}, {MAX_IMAGE_SIZE}], got {value!r}")
-    return (items[0], items[1])
-
-
-def check_channels(value: object, field: str = "in_channels") -> int:
-    """Input channels must be a positive integer (1 depth, 3 RGB, 4 RGB-D; more for extra sensors)."""
-    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 64:
-        raise ArchitectureError(f"{field}: expected an integer in [1, 64] (1 depth, 3 RGB, 4 RGB-D), got {value!r}")
-    return value
-
-
-def check_feature_dim(value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ArchitectureError(f"feature_dim: expected a positive integer, got {value!r}")
-    return value
 
 
 def check_input(x: Tensor, in_channels: int, image_size: tuple[int, int]) -> None:
@@ -113,28 +83,9 @@ class Encoder(nn.Module):
         return conv, head
 
 
-def build_encoder(arch: Architecture, feature_dim: int, supernet: Supernet | None = None) -> Encoder:
-    """Standalone encoder for ``arch``; with ``supernet``, copy the weights of the chosen ops from it.
+def build_encoder(arch: Architecture, feature_dim: int) -> Encoder:
+    """Standalone encoder for ``arch`` with fresh weights (inherited ones: ``Supernet.extract(arch)``)."""
+    return Encoder(arch.space, arch.ops, arch.in_channels, arch.image_size, feature_dim)
 
-    The copy makes the standalone net compute exactly what ``supernet(x, arch.indices)`` computes, so a
-    searched architecture can be evaluated or fine-tuned without the supernet (weight inheritance).
-    """
-    encoder = Encoder(arch.space, arch.ops, arch.in_channels, arch.image_size, feature_dim)
-    if supernet is not None:
-        mismatch = [
-            (name, mine, theirs)
-            for name, mine, theirs in (
-                ("space", arch.space, supernet.space.name),
-                ("in_channels", arch.in_channels, supernet.in_channels),
-                ("image_size", arch.image_size, supernet.image_size),
-                ("feature_dim", feature_dim, supernet.feature_dim),
-            )
-            if mine != theirs
-        ]
-        if mismatch:
-            name, mine, theirs = mismatch[0]
-            raise ArchitectureError(f"{name}: architecture has {mine!r} but the supernet has {theirs!r}")
-        for target, source in zip(encoder.features, supernet.modules_for(arch.indices)):
-            target.load_state_dict(source.state_dict())
-        encoder.projection.load_state_dict(supernet.projection.state_dict())
-    return encoder
+
+__all__ = ["Encoder", "EncoderOutput", "build_encoder", "check_input"]

@@ -20,6 +20,10 @@ Conventions shared by all ops:
   pooling carries the layer's stride itself (padding 1 for 3×3); identity uses parameter-free strided
   subsampling (``x[..., ::s, ::s]``, a 1×1 pool) for the stride; both add a 1×1 conv + GroupNorm
   projection (ResNet's projection shortcut, no activation) only where the channel count changes.
+
+The registry imports no torch: the built-in factories import their blocks from
+:mod:`autonav.search_space.blocks` when first called, so spaces and architectures (which only need op
+names and short codes) are defined and validated without torch.
 """
 
 from __future__ import annotations
@@ -28,36 +32,15 @@ import fnmatch
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
-
-import torch
-from torch import Tensor, nn
+from typing import TYPE_CHECKING, Any
 
 from autonav.errors import ArchitectureError
+from autonav.search_space.layer_spec import GN_GROUPS, LayerSpec, make_divisible
 
-GN_GROUPS = 8
-"""GroupNorm groups used by every op (the paper: "GroupNorm with 8 groups")."""
+if TYPE_CHECKING:
+    from torch import nn
 
-
-@dataclass(frozen=True)
-class LayerSpec:
-    """Shape contract of one layer: every candidate maps ``in_channels`` to ``out_channels`` at ``stride``."""
-
-    in_channels: int
-    out_channels: int
-    stride: int
-
-    def __post_init__(self) -> None:
-        if self.in_channels < 1 or self.out_channels < 1 or self.stride < 1:
-            raise ValueError(f"LayerSpec needs positive channels and stride, got {self}")
-        if self.out_channels % GN_GROUPS:
-            raise ValueError(f"out_channels={self.out_channels} is not divisible by {GN_GROUPS} GroupNorm groups")
-
-    def output_size(self, size: int) -> int:
-        """Spatial size after a "same"-padded op of this stride: ``ceil(size / stride)``."""
-        return (size - 1) // self.stride + 1
-
-
-OpFactory = Callable[[LayerSpec], nn.Module]
+OpFactory = Callable[[LayerSpec], "nn.Module"]
 
 
 @dataclass(frozen=True)
@@ -119,106 +102,14 @@ def build_op(name: str, spec: LayerSpec) -> nn.Module:
     return get_op(name).build(spec)
 
 
-def make_divisible(value: float, divisor: int = GN_GROUPS) -> int:
-    """Round channels to a multiple of ``divisor`` without going 10% below (timm's ``make_divisible``).
-
-    Needed because GroupNorm(8) must divide the expanded width: with an RGB stem ``3 * 3 = 9`` channels
-    would not split into 8 groups (9 -> 16, 18 -> 24, 12 -> 16, 24 -> 24; 32+ are already multiples).
-    """
-    rounded = max(divisor, int(value + divisor / 2) // divisor * divisor)
-    if rounded < 0.9 * value:
-        rounded += divisor
-    return rounded
-
-
 # --------------------------------------------------------------------------------------------------------
-# Building blocks
-
-
-class ConvNormAct(nn.Sequential):
-    """k×k conv ("same" padding) -> GroupNorm(8) -> optional ELU: the skeleton's basic layer."""
-
-    def __init__(
-        self, cin: int, cout: int, kernel: int, stride: int = 1, *, groups: int = 1, bias: bool = True, act: bool = True
-    ) -> None:
-        layers: list[nn.Module] = [
-            nn.Conv2d(cin, cout, kernel, stride, padding=kernel // 2, groups=groups, bias=bias),
-            nn.GroupNorm(GN_GROUPS, cout),
-        ]
-        if act:
-            layers.append(nn.ELU())
-        super().__init__(*layers)
-
-
-class Subsample(nn.Module):
-    """Parameter-free strided subsampling (a 1×1 pool): gives identity the layer's stride."""
-
-    def __init__(self, stride: int) -> None:
-        super().__init__()
-        self.stride = stride
-
-    def forward(self, x: Tensor) -> Tensor:
-        return x[:, :, :: self.stride, :: self.stride]
-
-    def extra_repr(self) -> str:
-        return f"stride={self.stride}"
-
-
-def _channel_adapter(spec: LayerSpec) -> list[nn.Module]:
-    """1×1 conv + GroupNorm projection when the op itself keeps the channel count, else nothing."""
-    if spec.in_channels == spec.out_channels:
-        return []
-    return [ConvNormAct(spec.in_channels, spec.out_channels, 1, bias=False, act=False)]
-
-
-class InvertedResidual(nn.Module):
-    """MobileNetV2 block: 1×1 expand -> depthwise k×k (carries the stride) -> 1×1 linear project.
-
-    GroupNorm(8) after each conv, ELU after the first two (the skeleton's activation instead of ReLU6),
-    residual connection when the stride is 1 and channels are unchanged, as in MobileNetV2.
-    """
-
-    def __init__(self, spec: LayerSpec, kernel: int, expansion: int) -> None:
-        super().__init__()
-        hidden = make_divisible(spec.in_channels * expansion)
-        self.expand = ConvNormAct(spec.in_channels, hidden, 1, bias=False)
-        self.depthwise = ConvNormAct(hidden, hidden, kernel, spec.stride, groups=hidden, bias=False)
-        self.project = ConvNormAct(hidden, spec.out_channels, 1, bias=False, act=False)
-        self.use_residual = spec.stride == 1 and spec.in_channels == spec.out_channels
-
-    def forward(self, x: Tensor) -> Tensor:
-        out = self.project(self.depthwise(self.expand(x)))
-        return out + x if self.use_residual else out
-
-
-class BasicBlock(nn.Module):
-    """ResNet's BasicBlock (He et al. 2016): 3×3 conv (carries the stride) -> 3×3 conv, plus a shortcut.
-
-    ``relu(norm(conv(relu(norm(conv(x))))) + shortcut(x))``; the shortcut is the identity when stride and
-    channels are unchanged, else ResNet's projection (1×1 conv with the stride + GroupNorm, option B).
-    Convs have no bias because a GroupNorm follows each, as in torchvision's ResNet.
-    """
-
-    def __init__(self, spec: LayerSpec) -> None:
-        super().__init__()
-        self.conv1 = ConvNormAct(spec.in_channels, spec.out_channels, 3, spec.stride, bias=False, act=False)
-        self.conv2 = ConvNormAct(spec.out_channels, spec.out_channels, 3, bias=False, act=False)
-        self.relu = nn.ReLU()
-        self.shortcut: nn.Module = nn.Identity()
-        if spec.stride != 1 or spec.in_channels != spec.out_channels:
-            self.shortcut = ConvNormAct(spec.in_channels, spec.out_channels, 1, spec.stride, bias=False, act=False)
-
-    def forward(self, x: Tensor) -> Tensor:
-        out = self.conv2(self.relu(self.conv1(x)))
-        return self.relu(out + self.shortcut(x))
-
-
-# --------------------------------------------------------------------------------------------------------
-# Registered candidates
+# Registered candidates (their torch blocks live in autonav.search_space.blocks)
 
 
 def _conv(kernel: int) -> OpFactory:
     def factory(spec: LayerSpec) -> nn.Module:
+        from autonav.search_space.blocks import ConvNormAct
+
         return ConvNormAct(spec.in_channels, spec.out_channels, kernel, spec.stride)
 
     factory.__doc__ = f"{kernel}x{kernel} conv + GroupNorm(8) + ELU, stride of the layer, padding {kernel // 2}."
@@ -227,6 +118,8 @@ def _conv(kernel: int) -> OpFactory:
 
 def _sepconv(kernel: int, expansion: int) -> OpFactory:
     def factory(spec: LayerSpec) -> nn.Module:
+        from autonav.search_space.blocks import InvertedResidual
+
         return InvertedResidual(spec, kernel, expansion)
 
     factory.__doc__ = f"MobileNetV2 inverted residual, depthwise {kernel}x{kernel}, expansion {expansion}."
@@ -243,7 +136,11 @@ for _k in (3, 5, 7):
 @register_op("maxpool3x3", "p3")
 def _maxpool3x3(spec: LayerSpec) -> nn.Module:
     """3x3 max pool (padding 1) carrying the layer's stride; 1x1 conv + GroupNorm adapter if channels change."""
-    return nn.Sequential(nn.MaxPool2d(3, spec.stride, padding=1), *_channel_adapter(spec))
+    from torch import nn
+
+    from autonav.search_space.blocks import channel_adapter
+
+    return nn.Sequential(nn.MaxPool2d(3, spec.stride, padding=1), *channel_adapter(spec))
 
 
 @register_op("maxpool2x2", "p2")
@@ -251,32 +148,45 @@ def _maxpool2x2(spec: LayerSpec) -> nn.Module:
     """SplitNet's fixed 2x2/2 max pool (floor); 1x1 conv + GroupNorm adapter if channels change."""
     if spec.stride != 2:
         raise ValueError(f"maxpool2x2 only implements stride 2, the layer has stride {spec.stride}")
-    return nn.Sequential(nn.MaxPool2d(2, 2), *_channel_adapter(spec))
+    from torch import nn
+
+    from autonav.search_space.blocks import channel_adapter
+
+    return nn.Sequential(nn.MaxPool2d(2, 2), *channel_adapter(spec))
 
 
 @register_op("basic3", "b3")
 def _basic3(spec: LayerSpec) -> nn.Module:
     """ResNet BasicBlock: two 3x3 convs + GroupNorm, ReLU; identity or 1x1 projection shortcut."""
+    from autonav.search_space.blocks import BasicBlock
+
     return BasicBlock(spec)
 
 
 @register_op("identity", "id")
 def _identity(spec: LayerSpec) -> nn.Module:
     """Identity; strided subsampling for the layer's stride and a 1x1 conv + GroupNorm adapter for channels."""
+    from torch import nn
+
+    from autonav.search_space.blocks import Subsample, channel_adapter
+
     layers: list[nn.Module] = []
     if spec.stride > 1:
         layers.append(Subsample(spec.stride))
-    layers.extend(_channel_adapter(spec))
+    layers.extend(channel_adapter(spec))
     return nn.Sequential(*layers) if layers else nn.Identity()
 
 
-def output_shape(module: nn.Module, in_channels: int, size: tuple[int, int]) -> tuple[int, ...]:
-    """Shape ``(C, h, w)`` produced by ``module`` on one ``in_channels × size`` input (SB3's dummy forward)."""
-    was_training = module.training
-    module.eval()
-    try:
-        with torch.no_grad():
-            out = module(torch.zeros(1, in_channels, *size))
-    finally:
-        module.train(was_training)
-    return tuple(out.shape[1:])
+_MOVED_TO_BLOCKS = ("BasicBlock", "ConvNormAct", "InvertedResidual", "Subsample", "output_shape")
+
+
+def __getattr__(name: str) -> Any:
+    """The torch blocks now live in :mod:`~autonav.search_space.blocks`; still importable from here."""
+    if name in _MOVED_TO_BLOCKS:
+        from autonav.search_space import blocks
+
+        return getattr(blocks, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["GN_GROUPS", "LayerSpec", "OpInfo", "build_op", "get_op", "list_ops", "make_divisible", "register_op"]

@@ -3,7 +3,8 @@
 A strategy turns the supernet's state (candidate counts, architecture logits β) into one
 :class:`PathChoice` per searchable layer; :meth:`Supernet.forward_paths` runs exactly those candidates and
 sums them with the given weights. The cell never knows which search algorithm is running (STYLE.md
-item 8, avoid item 3), and a new estimator is a new class here.
+item 8, avoid item 3), and a new estimator is a new class here. Strategies see the supernet only through
+the :class:`SupernetLike` protocol, so this module sits below :mod:`~autonav.search_space.supernet`.
 
 * ``FixedPath`` — one given op per layer; gradient reaches its weights.
 * ``UniformPath`` — one op per layer drawn uniformly (SPOS, AN-Eq. 10 and AN-Eq. 13); gradient reaches its weights.
@@ -22,18 +23,15 @@ the softmax only in the backward pass (a straight-through estimator); that one i
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import torch
 from torch import Tensor
 
-from autonav.search_space.spaces import check_indices
-
-if TYPE_CHECKING:
-    from autonav.search_space.encoder import EncoderOutput
-    from autonav.search_space.supernet import Supernet
+from autonav.search_space.encoder import EncoderOutput
+from autonav.search_space.spaces import SearchSpace, check_indices
 
 
 @dataclass(frozen=True)
@@ -57,6 +55,25 @@ class PathChoice:
             raise ValueError(f"weights of shape {tuple(self.weights.shape)} for {len(self.indices)} paths")
 
 
+class SupernetLike(Protocol):
+    """What a strategy needs of a supernet (:class:`~autonav.search_space.supernet.Supernet` is one).
+
+    Its space (for index checks), the candidate count per searchable layer, the logits β (one vector per
+    searchable layer) and a forward over the chosen paths; the strategies import nothing above this.
+    """
+
+    @property
+    def space(self) -> SearchSpace: ...
+
+    @property
+    def num_choices(self) -> list[int]: ...
+
+    @property
+    def arch_logits(self) -> Iterable[Tensor]: ...
+
+    def forward_paths(self, x: Tensor, paths: Sequence[PathChoice]) -> EncoderOutput: ...
+
+
 def _generator(seed: int | None, generator: torch.Generator | None) -> torch.Generator:
     """A CPU generator: the one given, or a fresh one seeded with ``seed`` (or from torch's seed)."""
     if generator is not None:
@@ -70,10 +87,10 @@ class SamplingStrategy(ABC):
     """Base class: ``sample(supernet)`` -> one PathChoice per searchable layer."""
 
     @abstractmethod
-    def sample(self, supernet: Supernet) -> list[PathChoice]:
+    def sample(self, supernet: SupernetLike) -> list[PathChoice]:
         """Choose (and weight) the paths of one forward pass."""
 
-    def __call__(self, supernet: Supernet, x: Tensor) -> EncoderOutput:
+    def __call__(self, supernet: SupernetLike, x: Tensor) -> EncoderOutput:
         """Sample, then run the supernet on those paths; ``last_paths`` keeps what was drawn (for logs)."""
         self.last_paths = self.sample(supernet)
         return supernet.forward_paths(x, self.last_paths)
@@ -85,7 +102,7 @@ class FixedPath(SamplingStrategy):
     def __init__(self, arch: Sequence[int]) -> None:
         self.arch = tuple(int(i) for i in arch)
 
-    def sample(self, supernet: Supernet) -> list[PathChoice]:
+    def sample(self, supernet: SupernetLike) -> list[PathChoice]:
         return [PathChoice((i,)) for i in check_indices(supernet.space, self.arch)]
 
 
@@ -95,7 +112,7 @@ class UniformPath(SamplingStrategy):
     def __init__(self, seed: int | None = None, generator: torch.Generator | None = None) -> None:
         self.generator = _generator(seed, generator)
 
-    def sample(self, supernet: Supernet) -> list[PathChoice]:
+    def sample(self, supernet: SupernetLike) -> list[PathChoice]:
         return [
             PathChoice((int(torch.randint(n, (1,), generator=self.generator).item()),)) for n in supernet.num_choices
         ]
@@ -118,7 +135,7 @@ class TwoPath(SamplingStrategy):
         self.generator = _generator(seed, generator)
         self.num_paths = num_paths
 
-    def sample(self, supernet: Supernet) -> list[PathChoice]:
+    def sample(self, supernet: SupernetLike) -> list[PathChoice]:
         choices = []
         for logits in supernet.arch_logits:
             probs = torch.softmax(logits.detach().float().cpu(), dim=0)
@@ -132,7 +149,7 @@ class TwoPath(SamplingStrategy):
 class FullMixture(SamplingStrategy):
     """Mode 4: DARTS — every candidate runs, weighted by softmax(β) (AN-Eq. 11 over all N ops)."""
 
-    def sample(self, supernet: Supernet) -> list[PathChoice]:
+    def sample(self, supernet: SupernetLike) -> list[PathChoice]:
         return [
             PathChoice(tuple(range(logits.numel())), torch.softmax(logits, dim=0)) for logits in supernet.arch_logits
         ]
@@ -150,7 +167,7 @@ class ProxylessBinaryGate(SamplingStrategy):
     def __init__(self, seed: int | None = None, generator: torch.Generator | None = None) -> None:
         self.generator = _generator(seed, generator)
 
-    def sample(self, supernet: Supernet) -> list[PathChoice]:
+    def sample(self, supernet: SupernetLike) -> list[PathChoice]:
         choices = []
         for logits in supernet.arch_logits:
             probs = torch.softmax(logits.detach().float().cpu(), dim=0)

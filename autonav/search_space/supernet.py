@@ -2,7 +2,8 @@
 
 Each searchable slot is a :class:`MixedLayer` holding one module per candidate; fixed slots (S's pools)
 are plain modules. ``forward(x, arch)`` runs one explicit path (length- and range-checked);
-``forward_paths(x, paths)`` runs whatever a :mod:`~autonav.search_space.strategies` object chose.
+``forward_paths(x, paths)`` runs whatever a :mod:`~autonav.search_space.strategies` object chose;
+``extract(arch)`` gives the standalone encoder of one path with its weights (weight inheritance).
 The architecture logits β (one vector per searchable layer, Sec. 3.3) are a separate parameter group,
 so the two stages of Algorithm 1 can freeze one group and optimise the other.
 
@@ -20,15 +21,10 @@ import torch
 from torch import Tensor, nn
 
 from autonav.errors import ArchitectureError
-from autonav.search_space.architecture import Architecture
-from autonav.search_space.encoder import (
-    EncoderOutput,
-    check_channels,
-    check_feature_dim,
-    check_input,
-    image_size_pair,
-)
-from autonav.search_space.ops import LayerSpec, build_op, output_shape
+from autonav.search_space.architecture import Architecture, check_channels, check_feature_dim, image_size_pair
+from autonav.search_space.blocks import output_shape
+from autonav.search_space.encoder import Encoder, EncoderOutput, check_input
+from autonav.search_space.ops import LayerSpec, build_op
 from autonav.search_space.spaces import SearchSpace, check_indices, count_architectures, get_space
 from autonav.search_space.strategies import PathChoice
 
@@ -162,6 +158,31 @@ class Supernet(nn.Module):
             beta=tuple(tuple(float(v) for v in b.detach().cpu()) for b in self.arch_logits),
             provenance=dict(provenance or {}),
         )
+
+
+    def extract(self, arch: Architecture) -> Encoder:
+        """Standalone encoder for ``arch`` with the weights of its chosen ops copied from here (inheritance).
+
+        It computes exactly what ``self(x, arch.indices)`` computes (up to the summation order of its
+        channels-last kernels), so a searched architecture is evaluated or fine-tuned without the supernet.
+        """
+        mismatch = [
+            (name, mine, theirs)
+            for name, mine, theirs in (
+                ("space", arch.space, self.space.name),
+                ("in_channels", arch.in_channels, self.in_channels),
+                ("image_size", arch.image_size, self.image_size),
+            )
+            if mine != theirs
+        ]
+        if mismatch:
+            name, mine, theirs = mismatch[0]
+            raise ArchitectureError(f"{name}: architecture has {mine!r} but the supernet has {theirs!r}")
+        encoder = Encoder(arch.space, arch.ops, arch.in_channels, arch.image_size, self.feature_dim)
+        for target, source in zip(encoder.features, self.modules_for(arch.indices)):
+            target.load_state_dict(source.state_dict())
+        encoder.projection.load_state_dict(self.projection.state_dict())
+        return encoder
 
 
 def build_supernet(

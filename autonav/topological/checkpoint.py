@@ -2,7 +2,7 @@
 
 One atomic ``torch.save`` of plain data and tensors (``torch.load(..., weights_only=True)`` reads it)::
 
-    format, format_version   "autonav-topological-agent", 1
+    format, format_version   "autonav-topological-agent", 2
     vis_architecture         architecture JSON document of F_vis (the plugged-in encoder)
     loc_architecture         architecture JSON document of F_CNN's backbone (None for the memory-less agent)
     feature_dim              F_vis's feature width D (also F_CNN's backbone width)
@@ -12,20 +12,28 @@ One atomic ``torch.save`` of plain data and tensors (``torch.load(..., weights_o
     navigation               the NavigationConfig fields
     vis, loc, policy         state dicts
     stage                    "il", "dagger" or "ppo"
-    config                   the resolved search config (its ``topological`` section drives eval)
+    config                   the agent's task spec (:class:`~autonav.agents.task.TaskSpec` as plain data: the
+                             ImageNav env, step limit, reward, success distance and bands `autonav eval`
+                             rebuilds), not the search config tree
     provenance               free-form plain data
 
 Loading rebuilds every module from the architectures and checks each state dict against it, so weights
 that belong to another architecture are a one-line :class:`~autonav.errors.CheckpointError`.
+
+Format 1 (still read) stored the whole resolved search config tree under ``config``; the loader derives
+the task spec from its ``sim`` and ``topological.task`` sections alone (:func:`task_from_search_tree`, no
+``SearchConfig`` is built).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from autonav.agents.task import TaskSpec, parse_section, tree_section
 from autonav.errors import AutonavError, CheckpointError
 from autonav.retrain.agent import check_weights
 from autonav.search_space import Architecture, architecture_from_dict, architecture_to_dict, build_encoder
@@ -35,7 +43,9 @@ from autonav.topological.navigation import NavigationConfig, TopologicalPolicy
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
 
 FORMAT = "autonav-topological-agent"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS: tuple[int, ...] = (1, 2)
+"""Format versions :func:`load_topological_agent` reads (1: the config tree instead of the task spec)."""
 
 
 @dataclass
@@ -48,7 +58,34 @@ class TopologicalCheckpoint:
     feature_dim: int
     stage: str
     config: dict[str, Any]
+    """The search config tree the retrain passes (loaded: a format-1 file's tree, else {})."""
     provenance: dict[str, Any] = field(default_factory=dict)
+    task: TaskSpec | None = None
+    """The ImageNav task it is trained for; None: derived from ``config``."""
+
+    def task_spec(self, where: str = "agent") -> TaskSpec:
+        """The task spec ``agent.pt`` stores: ``task``, else derived from the ``config`` tree."""
+        return self.task if self.task is not None else task_from_search_tree(self.config, where)
+
+
+def task_from_search_tree(tree: Any, where: str) -> TaskSpec:
+    """The agent's ImageNav task from a search config tree (a format-1 ``config``, or the retrain's own).
+
+    Reads ``sim`` and ``topological.task`` only, each key with its default; equals
+    ``TaskSpec.from_env_config(config.topological.task.env_config(config.sim))`` of the parsed config.
+    """
+    from autonav.sim.simulator import SimConfig
+    from autonav.topological.config import TopologicalTaskConfig
+
+    if not isinstance(tree, Mapping):
+        raise CheckpointError(f"{where}: stored config: expected a mapping, got {type(tree).__name__}")
+    sim = parse_section(SimConfig, tree_section(tree, "sim", where), "sim", where)
+    task = parse_section(TopologicalTaskConfig, tree_section(tree, "topological.task", where), "topological.task",
+                         where)
+    try:
+        return TaskSpec.from_env_config(task.env_config(sim))
+    except ValueError as err:
+        raise CheckpointError(f"{where}: stored config is invalid (topological.task: {err})") from None
 
 
 def build_agent(vis_arch: Architecture, loc_arch: Architecture | None, feature_dim: int, embed_dim: int,
@@ -69,6 +106,7 @@ def build_agent(vis_arch: Architecture, loc_arch: Architecture | None, feature_d
 def save_topological_agent(path: str | Path, ckpt: TopologicalCheckpoint) -> None:
     """Write ``ckpt`` atomically (format: module docstring)."""
     agent = ckpt.agent
+    task = ckpt.task_spec(str(path))
     loc = agent.localization
     save_checkpoint(path, {
         "format": FORMAT, "format_version": FORMAT_VERSION,
@@ -83,7 +121,7 @@ def save_topological_agent(path: str | Path, ckpt: TopologicalCheckpoint) -> Non
         "vis": agent.encoder["vis"].state_dict(),
         "loc": loc.state_dict() if loc is not None else None,
         "policy": agent.policy.state_dict(),
-        "stage": ckpt.stage, "config": ckpt.config, "provenance": ckpt.provenance,
+        "stage": ckpt.stage, "config": task.to_dict(), "provenance": ckpt.provenance,
     })
 
 
@@ -97,8 +135,20 @@ def load_topological_agent(path: str | Path, state: dict[str, Any] | None = None
     state = state if state is not None else load_checkpoint(path)
     if not is_topological_checkpoint(state):
         raise CheckpointError(f"{where}: not a topological agent (format={state.get('format')!r})")
-    if state.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"{where}: format_version {state.get('format_version')!r}, expected {FORMAT_VERSION}")
+    version = state.get("format_version")
+    if isinstance(version, bool) or version not in READABLE_VERSIONS:
+        raise CheckpointError(f"{where}: format_version {version!r} is not supported (this autonav reads "
+                              f"topological agent format versions {', '.join(map(str, READABLE_VERSIONS))})")
+    if "config" not in state:
+        raise CheckpointError(f"{where}: config: required field is missing")
+    if version >= 2:
+        config: dict[str, Any] = {}
+        task = TaskSpec.parse(state["config"], where)
+    else:  # format 1: the whole search config tree; only its task settings are read
+        config = dict(state["config"] or {})
+        task = task_from_search_tree(config, where)
+    if task.task != "imagenav":
+        raise CheckpointError(f"{where}: a topological agent's task must be imagenav, got {task.task!r}")
     try:
         vis_arch = architecture_from_dict(state["vis_architecture"])
         loc_arch = architecture_from_dict(state["loc_architecture"]) if state["loc_architecture"] else None
@@ -116,8 +166,8 @@ def load_topological_agent(path: str | Path, state: dict[str, Any] | None = None
     agent.eval()
     return TopologicalCheckpoint(agent=agent, vis_arch=vis_arch, loc_arch=loc_arch,
                                  feature_dim=int(state["feature_dim"]), stage=str(state["stage"]),
-                                 config=dict(state["config"]), provenance=dict(state.get("provenance") or {}))
+                                 config=config, provenance=dict(state.get("provenance") or {}), task=task)
 
 
-__all__ = ["FORMAT", "TopologicalCheckpoint", "build_agent", "is_topological_checkpoint", "load_topological_agent",
-           "save_topological_agent"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "READABLE_VERSIONS", "TopologicalCheckpoint", "build_agent",
+           "is_topological_checkpoint", "load_topological_agent", "save_topological_agent", "task_from_search_tree"]

@@ -25,6 +25,7 @@ from autonav.topological.loc_train import LocalizationConfig
 from autonav.topological.memory import MemoryConfig
 from autonav.topological.navigation import NavigationConfig
 from autonav.topological.pairs import PairConfig
+from autonav.utils.training import TruncatedBPTTConfig
 
 STAGES: tuple[str, ...] = ("aux", "loc", "il", "dagger", "ppo")
 """F_vis's auxiliary pretraining, the localisation network, imitation learning, DAgger, PPO fine-tuning."""
@@ -66,20 +67,16 @@ class TopologicalTaskConfig:
 
 
 @dataclass
-class ImitationConfig:
-    """Imitation learning of the navigation module on multi-goal demonstrations (supplement §5.2)."""
+class ImitationConfig(TruncatedBPTTConfig):
+    """Imitation learning of the navigation module on multi-goal demonstrations (supplement §5.2).
+
+    The truncated-BPTT fields come from :class:`~autonav.utils.training.TruncatedBPTTConfig`: ``lanes``
+    demonstrations play side by side, and the GRU state and the graph memory carry over between chunks."""
 
     iterations: int = bounded(600, ge=1)
     """Policy updates (one truncated-BPTT batch of ``lanes`` demonstrations x ``chunk_len`` steps each)."""
-    chunk_len: int = bounded(16, ge=1)
-    """Steps per truncated-BPTT chunk; the GRU state and the graph memory carry over between chunks."""
-    lanes: int = bounded(8, ge=1)
-    """Demonstrations played side by side in a batch."""
     lr: float = bounded(2.5e-4, gt=0.0)
     weight_decay: float = bounded(1e-3, ge=0.0)
-    grad_clip: float = bounded(1.0, gt=0.0)
-    checkpoint_every: int = bounded(100, ge=1)
-    log_every: int = bounded(10, ge=1)
     feature_batch: int = bounded(256, ge=1)
     """Frames per forward when the frozen F_vis / F_CNN features of the demonstrations are precomputed."""
 

@@ -45,9 +45,7 @@ that made it; shards are written atomically and a resumed collection keeps the s
 
 from __future__ import annotations
 
-import json
 import math
-import multiprocessing as mp
 import zipfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -57,10 +55,10 @@ from typing import Any
 import numpy as np
 import torch
 from torch import Tensor
-from tqdm import tqdm
 
 from autonav.config import ConfigValueError, bounded, check_bounds, to_dict
-from autonav.data.shards import INDEX_NAME, FrameShards, field_specs, read_index, write_index, write_shard
+from autonav.data.collect import ShardJob, collect_shards, json_plain, shard_file
+from autonav.data.shards import INDEX_NAME, FrameShards
 from autonav.envs.imagenav import normalise_depth, stitch_panorama
 from autonav.episodes import BANDS, MIN_GEODESIC_RATIO, STRAIGHT_KEEP_FRACTION
 from autonav.errors import ConfigError, EpisodeError
@@ -70,7 +68,6 @@ from autonav.sim.geodesic import lookup
 from autonav.sim.simulator import SimConfig, Simulator
 from autonav.sim.worker_cache import close_worker_simulator, worker_simulator
 from autonav.sim.splits import SPLITS, scene_seeds
-from autonav.utils.workers import ignore_sigint
 
 KIND = "multigoal-demonstrations"
 VERSION = 1
@@ -255,25 +252,25 @@ _GOAL_DTYPES = {"goal_rgb": np.uint8, "goal_depth": np.float16, "demo": np.int64
 
 
 @dataclass(frozen=True)
-class _Job:
-    shard: int
+class _Work:
+    """A shard's demonstrations (ids and scenes) and the settings to replay them (``ShardJob.work``)."""
+
     demos: list[int]
     scenes: list[int]
-    frames_path: str
-    goals_path: str
     config: dict[str, Any]
     sim: dict[str, Any]
 
 
-
-
-def _demonstrate_shard(job: _Job) -> dict[str, Any]:
-    """Worker: demonstrate one shard's demos, write its goals file then its frames file; return its entry."""
-    config = MultiGoalDemoConfig(**job.config)
+def _demonstrate_shard(job: ShardJob) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Worker: demonstrate one shard's demos; returns its goals arrays and its frames arrays, in the order
+    of ``job.files`` (:func:`collect_shards` writes the goals file first, the frames file last: the frames
+    file's existence marks the shard as whole on resume)."""
+    work: _Work = job.work
+    config = MultiGoalDemoConfig(**work.config)
     step_rows: dict[str, list[Any]] = {k: [] for k in _STEP_DTYPES}
     goal_rows: dict[str, list[Any]] = {k: [] for k in _GOAL_DTYPES}
-    for demo_id, scene in zip(job.demos, job.scenes):
-        steps, goals = demonstrate(worker_simulator(scene, job.sim), config, demo_id, config.seed)
+    for demo_id, scene in zip(work.demos, work.scenes):
+        steps, goals = demonstrate(worker_simulator(scene, work.sim), config, demo_id, config.seed)
         for k in _STEP_DTYPES:
             step_rows[k].extend(steps[k])
         for k in _GOAL_DTYPES:
@@ -282,55 +279,21 @@ def _demonstrate_shard(job: _Job) -> dict[str, Any]:
               for k, v in step_rows.items()}
     goal_arrays = {k: np.asarray(np.stack(v) if k in ("goal_rgb", "goal_depth") else v, dtype=_GOAL_DTYPES[k])
                    for k, v in goal_rows.items()}
-    # The frames file last: its existence marks the shard as whole on resume.
-    write_shard(job.goals_path, goal_arrays)
-    write_shard(job.frames_path, frames)
-    return {"shard": job.shard, **_entry(job, frames, goal_arrays)}
+    return goal_arrays, frames
 
 
-def _entry(job: _Job, frames: dict[str, np.ndarray], goals: dict[str, np.ndarray]) -> dict[str, Any]:
-    return {
-        "file": Path(job.frames_path).name, "frames": int(frames["action"].shape[0]),
-        "goals_file": Path(job.goals_path).name, "goals": int(goals["demo"].shape[0]),
-        "demos": len(job.demos),
-        "stats": {"goals_reached": float(goals["reached"].sum()), "goal_steps": float(goals["steps"].sum())},
-        "fields": field_specs(frames),
-    }
-
-
-def _existing_entry(job: _Job) -> dict[str, Any] | None:
-    """Index entry of a shard already written by an earlier run, or None if it is missing or damaged."""
-    try:
-        with np.load(job.frames_path, allow_pickle=False) as npz:
-            frames = {k: npz[k] for k in npz.files}
-        with np.load(job.goals_path, allow_pickle=False) as npz:
-            goals = {k: npz[k] for k in npz.files}
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile):  # missing, torn or foreign: make it again
-        return None
-    if set(frames) != set(_STEP_DTYPES) or set(goals) != set(_GOAL_DTYPES):
-        return None
-    if np.unique(frames["demo"]).tolist() != sorted(job.demos) or np.unique(goals["demo"]).tolist() != sorted(job.demos):
-        return None
-    return {"shard": job.shard, **_entry(job, frames, goals)}
+def _summarise(job: ShardJob, files: Sequence[dict[str, np.ndarray]]) -> dict[str, Any]:
+    """The shard's index entry beyond ``file`` and ``frames``: its goals file, goal and demo counts, stats."""
+    goals, _ = files
+    return {"goals_file": job.files[0], "goals": int(goals["demo"].shape[0]), "demos": len(job.work.demos),
+            "stats": {"goals_reached": float(goals["reached"].sum()), "goal_steps": float(goals["steps"].sum())}}
 
 
 def _provenance(config: MultiGoalDemoConfig, sim: SimConfig) -> dict[str, Any]:
     settings = {k: v for k, v in to_dict(config).items() if k != "workers"}
     record = {"kind": KIND, "version": VERSION, **settings, "scene_seeds": scene_seeds(config.split, config.scenes),
               "sim": to_dict(sim)}
-    return json.loads(json.dumps(record))  # tuples -> lists, as the index reads back
-
-
-def _first_difference(old: Any, new: Any, prefix: str = "") -> str | None:
-    """Dotted name of the first field that differs between two provenance records (None if equal)."""
-    if isinstance(old, dict) and isinstance(new, dict):
-        for key in sorted(set(old) | set(new)):
-            name = f"{prefix}.{key}" if prefix else key
-            found = _first_difference(old.get(key), new.get(key), name)
-            if found is not None:
-                return found
-        return None
-    return None if old == new else f"{prefix}: {old!r} there, {new!r} now"
+    return json_plain(record)  # tuples -> lists, as the index reads back
 
 
 def collect_multigoal_demos(
@@ -342,68 +305,28 @@ def collect_multigoal_demos(
 ) -> FrameShards:
     """Demonstrate ``config.demos`` multi-goal searches into the shard store ``out_dir`` and return it.
 
-    A fresh collection needs a folder without a store. ``resume=True`` continues an interrupted one
-    (shards already written are kept, so nothing is duplicated) or returns a complete one; either way the
-    store must have been made with the same settings (else :class:`ConfigError` naming the field).
+    The rule of :mod:`autonav.data.collect`: a complete store made with the same settings is returned as
+    it is; ``resume=True`` continues an interrupted one (shards already written are kept, so nothing is
+    duplicated; without it an interrupted store is refused); a store made with other settings is a
+    :class:`ConfigError` naming the field, and so is a non-empty folder without a store.
     With ``workers > 1`` the workers are spawned, so a script calling this needs the
     ``if __name__ == "__main__":`` guard (without it every worker re-runs the script and the pool hangs).
     """
     if config.panorama and abs(sim_config.hfov - 90.0) > 1e-6:
         raise ConfigError(f"panorama: needs sim.hfov = 90 so 4 cameras cover 360 degrees, got {sim_config.hfov}")
-    out = Path(out_dir)
     provenance = _provenance(config, sim_config)
-    if (out / INDEX_NAME).is_file():
-        if not resume:
-            raise ConfigError(f"{out}: already holds a demonstration store; pass resume=True to continue it "
-                              "or use another folder")
-        index = read_index(out)
-        changed = _first_difference(index.get("provenance", {}), provenance)
-        if changed is not None:
-            raise ConfigError(f"{out}: holds demonstrations made with other settings ({changed}); use another folder")
-        if index["complete"]:
-            return FrameShards(out)
-    elif out.is_dir() and any(out.iterdir()):
-        raise ConfigError(f"{out}: folder is not empty and holds no demonstration store; use another folder")
-    out.mkdir(parents=True, exist_ok=True)
-    # An incomplete index first, so that a resumed (or mistaken) collection can be checked against it.
-    write_index(out, shards=[], fields={}, image_size=None, provenance=provenance, complete=False)
-
     seeds = provenance["scene_seeds"]
     demo_scene = [int(seeds[i * len(seeds) // config.demos]) for i in range(config.demos)]  # scene-major blocks
     config_fields, sim_fields = to_dict(config), to_dict(sim_config)
     jobs = []
     for shard, first in enumerate(range(0, config.demos, config.demos_per_shard)):
         ids = list(range(first, min(first + config.demos_per_shard, config.demos)))
-        jobs.append(_Job(shard, ids, [demo_scene[i] for i in ids], str(out / f"shard_{shard:05d}.npz"),
-                         str(out / f"goals_{shard:05d}.npz"), config_fields, sim_fields))
-    entries: list[dict[str, Any] | None] = [_existing_entry(job) for job in jobs]
-    todo = [job for job, entry in zip(jobs, entries) if entry is None]
-    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="multi-goal demos", unit="shard",
-               disable=not progress)
-    try:
-        if config.workers > 1 and len(todo) > 1:
-            with mp.get_context("spawn").Pool(min(config.workers, len(todo)), initializer=ignore_sigint) as pool:
-                for entry in pool.imap_unordered(_demonstrate_shard, todo):
-                    entries[entry["shard"]] = entry
-                    bar.update(1)
-        else:
-            try:
-                for job in todo:
-                    entries[job.shard] = _demonstrate_shard(job)
-                    bar.update(1)
-            finally:
-                close_worker_simulator()
-    finally:
-        bar.close()
-    final = [e for e in entries if e is not None]
-    fields = final[0]["fields"]
-    for entry in final:
-        entry.pop("shard")
-        if entry.pop("fields") != fields:
-            raise ConfigError(f"{out / entry['file']}: fields differ from the other shards (delete it and rerun)")
+        jobs.append(ShardJob(shard, (shard_file(shard, "goals"), shard_file(shard)),
+                             _Work(ids, [demo_scene[i] for i in ids], config_fields, sim_fields)))
     h, w = (sim_config.height, 4 * sim_config.width) if config.panorama else (sim_config.height, sim_config.width)
-    write_index(out, shards=final, fields=fields, image_size=[h, w], provenance=provenance, complete=True)
-    return FrameShards(out)
+    return collect_shards(out_dir, jobs, provenance, _demonstrate_shard, summarise=_summarise,
+                          cleanup=close_worker_simulator, image_size=[h, w], workers=config.workers, resume=resume,
+                          progress=progress, desc="multi-goal demos")
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from autonav.envs.config import ImageNavConfig
 from autonav.episodes import Episode, generate_episodes
 from autonav.evaluation import EvalResult, EvalState, evaluate, make_env, run_episode
 from autonav.policy import NO_ACTION
@@ -78,6 +79,14 @@ class TopologicalEvalPolicy:
         return {"nodes": float(memory.num_nodes()[0]), "nodes_added": float(state.memory.get("added", 0))}
 
 
+def imagenav_config(config: TopologicalConfig | ImageNavConfig, sim_config: Any = None) -> ImageNavConfig:
+    """The ImageNav env of an evaluation: ``config`` itself (e.g. an agent's ``TaskSpec.env_config()``), or the
+    topological section's task on the camera ``sim_config``."""
+    if isinstance(config, ImageNavConfig):
+        return config
+    return config.task.env_config(sim_config)
+
+
 def episodes_for(config: TopologicalConfig, sim_config: Any, split: str, num: int, seed: int,
                  bands: Sequence[str] | None = None, episodes_per_scene: int = 10) -> list[Episode]:
     """ImageNav episodes of ``split`` in the task's bands (3-5 m by default), deterministic in ``seed``."""
@@ -88,8 +97,8 @@ def episodes_for(config: TopologicalConfig, sim_config: Any, split: str, num: in
 def evaluate_topological(
     agent: TopologicalAgent,
     episodes: Sequence[Episode],
-    config: TopologicalConfig,
-    sim_config: Any,
+    config: TopologicalConfig | ImageNavConfig,
+    sim_config: Any = None,
     *,
     deterministic: bool = True,
     workers: int = 0,
@@ -98,9 +107,12 @@ def evaluate_topological(
     record_trajectories: bool = False,
     progress: Callable[[int], None] | None = None,
 ) -> EvalResult:
-    """Run the agent on ImageNav ``episodes`` (goal picture in RGB-D), in ``workers`` processes."""
+    """Run the agent on ImageNav ``episodes`` (goal picture in RGB-D), in ``workers`` processes.
+
+    ``config``: the topological section (its task on the camera ``sim_config``) or the ImageNav env itself.
+    """
     policy = TopologicalEvalPolicy(agent, deterministic=deterministic, seed=seed)
-    return evaluate(policy, episodes, "imagenav", config.task.env_config(sim_config), split=split,
+    return evaluate(policy, episodes, "imagenav", imagenav_config(config, sim_config), split=split,
                     num_workers=workers, record_trajectories=record_trajectories, progress=progress)
 
 
@@ -141,12 +153,14 @@ class GraphEpisode:
     trajectory: list[tuple[float, float, float]] = field(default_factory=list)
 
 
-def record_graph_episodes(agent: TopologicalAgent, episodes: Sequence[Episode], config: TopologicalConfig,
-                          sim_config: Any, split: str = "test", deterministic: bool = True) -> list[GraphEpisode]:
-    """Play ``episodes`` in this process with the memory agent and keep the graph of every step."""
+def record_graph_episodes(agent: TopologicalAgent, episodes: Sequence[Episode],
+                          config: TopologicalConfig | ImageNavConfig, sim_config: Any = None, split: str = "test",
+                          deterministic: bool = True) -> list[GraphEpisode]:
+    """Play ``episodes`` in this process with the memory agent and keep the graph of every step
+    (``config``, ``sim_config``: as :func:`evaluate_topological` takes them)."""
     if not agent.use_memory:
         raise ValueError("record_graph_episodes: the memory-less agent has no graph to draw")
-    env = make_env("imagenav", config.task.env_config(sim_config), split)
+    env = make_env("imagenav", imagenav_config(config, sim_config), split)
     policy = TopologicalEvalPolicy(agent, deterministic=deterministic)
     out: list[GraphEpisode] = []
     try:
@@ -195,4 +209,4 @@ def with_capacity(agent: TopologicalAgent, capacity: int) -> TopologicalAgent:
 
 
 __all__ = ["GraphEpisode", "GraphStep", "TopologicalEvalPolicy", "episodes_for", "evaluate_topological",
-           "node_statistics", "record_graph_episodes", "with_capacity"]
+           "imagenav_config", "node_statistics", "record_graph_episodes", "with_capacity"]

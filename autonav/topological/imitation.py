@@ -8,7 +8,9 @@ goals, and both the memory and the GRU state carry over from chunk to chunk, res
 starts its next demonstration. The loss is cross-entropy to the expert's action (STOP included).
 
 The order of demonstrations is a fixed function of ``(seed, epoch)``; together with the lanes' positions,
-memories and GRU states in the checkpoint, a resumed run is the same as an uninterrupted one.
+memories and GRU states in the checkpoint (kind ``topological-il``, written by
+:class:`autonav.utils.training.TrainingLoop` with its own state), a resumed run is the same as an
+uninterrupted one.
 """
 
 from __future__ import annotations
@@ -29,9 +31,10 @@ from autonav.topological.agent import TopologicalAgent
 from autonav.topological.config import ImitationConfig
 from autonav.topological.demos import MultiGoalDemoSet
 from autonav.topological.memory import GraphMemory, MemorySnapshot
-from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
+from autonav.utils.training import TrainingLoop
 
 CHECKPOINT = "checkpoint.pt"
+KIND = "topological-il"
 _MEMORY_FIELDS = ("embeddings", "adjacency", "visit_time", "valid", "current", "time")
 
 
@@ -76,7 +79,11 @@ class ImitationResult:
 
 
 class ImitationTrainer:
-    """Truncated-BPTT behavioural cloning of ``agent.policy`` with online memories (module docstring)."""
+    """Truncated-BPTT behavioural cloning of ``agent.policy`` with online memories (module docstring).
+
+    ``writer`` gets ``il/loss``, ``il/accuracy`` and the validation's ``val/<metric>``; ``validate`` runs
+    every ``validate_every`` updates and at the end of the run.
+    """
 
     def __init__(self, agent: TopologicalAgent, demos: Sequence[EncodedDemo], config: ImitationConfig, seed: int,
                  out_dir: str | Path, writer: Any = None,
@@ -88,19 +95,26 @@ class ImitationTrainer:
         self.demos = list(demos)
         self.config, self.seed = config, seed
         self.out_dir = Path(out_dir)
-        self.writer, self.validate, self.validate_every = writer, validate, validate_every
-        self.progress = progress
+        self.writer, self.validate = writer, validate
         lanes = config.lanes
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-        self.iteration = 0
+        self.loop = TrainingLoop(KIND, self.out_dir / CHECKPOINT, config.iterations, log_every=config.log_every,
+                                 checkpoint_every=config.checkpoint_every, validate_every=validate_every,
+                                 writer=writer, prefix="il", progress=progress, desc="imitation")
         self.cursor = 0  # position in the endless, epoch-wise shuffled queue of demonstrations
         self.lane_demo = [-1] * lanes
         self.lane_step = [0] * lanes
         self.hidden = self.policy.initial_hidden(lanes)
         self.memory = (GraphMemory(lanes, self.policy.capacity, self.policy.embed_dim, agent.threshold)
                        if agent.use_memory else None)
-        self.validations: list[dict[str, Any]] = []
-        self._window: list[tuple[float, float]] = []
+
+    @property
+    def iteration(self) -> int:
+        return self.loop.iteration
+
+    @property
+    def validations(self) -> list[dict[str, Any]]:
+        return self.loop.validations
 
     # -- data ------------------------------------------------------------------------------------------
     def _queue(self, position: int) -> int:
@@ -167,61 +181,28 @@ class ImitationTrainer:
 
     def run(self, resume: bool = True) -> ImitationResult:
         """Train up to ``config.iterations`` updates (continuing from the checkpoint with ``resume``)."""
-        path = self.out_dir / CHECKPOINT
-        if resume and path.is_file():
-            self._restore(path)
-        bar = None
-        if self.progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=self.config.iterations, initial=self.iteration, desc="imitation", unit="it")
-        loss = accuracy = float("nan")
-        try:
-            while self.iteration < self.config.iterations:
-                loss, accuracy = self.step()
-                self.iteration += 1
-                self._window.append((loss, accuracy))
-                if self.iteration % self.config.log_every == 0 and self.writer is not None:
-                    window = np.asarray(self._window[-self.config.log_every:])
-                    self.writer.add_scalar("il/loss", float(window[:, 0].mean()), self.iteration)
-                    self.writer.add_scalar("il/accuracy", float(window[:, 1].mean()), self.iteration)
-                last = self.iteration == self.config.iterations
-                if self.validate is not None and self.validate_every and (
-                        self.iteration % self.validate_every == 0 or last):
-                    summary = self.validate(self.iteration)
-                    self.validations.append({"iteration": self.iteration, **summary})
-                    if self.writer is not None:
-                        for name, value in summary.items():
-                            self.writer.add_scalar(f"val/{name}", value, self.iteration)
-                if self.iteration % self.config.checkpoint_every == 0 or last:
-                    self._save(path)
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(loss=f"{loss:.3f}", acc=f"{accuracy:.2f}")
-        finally:
-            if bar is not None:
-                bar.close()
-        window = np.asarray(self._window[-self.config.log_every:]) if self._window else np.full((1, 2), np.nan)
-        return ImitationResult(self.iteration, float(window[:, 0].mean()), float(window[:, 1].mean()),
+        if resume:
+            self.loop.resume(self._restore)
+        self.loop.run(self._update, self._state, self.validate)
+        last = self.loop.last
+        return ImitationResult(self.iteration, last.get("loss", float("nan")), last.get("accuracy", float("nan")),
                                self.validations)
 
-    # -- checkpoints -----------------------------------------------------------------------------------
-    def _save(self, path: Path) -> None:
+    def _update(self) -> dict[str, float]:
+        loss, accuracy = self.step()  # looked up per call: a test may replace ``step``
+        return {"loss": loss, "accuracy": accuracy}
+
+    # -- checkpoints (the loop adds its kind, iteration, log window and validations) -------------------
+    def _state(self) -> dict[str, Any]:
         memory = None
         if self.memory is not None:
             memory = {name: getattr(self.memory, name) for name in _MEMORY_FIELDS}
-        save_checkpoint(path, {
-            "kind": "topological-il", "iteration": self.iteration, "cursor": self.cursor,
-            "lane_demo": list(self.lane_demo), "lane_step": list(self.lane_step), "hidden": self.hidden,
-            "memory": memory, "policy": self.policy.state_dict(), "optimizer": self.optimizer.state_dict(),
-            "window": [list(w) for w in self._window[-self.config.log_every:]], "validations": self.validations,
-            "demos": len(self.demos), "seed": self.seed,
-        })
+        return {"cursor": self.cursor, "lane_demo": list(self.lane_demo), "lane_step": list(self.lane_step),
+                "hidden": self.hidden, "memory": memory, "policy": self.policy.state_dict(),
+                "optimizer": self.optimizer.state_dict(), "demos": len(self.demos), "seed": self.seed}
 
-    def _restore(self, path: Path) -> None:
-        state = load_checkpoint(path)
-        if state.get("kind") != "topological-il":
-            raise CheckpointError(f"{path}: not an imitation checkpoint (kind={state.get('kind')!r})")
+    def _restore(self, state: dict[str, Any]) -> None:
+        path = self.loop.path
         if state.get("demos") != len(self.demos) or state.get("seed") != self.seed:
             raise CheckpointError(f"{path}: made with {state.get('demos')} demonstrations and seed "
                                   f"{state.get('seed')}, not {len(self.demos)} and {self.seed}; use another --out")
@@ -230,13 +211,11 @@ class ImitationTrainer:
             self.optimizer.load_state_dict(state["optimizer"])
         except (RuntimeError, ValueError, KeyError) as err:
             raise CheckpointError(f"{path}: does not match this policy ({str(err).splitlines()[0]})") from None
-        self.iteration, self.cursor = int(state["iteration"]), int(state["cursor"])
+        self.cursor = int(state["cursor"])
         self.lane_demo, self.lane_step = list(state["lane_demo"]), list(state["lane_step"])
         self.hidden = state["hidden"]
         if self.memory is not None and state["memory"] is not None:
             self.memory = GraphMemory.from_snapshot(MemorySnapshot(**state["memory"]), self.agent.threshold)
-        self._window = [tuple(w) for w in state["window"]]
-        self.validations = list(state["validations"])
 
 
 __all__ = ["EncodedDemo", "ImitationResult", "ImitationTrainer", "encode_multigoal_demos"]

@@ -14,25 +14,25 @@ then, by ``config.loss``:
 The encoder is trained here and is separate from the navigation encoder F_vis (seed §3.2.2); both
 networks are frozen afterwards.
 
-Exact resume: the checkpoint holds the weights (with BatchNorm statistics), the Adam state, the stream
-position, torch's global RNG state and the training generator (panorama offsets), so ``resume=True``
-after an interruption ends at the same weights as an uninterrupted run. Files under ``out_dir``:
+Exact resume: the checkpoint (kind ``localization``, written by :class:`autonav.utils.training.TrainingLoop`
+with its own state) holds the weights (with BatchNorm statistics), the Adam state, the stream position,
+torch's global RNG state and the training generator (panorama offsets), so ``resume=True`` after an
+interruption ends at the same weights as an uninterrupted run. Files under ``out_dir``:
 ``checkpoint.pt`` (latest, atomic) and ``localization.pt`` (final weights, see :func:`load_localization`).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import Any, Literal
 
 import numpy as np
 import torch
 from scipy.stats import rankdata
 from torch import Tensor
-from tqdm import tqdm
 
 from autonav.config import ConfigValueError, bounded, check_bounds, to_dict
 from autonav.data.shards import FrameShards
@@ -47,20 +47,14 @@ from autonav.topological.localization import (
 )
 from autonav.topological.pairs import ROLES
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
+from autonav.utils.training import ScalarWriter, StepCallback, TrainingLoop
 
 CHECKPOINT = "checkpoint.pt"
 WEIGHTS = "localization.pt"
+KIND = "localization"
 IMAGE_FIELDS = tuple(f"{role}_{kind}" for role in ROLES for kind in ("rgb", "depth"))
 # Settings that change what a step computes: a resumed run must use the values it was started with.
 _RESUME_KEYS = ("batch_size", "lr", "margin", "loss", "temperature", "patches", "embed_dim", "buffer_shards", "seed")
-
-StepCallback = Callable[[int, dict[str, float]], None]
-
-
-class ScalarWriter(Protocol):
-    """The part of ``torch.utils.tensorboard.SummaryWriter`` used here."""
-
-    def add_scalar(self, tag: str, scalar_value: float, global_step: int) -> Any: ...
 
 
 @dataclass
@@ -200,11 +194,12 @@ def train_localization(
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
     generator = torch.Generator().manual_seed(config.seed)
     stream = train.stream(config.batch_size, config.seed, buffer_shards=config.buffer_shards, fields=IMAGE_FIELDS)
-    history: list[dict[str, float]] = []
-    start = 0
     ckpt_path = out_dir / CHECKPOINT
-    if resume and ckpt_path.is_file():
-        state = load_checkpoint(ckpt_path)
+    loop = TrainingLoop(KIND, ckpt_path, config.iterations, log_every=config.log_every,
+                        checkpoint_every=config.checkpoint_every, writer=writer, prefix="loc", progress=progress,
+                        desc=f"localization {config.loss}")
+
+    def load(state: dict[str, Any]) -> None:
         _check_resume(state, config, train, ckpt_path)
         _load_into(net, state["model"], ckpt_path)
         try:
@@ -214,57 +209,34 @@ def train_localization(
         stream.load_state_dict(state["stream"])
         torch.set_rng_state(state["rng"]["torch"])
         generator.set_state(state["rng"]["generator"])
-        start = int(state["iteration"])
-        history = list(state.get("history", []))
 
-    def save(iteration: int) -> None:
-        save_checkpoint(ckpt_path, {
-            "iteration": iteration, "config": to_dict(config), "data_frames": train.num_frames,
-            "model": net.state_dict(), "optimizer": optimizer.state_dict(), "stream": stream.state_dict(),
-            "rng": {"torch": torch.get_rng_state(), "generator": generator.get_state()}, "history": history,
-        })
+    if resume:
+        loop.resume(load)
 
-    window: dict[str, list[float]] = {}
+    def state() -> dict[str, Any]:
+        return {"config": to_dict(config), "data_frames": train.num_frames, "model": net.state_dict(),
+                "optimizer": optimizer.state_dict(), "stream": stream.state_dict(),
+                "rng": {"torch": torch.get_rng_state(), "generator": generator.get_state()}}
+
+    def step() -> dict[str, float]:
+        images = triplet_images(stream.next_batch(), device)
+        optimizer.zero_grad(set_to_none=True)
+        losses = step_losses(net, images, config, generator)
+        loss = torch.stack(list(losses.values())).sum()
+        loss.backward()
+        optimizer.step()
+        return {k: float(v.detach()) for k, v in losses.items()} | {"total": float(loss.detach())}
+
     began = time.perf_counter()
-    bar = tqdm(total=config.iterations, initial=start, desc=f"localization {config.loss}", disable=not progress,
-               dynamic_ncols=True, leave=False)
-    try:
-        for it in range(start, config.iterations):
-            images = triplet_images(stream.next_batch(), device)
-            optimizer.zero_grad(set_to_none=True)
-            losses = step_losses(net, images, config, generator)
-            loss = torch.stack(list(losses.values())).sum()
-            loss.backward()
-            optimizer.step()
-
-            values = {k: float(v.detach()) for k, v in losses.items()} | {"total": float(loss.detach())}
-            for k, v in values.items():
-                window.setdefault(k, []).append(v)
-            iteration = it + 1
-            if iteration % config.log_every == 0 or iteration == config.iterations:
-                means = {k: float(np.mean(v)) for k, v in window.items()}
-                history.append({"iteration": iteration, **means})
-                if writer is not None:
-                    for k, v in means.items():
-                        writer.add_scalar(f"loc/{k}", v, iteration)
-                bar.set_postfix(total=f"{means['total']:.3f}")
-                window = {}
-            if iteration % config.checkpoint_every == 0 or iteration == config.iterations:
-                save(iteration)
-            bar.update(1)
-            if callback is not None:
-                callback(iteration, values)
-    finally:
-        bar.close()
+    loop.run(step, state, callback=callback)
     seconds = time.perf_counter() - began
 
     weights_path = out_dir / WEIGHTS
     save_checkpoint(weights_path, {
         "model": net.state_dict(), "feature_dim": net.feature_dim, "embed_dim": net.embed_dim,
         "hidden_dim": net.hidden_dim, "iterations": config.iterations, "config": to_dict(config)})
-    last = history[-1] if history else {}
-    return {"iterations": config.iterations, "losses": {k: v for k, v in last.items() if k != "iteration"},
-            "history": history, "seconds": seconds, "checkpoint": str(ckpt_path), "weights": str(weights_path)}
+    return {"iterations": config.iterations, "losses": loop.last, "history": loop.history, "seconds": seconds,
+            "checkpoint": str(ckpt_path), "weights": str(weights_path)}
 
 
 def load_localization(net: LocalizationNet, path: str | Path) -> LocalizationNet:

@@ -37,25 +37,23 @@ reproduces bit for bit (as :mod:`autonav.auxiliary.collect` does for Stage 1 fra
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import multiprocessing as mp
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from autonav.config import ConfigValueError, bounded, check_bounds
-from autonav.data.shards import INDEX_NAME, FrameShards, field_specs, read_index, write_index, write_shard
+from autonav.data.collect import ShardJob, collect_shards, json_plain, shard_file
+from autonav.data.shards import FrameShards
 from autonav.errors import ConfigError
 from autonav.sim.agent import AgentState, wrap_angle
 from autonav.sim.occupancy import OccupancyGrid
 from autonav.sim.simulator import SimConfig, Simulator
 from autonav.sim.worker_cache import close_worker_simulator, worker_simulator
 from autonav.sim.splits import SPLITS, scene_seeds
-from autonav.utils.workers import ignore_sigint
 
 TRIPLET_VERSION = 1
 ROLES = ("anchor", "positive", "negative")
@@ -169,25 +167,26 @@ def _sample_negative(sim: Simulator, rng: np.random.Generator, anchor: AgentStat
 
 # -- collection ----------------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class _Job:
-    shard: int
+class _Work:
+    """What the worker needs for one shard besides its number and size (``ShardJob.work``)."""
+
     scene: int
-    triplets: int
-    path: str
     sim: dict[str, Any]
     pairs: dict[str, Any]
 
 
 
 
-def _collect_shard(job: _Job) -> dict[str, Any]:
-    """Sample, render and write one shard; returns its index entry (runs in a worker process)."""
-    config = PairConfig(**job.pairs)
-    sim = worker_simulator(job.scene, job.sim)
-    far = float(job.sim["far"])
+def _collect_shard(job: ShardJob) -> dict[str, np.ndarray]:
+    """Sample and render one shard's arrays (runs in a worker process; :func:`collect_shards` writes them)."""
+    work: _Work = job.work
+    assert job.frames is not None
+    config = PairConfig(**work.pairs)
+    sim = worker_simulator(work.scene, work.sim)
+    far = float(work.sim["far"])
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, job.shard]))
     rows: dict[str, list[Any]] = {}
-    for _ in range(job.triplets):
+    for _ in range(job.frames):
         triplet = sample_triplet(sim, rng, config)
         for role in ROLES:
             state: AgentState = getattr(triplet, role)
@@ -203,32 +202,18 @@ def _collect_shard(job: _Job) -> dict[str, Any]:
         arrays[f"{role}_rgb"] = np.stack(rows[f"{role}_rgb"])
         arrays[f"{role}_depth"] = np.stack(rows[f"{role}_depth"])
         arrays[f"{role}_pose"] = np.asarray(rows[f"{role}_pose"], dtype=np.float32)
-    arrays["scene_seed"] = np.full(job.triplets, job.scene, dtype=np.int32)
+    arrays["scene_seed"] = np.full(job.frames, work.scene, dtype=np.int32)
     arrays["positive_geodesic"] = np.asarray(rows["positive_geodesic"], dtype=np.float32)
     arrays["negative_geodesic"] = np.asarray(rows["negative_geodesic"], dtype=np.float32)
-    write_shard(job.path, arrays)
-    return _entry(job.shard, Path(job.path).name, job.scene, arrays)
+    return arrays
 
 
-def _entry(shard: int, name: str, scene: int, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
+def _summarise(job: ShardJob, files: Sequence[dict[str, np.ndarray]]) -> dict[str, Any]:
+    """The shard's index entry beyond ``file`` and ``frames``: its scene and the geodesic sums."""
+    arrays = files[-1]
     stats = {"positive_geodesic_sum": float(arrays["positive_geodesic"].astype(np.float64).sum()),
              "negative_geodesic_sum": float(arrays["negative_geodesic"].astype(np.float64).sum())}
-    return {"shard": shard, "file": name, "frames": int(arrays["scene_seed"].shape[0]), "scene": scene,
-            "stats": stats, "fields": field_specs(arrays)}
-
-
-def _existing_entry(path: Path, shard: int, triplets: int, scene: int) -> dict[str, Any] | None:
-    """Index entry of an already written shard, or None if it is missing, damaged or of another shape."""
-    if not path.is_file():
-        return None
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except Exception:  # a foreign or damaged file: regenerate it
-        return None
-    if "scene_seed" not in arrays or any(v.shape[:1] != (triplets,) for v in arrays.values()):
-        return None
-    return _entry(shard, path.name, scene, arrays)
+    return {"scene": job.work.scene, "stats": stats}
 
 
 def plan_shards(config: PairConfig) -> list[tuple[int, int]]:
@@ -252,70 +237,22 @@ def collect_triplets(
 ) -> FrameShards:
     """Collect ``config.triplets`` rendered triplets into the shard store ``out_dir`` and open it.
 
-    ``resume=True`` reuses a complete store made with the same settings and finishes a partial one,
-    keeping the shards already written (a store made with other settings is a ConfigError); without it
-    every shard is sampled and written afresh. ``config.workers`` > 1 runs that many spawned processes.
-    The image size is ``sim_config``'s ``height x width``.
+    The rule of :mod:`autonav.data.collect`: a complete store made with the same settings is reused;
+    ``resume=True`` finishes a partial one, keeping the shards already written (``resume=False`` refuses
+    it); a store made with other settings is a ConfigError. ``config.workers`` > 1 runs that many spawned
+    processes. The image size is ``sim_config``'s ``height x width``.
     """
     sim_dict = dataclasses.asdict(sim_config)
     pairs_dict = dataclasses.asdict(config)
     settings = {k: v for k, v in pairs_dict.items() if k != "workers"}  # workers do not change the data
     plan = plan_shards(config)
     size = (sim_config.height, sim_config.width)
-    provenance = json.loads(json.dumps({
+    provenance = json_plain({
         "kind": "localization-triplets", "version": TRIPLET_VERSION, "pairs": settings,
         "scenes": scene_seeds(config.split, config.scenes), "image_size": list(size), "sim": sim_dict,
-    }))
-    out_dir = Path(out_dir)
-    index_path = out_dir / INDEX_NAME
-    if resume and index_path.is_file():
-        index = read_index(out_dir)
-        if index.get("provenance") != provenance:
-            raise ConfigError(f"{index_path}: triplets were collected with other settings "
-                              f"({_first_difference(index.get('provenance', {}), provenance)}); "
-                              "use another folder or resume=False to overwrite it")
-        if index["complete"]:
-            return FrameShards(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    names = [f"shard_{j:05d}.npz" for j in range(len(plan))]
-    planned = [{"file": names[j], "frames": n, "scene": scene} for j, (scene, n) in enumerate(plan)]
-    write_index(out_dir, shards=planned, fields={}, image_size=size, provenance=provenance, complete=False)
-
-    entries: list[dict[str, Any] | None] = [
-        _existing_entry(out_dir / names[j], j, n, scene) if resume else None for j, (scene, n) in enumerate(plan)]
-    jobs = [_Job(j, scene, n, str(out_dir / names[j]), sim_dict, pairs_dict)
-            for j, (scene, n) in enumerate(plan) if entries[j] is None]
-    done = sum(e["frames"] for e in entries if e is not None)
-    bar = tqdm(total=config.triplets, initial=done, unit="triplet", desc=f"triplets {config.split}",
-               disable=not progress, dynamic_ncols=True)
-    try:
-        if config.workers > 1 and len(jobs) > 1:
-            ctx = mp.get_context("spawn")  # no fork after torch / PyBullet state exists in the parent
-            with ctx.Pool(min(config.workers, len(jobs)), initializer=ignore_sigint) as pool:
-                for entry in pool.imap_unordered(_collect_shard, jobs):
-                    entries[entry["shard"]] = entry
-                    bar.update(entry["frames"])
-        else:
-            try:
-                for job in jobs:
-                    entries[job.shard] = _collect_shard(job)
-                    bar.update(job.triplets)
-            finally:
-                close_worker_simulator()
-    finally:
-        bar.close()
-    final = [e for e in entries if e is not None]
-    fields = final[0]["fields"]
-    for e in final:
-        e.pop("shard")
-        if e.pop("fields") != fields:
-            raise ConfigError(f"{out_dir / e['file']}: fields differ from the other shards (delete it and rerun)")
-    write_index(out_dir, shards=final, fields=fields, image_size=size, provenance=provenance, complete=True)
-    return FrameShards(out_dir)
-
-
-def _first_difference(old: dict[str, Any], new: dict[str, Any]) -> str:
-    for key in sorted(set(old) | set(new)):
-        if old.get(key) != new.get(key):
-            return f"{key}: {old.get(key)!r} there, {new.get(key)!r} now"
-    return "unknown difference"
+    })
+    work = {scene: _Work(scene, sim_dict, pairs_dict) for scene, _ in plan}
+    jobs = [ShardJob(j, (shard_file(j),), work[scene], n) for j, (scene, n) in enumerate(plan)]
+    return collect_shards(out_dir, jobs, provenance, _collect_shard, summarise=_summarise,
+                          cleanup=close_worker_simulator, image_size=size, workers=config.workers, resume=resume,
+                          progress=progress, desc=f"triplets {config.split}", unit="triplet")

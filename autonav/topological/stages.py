@@ -24,13 +24,16 @@ Stages, each resumable and each writing under ``out_dir``::
 
 ``memory=False`` trains the memory-less baseline (the same actor and recurrent cell, no graph; seed
 Table 1's "LSTM"); it has no ``loc`` stage.
+
+The stages are declared to :mod:`autonav.utils.staged_run` (:meth:`TopologicalRetrain.staged_run`), which
+owns the folder checks, the resume rules and the summary, as for `autonav retrain`; PPO is
+:func:`autonav.retrain.shared.run_ppo_stage`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import shutil
 from collections.abc import Sequence
 from functools import partial
@@ -42,7 +45,15 @@ import torch
 from autonav.config import to_dict
 from autonav.errors import ConfigError
 from autonav.retrain.evaluate import headline, json_safe
-from autonav.retrain.stages import Retrain, RetrainOutcome, _check_out_dir, _init_out_dir, _plain, check_architecture
+from autonav.retrain.shared import (
+    RETRAIN_TOPOLOGICAL,
+    CachedEpisodes,
+    PPOStage,
+    cached_by_digest,
+    run_ppo_stage,
+    summary_files,
+)
+from autonav.retrain.stages import Retrain, RetrainOutcome, check_architecture, retrain_outcome
 from autonav.search.config import SearchConfig
 from autonav.search_space import Architecture, architecture_to_dict, baseline_architecture, save_architecture
 from autonav.topological.agent import TopologicalAgent
@@ -55,7 +66,7 @@ from autonav.topological.checkpoint import (
 from autonav.topological.config import STAGES, TopologicalConfig
 from autonav.topological.evaluate import episodes_for, evaluate_topological
 from autonav.utils.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
-from autonav.utils.threads import stage_threads
+from autonav.utils.staged_run import Need, Stage, StagedRun, parse_stage_names, plain
 
 NUM_ACTIONS = 4  # ImageNav with STOP
 
@@ -74,16 +85,8 @@ def _same_architecture(path: Path, arch: Architecture, flag: str, other: str) ->
 
 def parse_topological_stages(text: str | None, memory: bool = True) -> list[str]:
     """``"aux,loc,il,dagger,ppo"`` -> the stages in order; None: all that apply (no ``loc`` without memory)."""
-    if text is None:
-        return [s for s in STAGES if memory or s != "loc"]
-    names = [s.strip() for s in text.split(",") if s.strip()]
-    unknown = [s for s in names if s not in STAGES]
-    if unknown or not names:
-        raise ConfigError(f"--stages: unknown stage {unknown[0] if unknown else text!r} for the topological agent "
-                          f"(known: {','.join(STAGES)})")
-    if "loc" in names and not memory:
-        raise ConfigError("--stages: the memory-less agent has no localisation network; leave out loc")
-    return [s for s in STAGES if s in names]
+    excluded = {} if memory else {"loc": "--stages: the memory-less agent has no localisation network; leave out loc"}
+    return parse_stage_names(text, STAGES, excluded=excluded, owner=" for the topological agent")
 
 
 class TopologicalRetrain:
@@ -112,7 +115,9 @@ class TopologicalRetrain:
         self.loc_from = Path(loc_from) if loc_from is not None else None
         if self.loc_from is not None and not memory:
             raise ConfigError("--loc-from: the memory-less agent has no localisation network")
-        self._val_episodes: list | None = None
+        val = self.topo.validation
+        self._val_episodes = CachedEpisodes(self.out / "val_episodes.json.gz", lambda: episodes_for(
+            self.topo, config.sim, "val", val.episodes, val.seed, val.bands, val.episodes_per_scene), config.sim)
 
     @property
     def run_info(self) -> dict[str, Any]:
@@ -121,16 +126,22 @@ class TopologicalRetrain:
                 "loc_from": str(self.loc_from) if self.loc_from else None,
                 "loc_arch_string": self.loc_arch.to_string() if self.loc_arch else None}
 
-    def status(self, stage: str) -> str:
-        done = {"aux": self.out / "aux" / "encoder.pt", "loc": self.out / "loc" / "localization.pt",
-                "il": self.out / "il" / "agent.pt", "dagger": self.out / "dagger" / "agent.pt",
-                "ppo": self.out / "ppo" / "agent.pt"}[stage]
-        started = {"aux": self.out / "aux" / "checkpoint.pt", "loc": self.out / "loc" / "checkpoint.pt",
-                   "il": self.out / "il" / "checkpoint.pt", "dagger": self.out / "dagger" / "round_01" / "collector.pt",
-                   "ppo": self.out / "ppo" / "checkpoints" / "ppo_last.pt"}
-        if done.is_file():
-            return "done"
-        return "partial" if started[stage].is_file() else "new"
+    def staged_run(self) -> StagedRun:
+        """This folder's stages, as :class:`autonav.utils.staged_run.StagedRun` declares them."""
+        il_agent = Need("il")
+        stages = [
+            Stage("aux", self.stage_aux, done="aux/encoder.pt", started=("aux/checkpoint.pt",)),
+            Stage("loc", self.stage_loc, done="loc/localization.pt", started=("loc/checkpoint.pt",)),
+            Stage("il", self.stage_il, done="il/agent.pt", started=("il/checkpoint.pt",),
+                  needs=(Need("aux"), *((Need("loc"),) if self.memory else ()))),
+            Stage("dagger", self.stage_dagger, done="dagger/agent.pt", started=("dagger/round_01/collector.pt",),
+                  needs=(il_agent,)),
+            Stage("ppo", self.stage_ppo, done="ppo/agent.pt", started=("ppo/checkpoints/ppo_last.pt",),
+                  needs=(il_agent,)),
+        ]
+        assert [s.name for s in stages] == list(STAGES)
+        return StagedRun(self.out, RETRAIN_TOPOLOGICAL, self.config, self.seed, stages, run_info=self.run_info,
+                         encode=json_safe)
 
     # -- stages ----------------------------------------------------------------------------------------
     def stage_aux(self) -> dict[str, Any]:
@@ -239,18 +250,8 @@ class TopologicalRetrain:
         return agent
 
     def validation_episodes(self) -> list:
-        if self._val_episodes is None:
-            from autonav.episodes import load_episodes, save_episodes
-
-            path = self.out / "val_episodes.json.gz"
-            val = self.topo.validation
-            if path.is_file():
-                self._val_episodes = load_episodes(path, sim_config=self.config.sim)
-            else:
-                self._val_episodes = episodes_for(self.topo, self.config.sim, "val", val.episodes, val.seed,
-                                                  val.bands, val.episodes_per_scene)
-                save_episodes(path, self._val_episodes)
-        return self._val_episodes
+        """The fixed ``val`` episodes (generated once, kept in ``val_episodes.json.gz``)."""
+        return self._val_episodes()
 
     def validate(self, agent: TopologicalAgent) -> dict[str, float]:
         result = evaluate_topological(agent, self.validation_episodes(), self.topo, self.config.sim,
@@ -261,7 +262,7 @@ class TopologicalRetrain:
     def _checkpoint(self, agent: TopologicalAgent, stage: str, provenance: dict[str, Any]) -> TopologicalCheckpoint:
         return TopologicalCheckpoint(agent=agent, vis_arch=self.arch, loc_arch=self.loc_arch,
                                      feature_dim=self.feature_dim, stage=stage,
-                                     config=_plain(to_dict(self.config)), provenance={"seed": self.seed, **provenance})
+                                     config=plain(to_dict(self.config)), provenance={"seed": self.seed, **provenance})
 
     def _encoded_demos(self, agent: TopologicalAgent) -> list:
         """Frozen perception of every multi-goal demonstration, cached in ``il/features.pt``."""
@@ -269,21 +270,22 @@ class TopologicalRetrain:
         from autonav.topological.demos import collect_multigoal_demos, load_multigoal_demos
         from autonav.topological.imitation import EncodedDemo, encode_multigoal_demos
 
-        path = self.out / "il" / "features.pt"
-        digest = state_digest(agent.encoder)
-        if path.is_file():
-            cached = load_checkpoint(path)
+        def read(cached: dict[str, Any]) -> list | None:
             names = {f.name for f in dataclasses.fields(EncodedDemo)}
-            if cached.get("digest") == digest and all(set(d) == names for d in cached["demos"]):
-                return [EncodedDemo(**d) for d in cached["demos"]]
-        demos_config = dataclasses.replace(self.topo.demos, seed=self.seed,
-                                           success_distance=self.topo.task.success_distance,
-                                           panorama=self.topo.task.panorama)
-        store = collect_multigoal_demos(demos_config, self.config.sim, self.data / "multigoal_demos", resume=True,
-                                        progress=self.progress)
-        encoded = encode_multigoal_demos(agent, load_multigoal_demos(store.root), self.topo.il.feature_batch)
-        save_checkpoint(path, {"digest": digest, "demos": [dataclasses.asdict(d) for d in encoded]})
-        return encoded
+            if not all(set(d) == names for d in cached["demos"]):
+                return None
+            return [EncodedDemo(**d) for d in cached["demos"]]
+
+        def compute() -> tuple[list, dict[str, Any]]:
+            demos_config = dataclasses.replace(self.topo.demos, seed=self.seed,
+                                               success_distance=self.topo.task.success_distance,
+                                               panorama=self.topo.task.panorama)
+            store = collect_multigoal_demos(demos_config, self.config.sim, self.data / "multigoal_demos",
+                                            resume=True, progress=self.progress)
+            encoded = encode_multigoal_demos(agent, load_multigoal_demos(store.root), self.topo.il.feature_batch)
+            return encoded, {"demos": [dataclasses.asdict(d) for d in encoded]}
+
+        return cached_by_digest(self.out / "il" / "features.pt", state_digest(agent.encoder), read, compute)
 
     def stage_il(self) -> dict[str, Any]:
         """Imitation learning of a fresh navigation module on the frozen perception."""
@@ -407,11 +409,19 @@ class TopologicalRetrain:
 
     def stage_ppo(self) -> dict[str, Any]:
         """PPO fine-tuning of the DAgger (else the imitation) agent, perception frozen, validating every
-        ``ppo_every`` updates."""
-        from torch.utils.tensorboard import SummaryWriter
+        ``ppo_every`` updates (:func:`autonav.retrain.shared.run_ppo_stage`). The agent keeps one memory for
+        all its envs, so it is validated between ``train_ppo`` calls, on one env group, and the trained agent
+        is kept."""
+        outcome = run_ppo_stage(PPOStage(
+            folder=self.out / "ppo", agent_file=self.out / "agent.pt", ppo=self.topo.ppo, seed=self.seed,
+            validate_every=self.topo.validation.ppo_every, start=self._ppo_start, trainee=lambda ckpt: ckpt.agent,
+            make_env=self._vec_env, validate=lambda ckpt: self.validate(ckpt.agent), save=save_topological_agent,
+            validate_in_loop=False, before_train=lambda ckpt: ckpt.agent.reset_memory(), progress=self.progress))
+        return {"updates": outcome.updates, "steps": outcome.steps, "validation": outcome.final,
+                "train_window": outcome.train_window}
 
-        from autonav.rl import train_ppo
-
+    def _ppo_start(self) -> TopologicalCheckpoint:
+        """The DAgger agent if that stage is done, else the imitation agent."""
         il_path = self.out / "il" / "agent.pt"
         start_path = self.out / "dagger" / "agent.pt"
         if not start_path.is_file():
@@ -420,46 +430,7 @@ class TopologicalRetrain:
             raise ConfigError(f"{il_path}: stage ppo starts from the imitation agent; run --stages il first")
         loaded = load_topological_agent(start_path)
         loaded.provenance["ppo_start"] = str(start_path.relative_to(self.out))
-        agent = loaded.agent
-        ppo, val = self.topo.ppo, self.topo.validation
-        config = ppo.ppo_config(self.seed)
-        batch = ppo.num_envs * config.num_steps
-        num_updates = math.ceil(ppo.total_steps / batch)
-        every = num_updates if config.anneal_lr else val.ppo_every
-        boundaries = sorted({*range(every, num_updates, every), num_updates})
-        history = self.out / "ppo" / "validation.json"
-        validations: list[dict[str, Any]] = json.loads(history.read_text()) if history.is_file() else []
-        done = {int(v["update"]) for v in validations}
-        writer = SummaryWriter(str(self.out / "ppo" / "tb"))
-        env = self._vec_env()
-        summary: dict[str, Any] = {}
-        try:
-            for update in boundaries:
-                if update in done:
-                    continue
-                agent.reset_memory()
-                summary = train_ppo(agent, env, config, update * batch, self.out / "ppo", resume=True, writer=writer,
-                                    progress=self.progress)
-                means = self.validate(agent)
-                validations.append({"update": update, "global_step": update * batch, **means})
-                for name, value in means.items():
-                    writer.add_scalar(f"val/{name}", value, update * batch)
-                atomic_write_json(history, json_safe(validations))
-            if not summary:  # every boundary was validated before an interruption: load the trained policy back
-                agent.reset_memory()
-                summary = train_ppo(agent, env, config, num_updates * batch, self.out / "ppo", resume=True,
-                                    writer=writer, progress=False)
-        finally:
-            env.close()
-            writer.close()
-        loaded.provenance.update({"ppo_updates": num_updates, "ppo_steps": num_updates * batch,
-                                  "validation": validations[-1] if validations else None})
-        ckpt = dataclasses.replace(loaded, stage="ppo")
-        save_topological_agent(self.out / "ppo" / "agent.pt", ckpt)
-        shutil.copyfile(self.out / "ppo" / "agent.pt", self.out / "agent.pt")
-        return {"updates": num_updates, "steps": num_updates * batch,
-                "validation": validations[-1] if validations else None,
-                "train_window": {k: summary.get(k) for k in ("episode_return", "success", "spl")}}
+        return loaded
 
 
 def run_topological_retrain(
@@ -485,52 +456,22 @@ def run_topological_retrain(
     stages = list(stages) if stages is not None else parse_topological_stages(None, memory)
     run = TopologicalRetrain(arch, config, out_dir, memory=memory, loc_arch=loc_arch, data_dir=data_dir,
                              vis_from=vis_from, loc_from=loc_from, progress=progress)
-    layout = run.base.layout
-    new_folder = _check_out_dir(layout, config, run.run_info)
-    statuses = {s: run.status(s) for s in STAGES}
-    for stage in stages:
-        if statuses[stage] == "done" and not resume:
-            raise ConfigError(f"{run.out}: stage {stage} is already complete; pass --resume to skip it, "
-                              "or choose another --out")
-        if statuses[stage] == "partial" and not resume:
-            raise ConfigError(f"{run.out}: stage {stage} was interrupted; pass --resume to continue it")
-    needs = {"il": [("aux", "aux/encoder.pt")] + ([("loc", "loc/localization.pt")] if memory else []),
-             "dagger": [("il", "il/agent.pt")], "ppo": [("il", "il/agent.pt")], "loc": [], "aux": []}
-    for stage in stages:
-        for before, file in needs[stage]:
-            if before not in stages and statuses[before] != "done":
-                raise ConfigError(f"{run.out / file}: stage {stage} needs stage {before}; run --stages {before} first")
-    if new_folder:
-        _init_out_dir(layout, config, run.run_info)
+    staged = run.staged_run()
+
+    def records() -> None:
         save_architecture(arch, run.out / "architecture.json", feature_dim=config.encoder.feature_dim)
         if run.loc_arch is not None:
             atomic_write_json(run.out / "loc_architecture.json", architecture_to_dict(run.loc_arch))
-    record = json.loads((run.out / "architecture.json").read_text())
-    summary_path = run.out / "retrain_summary.json"
-    summary: dict[str, Any] = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
-    summary.update({"agent": "topological", "memory": memory, "arch_string": arch.to_string(),
-                    "params": record["params"], "macs": record["macs"], "seed": run.seed})
-    ran, skipped = [], []
-    for stage in stages:
-        if statuses[stage] == "done":
-            skipped.append(stage)
-            continue
-        with stage_threads():  # each stage as if run alone: same threads and global RNG (item 7)
-            torch.manual_seed(run.seed)
-            summary[stage] = getattr(run, f"stage_{stage}")()
-        ran.append(stage)
-        atomic_write_json(summary_path, json_safe(summary))
-    reached = next((s for s in reversed(STAGES) if run.status(s) == "done"), None)
+
+    def header() -> dict[str, Any]:
+        record = json.loads((run.out / "architecture.json").read_text())
+        return {"agent": "topological", "memory": memory, "arch_string": arch.to_string(),
+                "params": record["params"], "macs": record["macs"], "seed": run.seed}
+
     agent_path = run.out / "agent.pt"
-    summary["stage_reached"] = reached
-    summary["files"] = {"agent": str(agent_path) if agent_path.is_file() else None,
-                        "tensorboard": [str(run.out / s / "tb") for s in STAGES if (run.out / s / "tb").is_dir()]}
-    atomic_write_json(summary_path, json_safe(summary))
-    validation = {s: summary[s]["validation"] for s in ("il", "dagger", "ppo")
-                  if isinstance(summary.get(s), dict) and summary[s].get("validation")}
-    return RetrainOutcome(out_dir=run.out, arch_string=arch.to_string(), params=int(record["params"]),
-                          macs=int(record["macs"]), stages_run=ran, stages_skipped=skipped, stage_reached=reached,
-                          agent_path=agent_path if agent_path.is_file() else None, validation=validation)
+    result = staged.run(stages, resume=resume, on_new=records, header=header,
+                        closing=lambda result: {"files": summary_files(staged, agent_path)})
+    return retrain_outcome(staged, arch, result, agent_path, ("il", "dagger", "ppo"))
 
 
 __all__ = ["NUM_ACTIONS", "TopologicalRetrain", "parse_topological_stages", "run_topological_retrain"]

@@ -34,6 +34,10 @@ BOOKKEEPING: frozenset[str] = frozenset({LOCK_NAME, KIND_NAME})
 """Files the claim itself writes; a folder holding only these is still empty for a new run."""
 RUN_KINDS: tuple[str, ...] = ("search", "retrain", "retrain-topological")
 
+_HELD: dict[str, str] = {}
+"""The folders this process holds (real path -> kind): a claim inside a claim of the same folder re-enters it
+(a command claims its folder before the heavy imports, then the staged run it calls claims it again)."""
+
 
 def is_empty(out: str | Path) -> bool:
     """True when ``out`` is missing or holds nothing but the claim's own files (a new run may start there)."""
@@ -79,8 +83,15 @@ def claim_run_folder(out: str | Path, kind: str) -> Iterator[Path]:
     """Hold ``out`` exclusively for the body, after checking that it is empty or holds a ``kind`` run.
 
     A refused or failed start that wrote nothing leaves the folder as it was (no lock file, no record).
+    Within the process holding ``out`` a second claim of the same kind re-enters it (and does nothing).
     """
     out = Path(out)
+    held = _HELD.get(os.path.realpath(out))
+    if held is not None:
+        if held != kind:
+            raise RunFolderError(f"{out}: this process holds it for a {held} run, not a {kind} run")
+        yield out
+        return
     created = not out.exists()
     if not created and not out.is_dir():
         raise RunFolderError(f"{out}: exists and is not a folder; choose another --out")
@@ -90,6 +101,7 @@ def claim_run_folder(out: str | Path, kind: str) -> Iterator[Path]:
         raise RunFolderError(f"{out}: cannot create the folder ({err.strerror}); choose another --out") from None
     had = {name for name in BOOKKEEPING if (out / name).exists()}
     fd = _lock(out)
+    key = os.path.realpath(out)
     try:
         try:
             check_kind(out, kind)
@@ -97,8 +109,10 @@ def claim_run_folder(out: str | Path, kind: str) -> Iterator[Path]:
             _forget(out, BOOKKEEPING - had, created=False)
             raise
         record_kind(out, kind)
+        _HELD[key] = kind
         yield out
     finally:
+        _HELD.pop(key, None)
         if is_empty(out):  # the run stopped before writing anything: undo the claim's own files
             _forget(out, BOOKKEEPING - had, created=created)
         os.close(fd)

@@ -1,0 +1,254 @@
+"""The agent registry: one entry per agent kind, found by name (``--agent``) or by an ``agent.pt``'s format.
+
+timm-style: a kind registers itself once, ``register_agent("gru", ...)``, and `autonav retrain` / `autonav
+eval` dispatch through :func:`get_agent_kind` / :func:`kind_of_checkpoint` instead of testing kinds by hand.
+Each kind provides
+
+    build(arch, config, options)            a fresh, untrained agent in memory (what ``save`` writes)
+    save(path, agent) / load(path, state)   its ``agent.pt`` (``state``: the already-read checkpoint or None)
+    task_spec(agent, where)                 the :class:`~autonav.agents.task.TaskSpec` it was trained for
+    retrain(arch, config, run, options)     `autonav retrain --agent NAME` (``run``: :class:`RetrainRun`)
+    evaluator(agent, task, options, run)    an :class:`Evaluation` for `autonav eval` (``run``: :class:`EvalRun`)
+
+and its own option dataclasses, ``retrain_options`` and ``eval_options``, whose fields are declared with
+:func:`option`: each is one command-line flag that only this kind takes. The commands add every kind's
+flags (:func:`add_option_flags`) and :func:`options_from_args` builds the chosen kind's options, refusing in
+one line a flag that belongs to another kind.
+
+The built-in kinds (:mod:`autonav.agents.gru`, :mod:`autonav.agents.topological`) are imported on the first
+look-up; importing this module stays cheap (no torch).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from autonav.errors import CheckpointError, ConfigError
+
+OPTION = "autonav.agent_option"
+"""The ``dataclasses.field`` metadata key under which :func:`option` stores a field's flag."""
+
+COMMANDS: tuple[str, ...] = ("retrain", "eval")
+
+
+class UnknownAgentError(ConfigError):
+    """An agent kind name nobody registered."""
+
+
+@dataclass(frozen=True)
+class RetrainRun:
+    """The `autonav retrain` settings every kind shares."""
+
+    out: Path
+    stages: str | None = None
+    """``--stages`` as given (each kind parses its own stage names); None: all that apply."""
+    data_dir: str | None = None
+    resume: bool = False
+    progress: bool = True
+
+
+@dataclass(frozen=True)
+class EvalRun:
+    """The `autonav eval` settings every kind shares."""
+
+    checkpoint: str
+    split: str = "test"
+    deterministic: bool | None = None
+    """``--deterministic`` (True), ``--sampled`` (False) or neither (None: the kind's default rule)."""
+    seed: int = 0
+    workers: int = 2
+    maps: int = 4
+
+
+class Evaluation(Protocol):
+    """One agent set up for `autonav eval` (options checked); the command supplies episodes and writes the report."""
+
+    label: str
+    """Legend of the SPL-vs-distance plot."""
+    mode: str
+    """``deterministic`` or ``sampled``."""
+
+    def run(self, episodes: Sequence[Any], progress: Callable[[int], None] | None) -> Any:
+        """Score the agent on ``episodes``; an :class:`~autonav.evaluation.EvalResult`."""
+
+    def pictures(self, episodes: Sequence[Any], result: Any, out: Path) -> dict[str, list[str]]:
+        """Draw the kind's pictures next to ``out`` (results.json); ``{"maps": [...]}`` or ``{"graphs": [...]}``."""
+
+    def fields(self, result: Any) -> dict[str, Any]:
+        """The kind's own results.json fields (architecture, stage, mode, ...)."""
+
+    def console(self, result: Any, num_episodes: int, seconds: float, load: Any) -> tuple[str, list[str]]:
+        """The console's first line and the lines after the table."""
+
+
+@dataclass(frozen=True)
+class AgentKind:
+    """One registered agent kind (module docstring)."""
+
+    name: str
+    summary: str
+    """One line for ``--help``."""
+    formats: tuple[str, ...]
+    """The ``format`` values of the ``agent.pt`` files it reads (the first is what it writes)."""
+    retrain_options: type
+    eval_options: type
+    build: Callable[..., Any]
+    save: Callable[[str | Path, Any], None]
+    load: Callable[[str | Path, Mapping[str, Any] | None], Any]
+    task_spec: Callable[[Any, str], Any]
+    retrain: Callable[..., Any]
+    evaluator: Callable[..., Evaluation]
+
+    def options(self, command: str) -> type:
+        """The options dataclass of ``command`` ("retrain" or "eval")."""
+        if command not in COMMANDS:
+            raise ValueError(f"options: expected one of {list(COMMANDS)}, got {command!r}")
+        return self.retrain_options if command == "retrain" else self.eval_options
+
+
+_KINDS: dict[str, AgentKind] = {}
+_BUILTINS_LOADED = False
+
+
+def register_agent(name: str, *, summary: str, formats: Sequence[str], retrain_options: type, eval_options: type,
+                   build: Callable[..., Any], save: Callable[..., None], load: Callable[..., Any],
+                   task_spec: Callable[..., Any], retrain: Callable[..., Any],
+                   evaluator: Callable[..., Evaluation]) -> AgentKind:
+    """Register agent kind ``name`` (module docstring); a name or a format registered twice is a ValueError."""
+    if not name or not name.replace("-", "").replace("_", "").isalnum():
+        raise ValueError(f"register_agent: expected a plain name, got {name!r}")
+    if name in _KINDS:
+        raise ValueError(f"register_agent: agent kind {name!r} is already registered")
+    taken = {f: k.name for k in _KINDS.values() for f in k.formats}
+    clash = next((f for f in formats if f in taken), None)
+    if clash is not None or not formats:
+        raise ValueError(f"register_agent: {name!r}: format {clash!r} is already read by {taken.get(clash)!r}"
+                         if clash is not None else f"register_agent: {name!r}: give at least one checkpoint format")
+    for cls in (retrain_options, eval_options):
+        if not dataclasses.is_dataclass(cls):
+            raise ValueError(f"register_agent: {name!r}: options must be dataclasses, got {cls!r}")
+    kind = AgentKind(name=name, summary=summary, formats=tuple(formats), retrain_options=retrain_options,
+                     eval_options=eval_options, build=build, save=save, load=load, task_spec=task_spec,
+                     retrain=retrain, evaluator=evaluator)
+    _KINDS[name] = kind
+    return kind
+
+
+def _load_builtins() -> None:
+    global _BUILTINS_LOADED
+    if not _BUILTINS_LOADED:
+        _BUILTINS_LOADED = True
+        import autonav.agents.gru  # noqa: F401  (registers "gru")
+        import autonav.agents.topological  # noqa: F401  (registers "topological")
+
+
+def agent_kinds() -> tuple[str, ...]:
+    """Names of the registered kinds, in registration order (``gru`` first)."""
+    _load_builtins()
+    return tuple(_KINDS)
+
+
+def get_agent_kind(name: str) -> AgentKind:
+    """The kind registered as ``name``; an unknown name is one line listing the known ones."""
+    _load_builtins()
+    kind = _KINDS.get(name)
+    if kind is None:
+        raise UnknownAgentError(f"unknown agent kind {name!r} (known: {', '.join(_KINDS)})")
+    return kind
+
+
+def kind_of_checkpoint(state: Mapping[str, Any], where: str) -> AgentKind:
+    """The kind that reads the checkpoint ``state`` (by its ``format``); anything else is one CheckpointError."""
+    _load_builtins()
+    fmt = state.get("format") if isinstance(state, Mapping) else None
+    for kind in _KINDS.values():
+        if fmt in kind.formats:
+            return kind
+    known = ", ".join(f"{k.formats[0]} ({k.name})" for k in _KINDS.values())
+    raise CheckpointError(f"{where}: not an agent checkpoint (format={fmt!r}; expected the agent.pt that "
+                          f"`autonav retrain` writes: {known})")
+
+
+# -------------------------------------------------------------------------------------------------- options
+def option(default: Any, flag: str, help: str, *, metavar: str | None = None,
+           type: Callable[[str], Any] | None = None) -> Any:
+    """A field of a kind's options dataclass that is the command-line flag ``flag``.
+
+    A ``bool`` field defaulting to False is a switch (``store_true``); any other field parses its value with
+    ``type`` (default ``str``). ``help`` is the flag's help text.
+    """
+    if not flag.startswith("--"):
+        raise ValueError(f"option: expected a --flag, got {flag!r}")
+    return dataclasses.field(default=default, metadata={OPTION: {"flag": flag, "help": help, "metavar": metavar,
+                                                                 "type": type}})
+
+
+def option_flags(cls: type) -> dict[str, str]:
+    """``{field name: flag}`` of an options dataclass."""
+    return {f.name: f.metadata[OPTION]["flag"] for f in dataclasses.fields(cls) if OPTION in f.metadata}
+
+
+def _dest(flag: str) -> str:
+    return "agent_option_" + flag.lstrip("-").replace("-", "_")
+
+
+def add_option_flags(parser: argparse.ArgumentParser, command: str) -> None:
+    """Add every registered kind's ``command`` flags to ``parser`` (help text names the kind).
+
+    A flag not given leaves no attribute behind (``argparse.SUPPRESS``), which is how
+    :func:`options_from_args` tells a given flag from a default.
+    """
+    owners: dict[str, list[str]] = {}
+    specs: dict[str, tuple[dataclasses.Field, str]] = {}
+    for name in agent_kinds():
+        for f in dataclasses.fields(_KINDS[name].options(command)):
+            spec = f.metadata.get(OPTION)
+            if spec is None:
+                continue
+            owners.setdefault(spec["flag"], []).append(name)
+            specs.setdefault(spec["flag"], (f, name))
+    for flag, (f, _) in specs.items():
+        spec = f.metadata[OPTION]
+        who = ", ".join(owners[flag])
+        kwargs: dict[str, Any] = {"dest": _dest(flag), "default": argparse.SUPPRESS,
+                                  "help": f"{who} agent{'s' if command == 'eval' else ''}: {spec['help']}"}
+        if f.default is False:
+            kwargs["action"] = "store_true"
+        else:
+            kwargs["type"] = spec["type"] or str
+            kwargs["metavar"] = spec["metavar"] or flag.lstrip("-").replace("-", "_").upper()
+        parser.add_argument(flag, **kwargs)
+
+
+def options_from_args(kind: AgentKind, command: str, args: argparse.Namespace, context: str) -> Any:
+    """``kind``'s ``command`` options from parsed ``args``; a flag of another kind only is one ConfigError.
+
+    ``context`` ends the message, e.g. ``"this run is --agent gru"``.
+    """
+    own = option_flags(kind.options(command))
+    for other in agent_kinds():
+        if other == kind.name:
+            continue
+        for flag in option_flags(_KINDS[other].options(command)).values():
+            if flag not in own.values() and hasattr(args, _dest(flag)):
+                owners = [k for k in agent_kinds() if flag in option_flags(_KINDS[k].options(command)).values()]
+                what = " or ".join(f"--agent {k}" for k in owners) if command == "retrain" else \
+                    " or ".join(f"{k} agents" for k in owners)
+                raise ConfigError(f"{flag}: only for {what} ({context})")
+    values = {name: getattr(args, _dest(flag)) for name, flag in own.items() if hasattr(args, _dest(flag))}
+    try:
+        return kind.options(command)(**values)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as err:
+        raise ConfigError(str(err)) from None
+
+
+__all__ = ["AgentKind", "COMMANDS", "EvalRun", "Evaluation", "OPTION", "RetrainRun", "UnknownAgentError",
+           "add_option_flags", "agent_kinds", "get_agent_kind", "kind_of_checkpoint", "option", "option_flags",
+           "options_from_args", "register_agent"]
