@@ -49,7 +49,7 @@ from autonav.retrain.evaluate import (
 )
 from autonav.retrain.plots import plot_spl_vs_distance
 from autonav.retrain.stages import run_retrain
-from autonav.search.config import SearchConfig, load_search_config
+from autonav.experiment import ExperimentConfig, load_experiment_config
 from autonav.search_space import (
     Architecture,
     architecture_to_dict,
@@ -114,10 +114,10 @@ def _evaluate_cached(path: Path, run: Any, key: dict[str, Any]) -> list[dict[str
     return records
 
 
-def run_entry(entry: Entry, config: SearchConfig, seeds: list[int], episodes: list, args: argparse.Namespace
+def run_entry(entry: Entry, config: ExperimentConfig, seeds: list[int], episodes: list, args: argparse.Namespace
               ) -> dict[str, Any]:
     """Retrain ``entry`` once per seed and evaluate after BC and after PPO; per-seed records per stage."""
-    task = task_config(config)
+    task = task_config(config.sim, config.retrain)
     key = {"episodes": len(episodes), "episode_seed": args.episode_seed, "split": "test",
            "temperature": config.retrain.temperature}
     stages: dict[str, dict[int, list[dict[str, Any]]]] = {}
@@ -255,11 +255,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
-    config = load_search_config(args.config)
+    config = load_experiment_config(args.config)
     size = (config.sim.height, config.sim.width)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     args.out.mkdir(parents=True, exist_ok=True)
-    episodes = make_episodes("test", args.episodes, args.episode_seed, config)
+    episodes = make_episodes("test", args.episodes, args.episode_seed, config.sim)
     rows, records_after = [], {}
     for entry in entries(args, size):
         print(f"{entry.label}", flush=True)

@@ -65,7 +65,7 @@ def main() -> None:
     spec = agent_task(agent, str(args.checkpoint))  # the agent's own camera, step limit and reward
     temperature = agent.acting_temperature() if args.temperature is None else args.temperature
     task = spec.env_config()
-    episodes = make_episodes("test", args.episodes, 0, spec)
+    episodes = make_episodes("test", args.episodes, 0, spec.sim)
     sim = Simulator(int(scene_seeds("test", 1)[0]), spec.sim)
     views = raw_views(sim, RAW_FRAMES, seed=0)
     raw_rate(sim, views[:20])

@@ -32,38 +32,25 @@ from typing import Any
 
 import numpy as np
 import torch
-import yaml
 
-from autonav.config import from_dict, load_yaml
+from autonav.config import from_dict
 from autonav.errors import AutonavError, ConfigError
+from autonav.experiment import ExperimentConfig, load_experiment_config
 from autonav.metrics import mean_ci95
 from autonav.retrain.agent import load_agent
 from autonav.retrain.evaluate import evaluate_agent, json_safe, make_episodes, task_config
 from autonav.utils.threads import EVAL_ENVS
 from autonav.retrain.plots import plot_spl_vs_distance
 from autonav.retrain.stages import parse_stages, run_retrain
-from autonav.search.config import SearchConfig
 from autonav.search_space import Architecture, baseline_architecture, load_architecture
 from autonav.utils.checkpoint import atomic_write_bytes, atomic_write_json
 
 EVAL_STAGES = ("bc", "dagger", "ppo")
 
 
-def load_config(path: Path, overrides: list[str]) -> SearchConfig:
-    """The search YAML with ``KEY=VALUE`` overrides (dotted keys, YAML values) applied before validation."""
-    data = load_yaml(path)
-    for item in overrides:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
-        node = data
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise ConfigError(f"--set {key}: {part} is not a mapping")
-        node[parts[-1]] = yaml.safe_load(value)
-    return from_dict(SearchConfig, data)
+def load_config(path: Path, overrides: list[str]) -> ExperimentConfig:
+    """The experiment YAML with ``KEY=VALUE`` overrides (dotted keys, YAML values) applied before validation."""
+    return load_experiment_config(path, overrides)
 
 
 def agents(args: argparse.Namespace, size: tuple[int, int]) -> list[tuple[str, Architecture, bool]]:
@@ -79,7 +66,7 @@ def agents(args: argparse.Namespace, size: tuple[int, int]) -> list[tuple[str, A
     return [(slug, *table[slug]) for slug in wanted]
 
 
-def retrain_timed(arch: Architecture, config: SearchConfig, run_dir: Path, blind: bool, data_dir: Path,
+def retrain_timed(arch: Architecture, config: ExperimentConfig, run_dir: Path, blind: bool, data_dir: Path,
                   progress: bool) -> dict[str, float]:
     """Run the retrain stage by stage (each resumes), recording the wall time of the stages run now."""
     timing_path = run_dir / "timing.json"
@@ -94,7 +81,7 @@ def retrain_timed(arch: Architecture, config: SearchConfig, run_dir: Path, blind
     return timing
 
 
-def evaluate_cached(run_dir: Path, stage: str, episodes: list, config: SearchConfig, workers: int,
+def evaluate_cached(run_dir: Path, stage: str, episodes: list, config: ExperimentConfig, workers: int,
                     key: dict[str, Any]) -> list[dict[str, Any]] | None:
     """Per-episode records of the stage's agent on the test episodes (cached in ``eval_<stage>.json``)."""
     agent_path = run_dir / stage / "agent.pt"
@@ -107,8 +94,8 @@ def evaluate_cached(run_dir: Path, stage: str, episodes: list, config: SearchCon
         if cached.get("key") == stamp:
             return cached["episodes"]
     started = time.perf_counter()
-    result = evaluate_agent(load_agent(agent_path), episodes, task_config(config), temperature=config.retrain.temperature,
-                            workers=workers, envs=EVAL_ENVS, split="test")
+    result = evaluate_agent(load_agent(agent_path), episodes, task_config(config.sim, config.retrain),
+                            temperature=config.retrain.temperature, workers=workers, envs=EVAL_ENVS, split="test")
     records = [r.as_dict() for r in result.records]
     atomic_write_json(path, json_safe({"key": stamp, "seconds": time.perf_counter() - started, "episodes": records}))
     return records
@@ -218,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
     size = (config.sim.height, config.sim.width)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     args.out.mkdir(parents=True, exist_ok=True)
-    episodes = make_episodes("test", args.episodes, args.episode_seed, config)
+    episodes = make_episodes("test", args.episodes, args.episode_seed, config.sim)
     key = {"episodes": len(episodes), "episode_seed": args.episode_seed, "max_steps": config.retrain.max_steps,
            "temperature": config.retrain.temperature}
     results: dict[str, dict[str, dict[int, list[dict]]]] = {}
@@ -226,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
     for slug, arch, blind in agents(args, size):
         for seed in seeds:
             run_dir = args.out / "runs" / slug / f"seed{seed}"
-            cfg = from_dict(SearchConfig, {**_plain(config), "seed": seed})
+            cfg = from_dict(ExperimentConfig, {**_plain(config), "seed": seed})
             print(f"{slug} seed {seed}: retrain in {run_dir}", flush=True)
             timings.setdefault(slug, {})[seed] = retrain_timed(arch, cfg, run_dir, blind,
                                                                args.out / "data" / f"seed{seed}", not args.no_progress)
@@ -258,7 +245,7 @@ def _actions(temperature: float) -> str:
     return "argmax actions" if temperature == 0 else f"actions sampled at temperature {temperature:g}"
 
 
-def _plain(config: SearchConfig) -> dict[str, Any]:
+def _plain(config: ExperimentConfig) -> dict[str, Any]:
     from autonav.config import to_dict
 
     return json.loads(json.dumps(to_dict(config)))

@@ -47,7 +47,7 @@ from autonav.retrain.evaluate import (
     make_episodes,
     task_config,
 )
-from autonav.search.config import SearchConfig, load_search_config
+from autonav.experiment import ExperimentConfig, load_experiment_config
 from autonav.search_space import baseline_architecture, build_encoder, load_architecture
 from autonav.utils.checkpoint import atomic_write_json
 
@@ -68,7 +68,7 @@ class SB3Policy:
         return int(np.asarray(action).reshape(-1)[0])
 
 
-def _encoder(args: argparse.Namespace, config: SearchConfig) -> tuple[torch.nn.Module, str, bool]:
+def _encoder(args: argparse.Namespace, config: ExperimentConfig) -> tuple[torch.nn.Module, str, bool]:
     """The frozen encoder both learners look through, a description, and whether it is blind."""
     if args.checkpoint is not None:
         agent = load_agent(args.checkpoint)
@@ -81,17 +81,18 @@ def _encoder(args: argparse.Namespace, config: SearchConfig) -> tuple[torch.nn.M
     return encoder, f"{arch.to_string()} (random init, seed {args.seed})", False
 
 
-def _vec_env(config: SearchConfig, num_envs: int) -> Any:
+def _vec_env(config: ExperimentConfig, num_envs: int) -> Any:
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     from autonav.envs import PointNavEnv
 
     ppo = config.retrain.ppo
-    task = dataclasses.replace(task_config(config), num_scenes=ppo.scenes, episodes_per_scene=ppo.episodes_per_scene)
+    task = dataclasses.replace(task_config(config.sim, config.retrain), num_scenes=ppo.scenes,
+                               episodes_per_scene=ppo.episodes_per_scene)
     return SubprocVecEnv([partial(PointNavEnv, task, "train") for _ in range(num_envs)], start_method="spawn")
 
 
-def train_ours(encoder: torch.nn.Module, blind: bool, config: SearchConfig, args: argparse.Namespace
+def train_ours(encoder: torch.nn.Module, blind: bool, config: ExperimentConfig, args: argparse.Namespace
                ) -> tuple[AgentPolicy, dict[str, Any]]:
     from autonav.policy import Agent
     from autonav.rl import train_ppo
@@ -115,7 +116,7 @@ def train_ours(encoder: torch.nn.Module, blind: bool, config: SearchConfig, args
              "train_window": {k: summary[k] for k in ("episode_return", "success", "spl")}})
 
 
-def train_sb3(encoder: torch.nn.Module, blind: bool, config: SearchConfig, args: argparse.Namespace
+def train_sb3(encoder: torch.nn.Module, blind: bool, config: ExperimentConfig, args: argparse.Namespace
               ) -> tuple[SB3Policy, dict[str, Any]]:
     from sb3_contrib import RecurrentPPO
 
@@ -177,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    config = load_search_config(args.config)
+    config = load_experiment_config(args.config)
     if args.checkpoint is not None:  # the agent's own camera, step limit and reward; PPO from --config
         spec = agent_task(load_agent(args.checkpoint), str(args.checkpoint))
         config = dataclasses.replace(config, sim=spec.sim, retrain=dataclasses.replace(
@@ -195,11 +196,11 @@ def _run(args: argparse.Namespace) -> int:
     before = {k: v.clone() for k, v in encoder.state_dict().items()}
 
     results: dict[str, Any] = {}
-    episodes = make_episodes("val", args.val_episodes, 0, config)
+    episodes = make_episodes("val", args.val_episodes, 0, config.sim)
     for name, train in (("autonav", train_ours), ("sb3-contrib", train_sb3)):
         print(f"training {name} RecurrentPPO for {args.steps} steps ...", flush=True)
         policy, stats = train(encoder, blind, config, args)
-        val = evaluate(policy, episodes, "pointnav", task_config(config), split="val")
+        val = evaluate(policy, episodes, "pointnav", task_config(config.sim, config.retrain), split="val")
         metrics = ("success", "spl", "soft_spl", "distance_to_goal")
         stats["validation"] = {m: val.summary[m] for m in metrics}
         stats["validation_line"] = format_summary(val.summary, metrics)

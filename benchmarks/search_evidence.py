@@ -22,7 +22,7 @@ import yaml
 
 from autonav.config import from_dict
 from autonav.search.bc_search import NUM_ACTIONS, bc_validation_loss, compare_with_random
-from autonav.search.config import SearchConfig
+from autonav.experiment import ExperimentConfig
 from autonav.policy.demos import load_demonstrations, split_demonstrations
 from autonav.policy.recurrent import POINTGOAL_DIM, RecurrentPolicy
 from autonav.search_space import baseline_architecture, build_supernet, load_architecture
@@ -30,7 +30,7 @@ from autonav.utils.checkpoint import load_checkpoint
 
 
 def evaluate_run(run: Path, num_random: int) -> dict:
-    config = from_dict(SearchConfig, yaml.safe_load((run / "config.yaml").read_text()))
+    config = from_dict(ExperimentConfig, yaml.safe_load((run / "config.yaml").read_text()))
     sim, cfg = config.sim, config.search
     supernet = build_supernet(config.encoder.space, 4, config.encoder.feature_dim, (sim.height, sim.width))
     supernet.load_state_dict(load_checkpoint(run / "stage1" / "encoder.pt")["model"])

@@ -27,7 +27,7 @@ from autonav.config import from_dict
 from autonav.errors import AutonavError, ConfigError
 from autonav.metrics import mean_ci95
 from autonav.retrain.evaluate import json_safe
-from autonav.search.config import SearchConfig
+from autonav.experiment import ExperimentConfig
 from autonav.topological.checkpoint import load_topological_agent
 from autonav.topological.evaluate import episodes_for, evaluate_topological
 from autonav.utils.checkpoint import atomic_write_json, load_checkpoint
@@ -51,7 +51,7 @@ def candidates(run: Path) -> dict[str, tuple[Path, Path | None]]:
     return found
 
 
-def scored(name: str, agent_path: Path, policy_path: Path | None, episodes: list, config: SearchConfig,
+def scored(name: str, agent_path: Path, policy_path: Path | None, episodes: list, config: ExperimentConfig,
            workers: int, out: Path, key: dict[str, Any]) -> list[dict[str, Any]]:
     """Per-episode records of the agent on ``episodes`` (cached in ``out/eval_<name>.json``)."""
     source = policy_path or agent_path
@@ -93,7 +93,7 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError(f"{config_path}: not a retrain folder (no config.yaml)")
     import yaml
 
-    config = from_dict(SearchConfig, yaml.safe_load(config_path.read_text()))
+    config = from_dict(ExperimentConfig, yaml.safe_load(config_path.read_text()))
     out = args.out or args.run / "dagger_eval"
     out.mkdir(parents=True, exist_ok=True)
     topo = config.topological

@@ -32,7 +32,7 @@ import torch
 
 from autonav.errors import AutonavError
 from autonav.retrain.evaluate import json_safe, summarize
-from autonav.search.config import load_search_config
+from autonav.experiment import load_experiment_config
 from autonav.search_space import baseline_architecture, load_architecture
 from autonav.topological.checkpoint import load_topological_agent
 from autonav.topological.evaluate import episodes_for, evaluate_topological, node_statistics, with_capacity
@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
-    config = load_search_config(args.config)
+    config = load_experiment_config(args.config)
     topo = config.topological
     size = (config.sim.height, config.sim.width)
     searched, baseline = load_architecture(args.arch), baseline_architecture(4, size)

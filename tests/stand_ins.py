@@ -36,18 +36,18 @@ TINY_SEARCH: dict = {
                   "decoder_width": 8, "head_hidden": 16, "progress": False},
     "demos": {"episodes": 6, "scenes": 2, "workers": 1, "max_steps": 60, "bands": ["easy"]},
 }
-"""A search config small enough for a test: 32x32 images, a handful of frames, episodes and steps."""
+"""An experiment config small enough for a test: 32x32 images, a handful of frames, episodes and steps."""
 
 
 def save_tiny_agent(path: Path, max_steps: int = 10) -> Path:
     """An untrained 32x32 GRU agent.pt (baseline encoder, feature 16), as `autonav eval` loads it."""
     from autonav.config import to_dict
     from autonav.retrain.agent import TrainedAgent, new_policy, save_agent
-    from autonav.search.config import SearchConfig
+    from autonav.experiment import ExperimentConfig
     from autonav.search_space import baseline_architecture, build_encoder
     from autonav.sim.simulator import SimConfig
 
-    config = SearchConfig(sim=SimConfig(width=32, height=32))
+    config = ExperimentConfig(sim=SimConfig(width=32, height=32))
     config.retrain.max_steps = max_steps
     arch = baseline_architecture(4, 32)
     torch.manual_seed(0)

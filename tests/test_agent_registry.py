@@ -1,6 +1,6 @@
 """The agent registry (redesign issue 13): kinds by name and by checkpoint format, each kind's agent.pt with
 its task spec (format 2) and the format-1 files it still reads, and `autonav retrain` / `autonav eval`
-dispatching once through it (a flag of the other kind is a one-line error; eval parses no search config)."""
+dispatching once through it (a flag of the other kind is a one-line error; eval parses no experiment config)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from autonav.agents.registry import UnknownAgentError
 from autonav.cli import main
 from autonav.config import from_dict, to_dict
 from autonav.errors import CheckpointError
-from autonav.search.config import SearchConfig
+from autonav.experiment import ExperimentConfig
 from autonav.search_space import baseline_architecture
 from autonav.sim.simulator import SimConfig
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
@@ -41,16 +41,16 @@ def one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
     return err
 
 
-def gru_config() -> SearchConfig:
-    config = from_dict(SearchConfig, copy.deepcopy(TINY_SEARCH))
+def gru_config() -> ExperimentConfig:
+    config = from_dict(ExperimentConfig, copy.deepcopy(TINY_SEARCH))
     config.retrain.max_steps = 9
     config.retrain.temperature = 0.5
     config.retrain.hidden_size = 8
     return config
 
 
-def topological_config() -> SearchConfig:
-    return from_dict(SearchConfig, copy.deepcopy(TINY_TOPOLOGICAL))
+def topological_config() -> ExperimentConfig:
+    return from_dict(ExperimentConfig, copy.deepcopy(TINY_TOPOLOGICAL))
 
 
 def states_equal(a: torch.nn.Module, b: torch.nn.Module) -> bool:
@@ -111,7 +111,7 @@ def test_gru_agent_round_trips_with_its_task_spec(tmp_path: Path) -> None:
     assert states_equal(loaded.encoder, agent.encoder) and states_equal(loaded.policy, agent.policy)
     assert loaded.blind and loaded.stage == "init" and loaded.config == {}
     task = kind.task_spec(loaded, str(path))
-    assert task == TaskSpec.from_env_config(task_config(config))
+    assert task == TaskSpec.from_env_config(task_config(config.sim, config.retrain))
     assert (task.task, task.max_steps, task.sim.height, task.success_distance) == ("pointnav", 9, SIZE, 0.2)
     assert loaded.acting_temperature() == 0.5
     kind.save(tmp_path / "again.pt", loaded)  # a loaded agent saves the same spec again
@@ -139,7 +139,7 @@ def test_topological_agent_round_trips_with_its_task_spec(tmp_path: Path) -> Non
 
 
 def _as_format_1(path: Path, tree: dict, out: Path) -> Path:
-    """``path`` rewritten as format 1 wrote it: the whole search config tree under ``config``."""
+    """``path`` rewritten as format 1 wrote it: the whole experiment config tree under ``config``."""
     state = load_checkpoint(path)
     state["format_version"] = 1
     state["config"] = tree
@@ -192,19 +192,19 @@ def test_other_format_versions_are_refused_in_one_line_naming_the_version(tmp_pa
 
 
 # -------------------------------------------------------------------------------------------------- eval
-def _no_search_config(monkeypatch: pytest.MonkeyPatch) -> None:
+def _no_experiment_config(monkeypatch: pytest.MonkeyPatch) -> None:
     def refuse(self, *args, **kwargs):  # noqa: ANN001
-        raise AssertionError("autonav eval built a SearchConfig")
+        raise AssertionError("autonav eval built an ExperimentConfig")
 
-    monkeypatch.setattr(SearchConfig, "__init__", refuse)
+    monkeypatch.setattr(ExperimentConfig, "__init__", refuse)
 
 
-def test_eval_of_a_gru_agent_never_builds_a_search_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_eval_of_a_gru_agent_never_builds_an_experiment_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     path = save_tiny_agent(tmp_path / "agent.pt", max_steps=8)  # format 2
-    tree = json.loads(json.dumps(to_dict(SearchConfig(sim=SimConfig(width=32, height=32)))))
+    tree = json.loads(json.dumps(to_dict(ExperimentConfig(sim=SimConfig(width=32, height=32)))))
     tree["retrain"]["max_steps"] = 8
     old = _as_format_1(path, tree, tmp_path / "old.pt")
-    _no_search_config(monkeypatch)
+    _no_experiment_config(monkeypatch)
     docs = []
     for checkpoint in (path, old):
         out = tmp_path / f"{checkpoint.stem}.json"
@@ -219,7 +219,7 @@ def test_eval_of_a_topological_agent_reads_its_task_spec(tmp_path: Path, monkeyp
     kind = get_agent_kind("topological")
     path = tmp_path / "agent.pt"
     kind.save(path, kind.build(baseline_architecture(4, SIZE), topological_config()))
-    _no_search_config(monkeypatch)
+    _no_experiment_config(monkeypatch)
     out = tmp_path / "r.json"
     assert main(["eval", "--checkpoint", str(path), "--episodes", "1", "--workers", "0", "--maps", "0",
                  "--max-nodes", "3", "--out", str(out), "--no-progress"]) == 0

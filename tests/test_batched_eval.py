@@ -19,7 +19,7 @@ from test_eval import tiny_agent, tiny_config
 
 def test_queue_env_plays_the_assigned_episode_then_idles() -> None:
     config = PointNavConfig(sim=SimConfig(width=32, height=32), max_steps=5)
-    episode = make_episodes("test", 1, 0, tiny_config())[0]
+    episode = make_episodes("test", 1, 0, tiny_config().sim)[0]
     env = EpisodeQueueEnv(PointNavEnv(config, "test"))
     with pytest.raises(RuntimeError, match="no episode assigned"):
         env.reset()
@@ -75,8 +75,8 @@ def test_episode_slots_hand_each_env_one_episode_ahead() -> None:
 def test_batched_evaluation_scores_every_episode_as_the_serial_loop(tmp_path: Path, temperature: float) -> None:
     agent = load_agent(tiny_agent(tmp_path))
     config = tiny_config()
-    episodes = make_episodes("test", 7, 0, config)  # more episodes than envs: slots are reused and steal
-    task = task_config(config)
+    episodes = make_episodes("test", 7, 0, config.sim)  # more episodes than envs: slots are reused and steal
+    task = task_config(config.sim, config.retrain)
     serial = evaluate_agent(agent, episodes, task, temperature=temperature, workers=0, record_trajectories=True)
     batched = evaluate_agent(agent, episodes, task, temperature=temperature, workers=0, envs=3,
                              record_trajectories=True)
@@ -88,8 +88,8 @@ def test_batched_evaluation_scores_every_episode_as_the_serial_loop(tmp_path: Pa
 def test_batched_evaluation_in_worker_processes(tmp_path: Path) -> None:
     agent = load_agent(tiny_agent(tmp_path))
     config = tiny_config()
-    episodes = make_episodes("test", 4, 0, config)
-    task = task_config(config)
+    episodes = make_episodes("test", 4, 0, config.sim)
+    task = task_config(config.sim, config.retrain)
     serial = evaluate_agent(agent, episodes, task, temperature=1.0, workers=0)
     shared = evaluate_agent(agent, episodes, task, temperature=1.0, workers=2, envs=4)
     assert [r.as_dict() for r in shared.records] == [r.as_dict() for r in serial.records]
@@ -101,8 +101,8 @@ def test_pipelined_env_groups_score_every_episode_as_the_serial_loop(tmp_path: P
     # than envs: the per-slot samplers make the records those of the serial loop.
     agent = load_agent(tiny_agent(tmp_path))
     config = tiny_config()
-    episodes = make_episodes("test", 7, 0, config)
-    task = task_config(config)
+    episodes = make_episodes("test", 7, 0, config.sim)
+    task = task_config(config.sim, config.retrain)
     serial = evaluate_agent(agent, episodes, task, temperature=1.0, workers=0, record_trajectories=True)
     grouped = evaluate_agent(agent, episodes, task, temperature=1.0, workers=workers, envs=4, groups=2,
                              record_trajectories=True)

@@ -15,7 +15,7 @@ from autonav.envs.config import ImageNavConfig, PointNavConfig, RewardConfig
 from autonav.errors import ConfigError
 from autonav.retrain.config import RetrainDaggerConfig, RetrainPPOConfig
 from autonav.rl.config import PPOConfig
-from autonav.search.config import SearchConfig
+from autonav.experiment import ExperimentConfig
 from autonav.sim.simulator import SimConfig
 from autonav.topological.memory import MemoryConfig
 
@@ -42,9 +42,9 @@ def test_from_dict_names_the_dotted_key_and_the_bound() -> None:
     with pytest.raises(ConfigError, match=r"^toy\.count: expected >= 1, got 0$"):
         from_dict(Outer, {"toy": {"count": 0}})
     with pytest.raises(ConfigError, match=r"^retrain\.dagger\.rounds: expected >= 1, got 0$"):
-        from_dict(SearchConfig, {"retrain": {"dagger": {"rounds": 0}}})
+        from_dict(ExperimentConfig, {"retrain": {"dagger": {"rounds": 0}}})
     with pytest.raises(ConfigError, match=r"^sim\.hfov: expected a value in \(0, 180\), got 180.0$"):
-        from_dict(SearchConfig, {"sim": {"hfov": 180}})
+        from_dict(ExperimentConfig, {"sim": {"hfov": 180}})
 
 
 def test_direct_construction_raises_naming_the_field() -> None:
@@ -92,9 +92,9 @@ def test_null_integer_and_nan() -> None:
 
 def test_cross_field_checks_are_rekeyed_by_from_dict() -> None:
     with pytest.raises(ConfigError, match=r"^retrain\.ppo\.num_minibatches: minibatches hold whole envs"):
-        from_dict(SearchConfig, {"retrain": {"ppo": {"num_minibatches": 3, "num_envs": 2}}})
+        from_dict(ExperimentConfig, {"retrain": {"ppo": {"num_minibatches": 3, "num_envs": 2}}})
     with pytest.raises(ConfigError, match=r"^sim\.near: expected < far \(1.0\), got 2.0$"):
-        from_dict(SearchConfig, {"sim": {"near": 2.0, "far": 1.0}})
+        from_dict(ExperimentConfig, {"sim": {"near": 2.0, "far": 1.0}})
 
 
 def test_bounds_describe_and_refuse_two_lower_bounds() -> None:
@@ -107,9 +107,9 @@ def test_bounds_describe_and_refuse_two_lower_bounds() -> None:
 
 
 def _config_classes() -> list[type]:
-    """Every dataclass reachable from SearchConfig's fields, plus the configs built outside it."""
+    """Every dataclass reachable from ExperimentConfig's fields, plus the configs built outside it."""
     found: list[type] = []
-    todo: list[Any] = [SearchConfig, PPOConfig, ImageNavConfig, PointNavConfig, CollectionSettings]
+    todo: list[Any] = [ExperimentConfig, PPOConfig, ImageNavConfig, PointNavConfig, CollectionSettings]
     while todo:
         tp = todo.pop()
         if dataclasses.is_dataclass(tp) and isinstance(tp, type):

@@ -129,19 +129,18 @@ def test_pure_expert_rollouts_follow_the_expert(run: dict[str, Path], tmp_path: 
     collector = tmp_path / "collector.pt"
     digest = dagger.save_collector(collector, agent)
     from autonav.retrain.evaluate import task_config
-    from autonav.search.config import SearchConfig
+    from autonav.experiment import ExperimentConfig
     from autonav.config import from_dict
 
-    config = from_dict(SearchConfig, TINY)
+    config = from_dict(ExperimentConfig, TINY)
     spec = dagger.RoundSpec(1, 2, 2, ("easy",), 1.0, 0, 0)
-    dagger.collect_round(tmp_path / "data", spec, collector, digest, dagger.task_fields(task_config(config)),
-                         config.sim)
+    fields = dagger.task_fields(task_config(config.sim, config.retrain))
+    dagger.collect_round(tmp_path / "data", spec, collector, digest, fields, config.sim)
     data = dict(np.load(tmp_path / "data" / "shard_00000.npz"))
     assert data["outcomes"].shape == (2, len(dagger.OUTCOMES))
     np.testing.assert_array_equal(data["action"], data["label"].argmax(axis=1))
     with pytest.raises(ConfigError, match="another policy"):  # the same folder, another collecting policy
-        dagger.collect_round(tmp_path / "data", spec, collector, "0" * 64, dagger.task_fields(task_config(config)),
-                             config.sim)
+        dagger.collect_round(tmp_path / "data", spec, collector, "0" * 64, fields, config.sim)
 
 
 def test_interrupted_dagger_resumes_to_the_same_agent(run: dict[str, Path]) -> None:
@@ -203,13 +202,13 @@ def test_the_learner_acts_as_it_is_evaluated_and_collection_is_reproducible(run:
                                                                             tmp_path: Path) -> None:
     from autonav.config import from_dict
     from autonav.retrain.evaluate import task_config
-    from autonav.search.config import SearchConfig
+    from autonav.experiment import ExperimentConfig
 
     agent = load_agent(run["out"] / "bc" / "agent.pt")
     collector = tmp_path / "collector.pt"
     digest = dagger.save_collector(collector, agent)
-    config = from_dict(SearchConfig, TINY)
-    task = dagger.task_fields(task_config(config))
+    config = from_dict(ExperimentConfig, TINY)
+    task = dagger.task_fields(task_config(config.sim, config.retrain))
 
     def collect(name: str, temperature: float) -> dict[str, np.ndarray]:
         spec = dagger.RoundSpec(1, 2, 2, ("easy",), 0.0, 0, 0, temperature)
@@ -237,13 +236,13 @@ def test_batched_collection_gives_the_per_shard_collectors_data(run: dict[str, P
     so labels, poses, learner and executed actions match the one-env-per-worker collector exactly."""
     from autonav.config import from_dict
     from autonav.retrain.evaluate import task_config
-    from autonav.search.config import SearchConfig
+    from autonav.experiment import ExperimentConfig
 
     agent = load_agent(run["out"] / "bc" / "agent.pt")
     collector = tmp_path / "collector.pt"
     digest = dagger.save_collector(collector, agent)
-    config = from_dict(SearchConfig, TINY)
-    task = dagger.task_fields(task_config(config))
+    config = from_dict(ExperimentConfig, TINY)
+    task = dagger.task_fields(task_config(config.sim, config.retrain))
 
     def collect(name: str, envs: int, groups: int = 1) -> tuple[dict[str, np.ndarray], np.ndarray]:
         spec = dagger.RoundSpec(1, 10, 5, ("easy",), 0.5, 0, 0, 1.0, envs,  # 2 shards, expert mixed in, sampled

@@ -23,7 +23,7 @@ from autonav.retrain.evaluate import (
     task_config,
 )
 from autonav.retrain.plots import plot_spl_vs_distance, spl_by_distance
-from autonav.search.config import SearchConfig
+from autonav.experiment import ExperimentConfig
 from autonav.search_space import Architecture, baseline_architecture, build_encoder
 from autonav.sim.simulator import SimConfig
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
@@ -67,8 +67,8 @@ def test_spl_by_distance_bins_and_plot(tmp_path: Path) -> None:
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def tiny_config() -> SearchConfig:
-    config = SearchConfig(sim=SimConfig(width=32, height=32))
+def tiny_config() -> ExperimentConfig:
+    config = ExperimentConfig(sim=SimConfig(width=32, height=32))
     config.retrain.max_steps = 30
     return config
 
@@ -103,12 +103,12 @@ def test_eval_command_end_to_end_parallel_equals_serial(tmp_path: Path, capsys) 
 
     agent = load_agent(path)
     config = tiny_config()
-    episodes = make_episodes("test", 3, 0, config)
-    serial = evaluate_agent(agent, episodes, task_config(config), temperature=1.0, workers=0)
+    episodes = make_episodes("test", 3, 0, config.sim)
+    serial = evaluate_agent(agent, episodes, task_config(config.sim, config.retrain), temperature=1.0, workers=0)
     assert [r.as_dict() for r in serial.records] == doc["episodes"]  # batched vector env == one env at a time
 
     twice = [episodes[0], episodes[0]]
-    sampled = evaluate_agent(agent, twice, task_config(config), temperature=1.0, seed=1).records
+    sampled = evaluate_agent(agent, twice, task_config(config.sim, config.retrain), temperature=1.0, seed=1).records
     assert sampled[0] == sampled[1]  # seeded per (seed, episode), whatever the worker layout
 
 

@@ -9,14 +9,17 @@ Layers, lowest first (same-layer imports are allowed, downward imports are the p
     auxiliary                    autonav.auxiliary
     policy                       autonav.policy
     rl                           autonav.rl
-    search/retrain/topological   autonav.search, autonav.retrain, autonav.topological, autonav.agents
+    search/retrain/topological   autonav.search, autonav.retrain, autonav.topological, autonav.agents,
+                                 autonav.experiment
     commands                     autonav.commands, autonav.cli
 
 The top-level modules sit where their imports put them: ``episodes`` (episode sets over sim scenes),
 ``metrics`` (SPL and friends, imports nothing), ``viz`` (maps of scenes and episodes) and ``evaluation``
 (drives any policy object through the envs; imports envs, sim and the three above, nothing higher) are
 all imported by ``autonav.envs`` or by stages above it, so they share the envs layer; ``cli`` dispatches
-to ``autonav.commands``.
+to ``autonav.commands``. ``experiment`` (:class:`~autonav.experiment.ExperimentConfig`, the root config of
+every run) composes the sections of the stage packages and is what their run drivers take, so it shares
+their layer: above them the drivers could not name it, below them it could not import their sections.
 
 The checker reads every ``autonav/**/*.py`` with :mod:`ast`: ``import autonav.x``, ``from autonav.x import
 y`` (``y`` resolved to ``autonav.x.y`` when that is a module), relative imports, imports inside functions
@@ -41,7 +44,8 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("auxiliary", ("autonav.auxiliary",)),
     ("policy", ("autonav.policy",)),
     ("rl", ("autonav.rl",)),
-    ("search/retrain/topological", ("autonav.search", "autonav.retrain", "autonav.topological", "autonav.agents")),
+    ("search/retrain/topological", ("autonav.search", "autonav.retrain", "autonav.topological", "autonav.agents",
+                                    "autonav.experiment")),
     ("commands", ("autonav.commands", "autonav.cli")),
 )
 
@@ -141,17 +145,31 @@ def test_no_module_imports_from_a_higher_layer() -> None:
     assert used == set(ALLOWED), f"stale ALLOWED entries: {sorted(set(ALLOWED) - used)}"
 
 
-def test_retrain_and_topological_use_only_the_search_config() -> None:
-    """Within the top stage layer, the retrain and the topological agent share the search's *config* (the
-    one file that embeds theirs) and nothing else: what both need of Stage 2 (the demonstrations, the
-    chunk stream) lives in :mod:`autonav.policy`."""
+def test_retrain_and_topological_import_nothing_of_the_search() -> None:
+    """Within the top stage layer, the retrain and the topological agent import nothing from
+    :mod:`autonav.search`, not even its config: the root config they run under is
+    :class:`autonav.experiment.ExperimentConfig`, the sections they share with the search live below
+    (``EncoderConfig`` in :mod:`autonav.search_space`, ``FramesConfig`` in :mod:`autonav.auxiliary`,
+    ``DemoConfig`` in :mod:`autonav.policy`), and what both need of Stage 2 (the demonstrations, the chunk
+    stream) lives in :mod:`autonav.policy`."""
     found = []
     for package in ("retrain", "topological"):
         for path in sorted((REPO / "autonav" / package).rglob("*.py")):
             found += [f"{path.relative_to(REPO).as_posix()}:{line} imports {module}"
                       for line, module in imported_modules(path, REPO)
-                      if (module == "autonav.search" or module.startswith("autonav.search."))
-                      and module != "autonav.search.config"]
+                      if module == "autonav.search" or module.startswith("autonav.search.")]
+    assert not found, "\n".join(found)
+
+
+def test_only_the_experiment_root_composes_every_section() -> None:
+    """The search's own config module holds the search's own section only: nothing under
+    :mod:`autonav.search` imports the retrain's or the topological agent's packages, so the search does not
+    depend on the retrains (the experiment root composes them)."""
+    found = []
+    for path in sorted((REPO / "autonav" / "search").rglob("*.py")):
+        found += [f"{path.relative_to(REPO).as_posix()}:{line} imports {module}"
+                  for line, module in imported_modules(path, REPO)
+                  if any(module == p or module.startswith(p + ".") for p in ("autonav.retrain", "autonav.topological"))]
     assert not found, "\n".join(found)
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from autonav.cli import main
 from autonav.errors import ArchitectureError, ConfigError
-from autonav.search.config import SearchConfig, load_search_config
+from autonav.experiment import ExperimentConfig, load_experiment_config
 from autonav.search_space import architecture_to_dict, baseline_architecture, load_architecture
 from stand_ins import save_tiny_agent
 
@@ -49,13 +49,13 @@ def test_unusable_config_files_are_one_line(tmp_path, capsys, content, message) 
 def test_an_explicit_empty_mapping_still_means_every_default(tmp_path) -> None:
     config = tmp_path / "defaults.yaml"
     config.write_text("{}\n")
-    assert load_search_config(config) == SearchConfig()
+    assert load_experiment_config(config) == ExperimentConfig()
     anchors = tmp_path / "anchors.yaml"  # a merge key is not a duplicate
     anchors.write_text("demos: &d {episodes: 10}\nsearch:\n  iterations: 5\n")
-    assert load_search_config(anchors).search.iterations == 5
+    assert load_experiment_config(anchors).search.iterations == 5
     with pytest.raises(ConfigError, match="demos.episodes"):
         (tmp_path / "wrong.yaml").write_text("demos: {episodes: ten}\n")
-        load_search_config(tmp_path / "wrong.yaml")
+        load_experiment_config(tmp_path / "wrong.yaml")
 
 
 # -- item 5 and 9: architecture files ------------------------------------------------------------------------------

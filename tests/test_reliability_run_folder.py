@@ -16,7 +16,7 @@ import yaml
 from autonav.cli import main
 from autonav.config import ABSENT, first_difference, to_dict
 from autonav.errors import RunFolderError
-from autonav.search.config import SearchConfig, config_difference, load_search_config
+from autonav.experiment import ExperimentConfig, config_difference, load_experiment_config
 from autonav.search_space import Architecture, baseline_architecture, save_architecture
 from autonav.utils.run_folder import KIND_NAME, LOCK_NAME, claim_run_folder, folder_kind, is_empty
 from stand_ins import TINY_SEARCH
@@ -50,7 +50,7 @@ def tiny(tmp_path: Path) -> dict[str, Path]:
 def saved_config(folder: Path, config: Path) -> None:
     """A folder's config.yaml exactly as a run writes it."""
     folder.mkdir(parents=True, exist_ok=True)
-    plain = json.loads(json.dumps(to_dict(load_search_config(config))))
+    plain = json.loads(json.dumps(to_dict(load_experiment_config(config))))
     (folder / "config.yaml").write_text(yaml.safe_dump(plain, sort_keys=False))
 
 
@@ -204,7 +204,7 @@ def test_first_difference() -> None:
 
 
 def test_an_older_folder_without_a_new_field_still_matches() -> None:
-    config = SearchConfig()
+    config = ExperimentConfig()
     saved = json.loads(json.dumps(to_dict(config)))
     del saved["demos"]["action_noise"]  # as if the field had been added after the folder was made
     assert config_difference(saved, config) is None

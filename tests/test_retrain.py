@@ -17,7 +17,7 @@ from autonav.policy import Demonstration
 from autonav.policy.demos import DemoSet
 from autonav.retrain import BCTrainer, RetrainBCConfig, load_agent, parse_stages
 from autonav.retrain.stages import run_retrain
-from autonav.search.config import SearchConfig
+from autonav.experiment import ExperimentConfig
 from autonav.search_space import (
     Architecture,
     baseline_architecture,
@@ -136,7 +136,7 @@ def test_each_stage_starts_from_the_same_threads_and_global_rng(files: dict[str,
         monkeypatch.setattr(Retrain, f"stage_{name}", stub(name))
     before = torch.get_num_threads()
     try:
-        run_retrain(baseline_architecture(4, 32), from_dict(SearchConfig, TINY), tmp_path / "out", stages=["aux", "bc"],
+        run_retrain(baseline_architecture(4, 32), from_dict(ExperimentConfig, TINY), tmp_path / "out", stages=["aux", "bc"],
                     progress=False)
         after = torch.get_num_threads()
     finally:
@@ -384,7 +384,7 @@ def test_ppo_hands_on_a_better_validated_policy_only_when_the_paired_gain_is_sig
     monkeypatch.setattr(Retrain, "validate", rising)
     monkeypatch.setattr(Retrain, "paired_gain", lambda self, a, b: {"mean": 0.05, "ci95": 0.04, "low": low,
                                                                     "high": 0.09, "n": 2})
-    run_retrain(baseline_architecture(4, 32), from_dict(SearchConfig, TINY), out, stages=["ppo"], resume=True,
+    run_retrain(baseline_architecture(4, 32), from_dict(ExperimentConfig, TINY), out, stages=["ppo"], resume=True,
                 progress=False)
     final, start = load_checkpoint(out / "ppo" / "agent.pt"), load_checkpoint(out / "bc" / "agent.pt")
     candidate = load_checkpoint(out / "ppo" / "best" / "agent.pt")

@@ -14,7 +14,7 @@ import pytest
 import yaml
 
 from autonav.cli import main
-from autonav.search.config import load_search_config
+from autonav.experiment import load_experiment_config
 from stand_ins import TINY_SEARCH
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,18 +35,18 @@ def test_every_named_search_config_is_valid() -> None:
     names = sorted(p.name for p in (ROOT / "searches").glob("*.yaml"))
     assert {"quick.yaml", "pointnav-s.yaml", "pointnav-l.yaml", "paper-s.yaml"} <= set(names)
     for name in names:
-        load_search_config(ROOT / "searches" / name)
+        load_experiment_config(ROOT / "searches" / name)
 
 
 def test_a_search_folder_ignores_the_retrain_section_but_not_search_keys() -> None:
     from autonav.config import from_dict
-    from autonav.search.config import SearchConfig
+    from autonav.experiment import ExperimentConfig
     from autonav.search.pipeline import search_config_difference
 
     saved = {**TINY, "retrain": {"bc": {"iterations": 5}}}
-    resized = from_dict(SearchConfig, {**TINY, "retrain": {"bc": {"iterations": 4000}, "temperature": 0.5}})
+    resized = from_dict(ExperimentConfig, {**TINY, "retrain": {"bc": {"iterations": 4000}, "temperature": 0.5}})
     assert search_config_difference(saved, resized) is None  # a retrain resized after the search ran
-    changed = from_dict(SearchConfig, {**TINY, "search": {**TINY["search"], "iterations": 9}})
+    changed = from_dict(ExperimentConfig, {**TINY, "search": {**TINY["search"], "iterations": 9}})
     assert search_config_difference(saved, changed) == ("search.iterations", 8, 9)
 
 

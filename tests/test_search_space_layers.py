@@ -1,6 +1,6 @@
 """The layers inside ``autonav.search_space`` (redesign issue 13, item 6), lowest first::
 
-    layer_spec                    the shape contract of one layer (no torch)
+    layer_spec, config            the shape contract of one layer, the encoder: config section (no torch)
     blocks, complexity            the torch building blocks of the ops, the params / MACs counter
     ops                           the op registry (no torch at import; built-in factories import blocks)
     spaces                        the search spaces (no torch)
@@ -29,7 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 PACKAGE = "autonav.search_space"
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("layer_spec",),
+    ("layer_spec", "config"),
     ("blocks", "complexity"),
     ("ops",),
     ("spaces",),
@@ -40,7 +40,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("record",),
 )
 
-TORCH_FREE = ("layer_spec", "ops", "spaces", "architecture")
+TORCH_FREE = ("layer_spec", "config", "ops", "spaces", "architecture")
 """Importing these (and so the package root and ``autonav``) loads no torch."""
 
 
@@ -114,7 +114,7 @@ def test_the_checker_reports_an_upward_import_and_a_cycle(tmp_path: Path) -> Non
 
 
 def test_the_value_layer_has_no_torch_import() -> None:
-    for name in ("layer_spec", "spaces", "architecture"):
+    for name in ("layer_spec", "config", "spaces", "architecture"):
         assert torch_imports(REPO / "autonav" / "search_space" / f"{name}.py", module_level_only=False) == [], name
     # The registry imports the torch blocks only inside the built-in factories (and for type checking).
     assert torch_imports(REPO / "autonav" / "search_space" / "ops.py", module_level_only=True) == []

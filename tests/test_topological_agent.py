@@ -14,7 +14,7 @@ from autonav.cli import main as autonav_main
 from autonav.config import from_dict
 from autonav.envs import ImageNavEnv
 from autonav.errors import ConfigError
-from autonav.search.config import SearchConfig
+from autonav.experiment import ExperimentConfig
 from autonav.search_space import Architecture, baseline_architecture, reference_architecture, sample_architectures
 from autonav.topological.checkpoint import build_agent, load_topological_agent
 from autonav.topological.navigation import NavigationConfig
@@ -44,11 +44,11 @@ TINY_TOPOLOGICAL: dict = {
 }
 
 
-def tiny_config() -> SearchConfig:
-    return from_dict(SearchConfig, copy.deepcopy(TINY_TOPOLOGICAL))
+def tiny_config() -> ExperimentConfig:
+    return from_dict(ExperimentConfig, copy.deepcopy(TINY_TOPOLOGICAL))
 
 
-def _imagenav_obs(config: SearchConfig, seed: int = 0) -> dict:
+def _imagenav_obs(config: ExperimentConfig, seed: int = 0) -> dict:
     env = ImageNavEnv(config.topological.task.env_config(config.sim), "val")
     try:
         obs, _ = env.reset(seed=seed)

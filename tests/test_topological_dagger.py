@@ -12,7 +12,7 @@ import torch
 
 from autonav.config import from_dict
 from autonav.errors import ConfigError
-from autonav.search.config import SearchConfig
+from autonav.experiment import ExperimentConfig
 from autonav.search_space import baseline_architecture
 from autonav.sim.agent import Action, AgentState
 from autonav.sim.expert import ShortestPathExpert
@@ -165,4 +165,4 @@ def test_dagger_settings_out_of_range_name_the_field(key: str, value, field: str
     data = copy.deepcopy(TINY_TOPOLOGICAL)
     data["topological"]["dagger"][key] = value
     with pytest.raises(ConfigError, match=f"topological.dagger.*{field}"):
-        from_dict(SearchConfig, data)
+        from_dict(ExperimentConfig, data)

@@ -9,7 +9,7 @@ import torch
 
 from autonav.config import ConfigValueError, from_dict
 from autonav.errors import CheckpointError, ConfigError
-from autonav.search.config import SearchConfig
+from autonav.experiment import ExperimentConfig
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
 from autonav.utils.training import TrainingLoop, TruncatedBPTTConfig
 
@@ -138,7 +138,7 @@ def test_resume_refuses_another_kind_in_one_line(tmp_path: Path) -> None:
 
 
 def test_truncated_bptt_fields_keep_their_yaml_keys_and_bounds() -> None:
-    config = from_dict(SearchConfig, {
+    config = from_dict(ExperimentConfig, {
         "search": {"iterations": 9, "chunk_len": 4, "lanes": 2, "grad_clip": 0.5, "log_every": 3},
         "retrain": {"bc": {"chunk_len": 8, "lanes": 3, "checkpoint_every": 5, "lr": 1e-3}},
         "topological": {"il": {"chunk_len": 6, "grad_clip": 2.0, "weight_decay": 0.0}},
@@ -151,4 +151,4 @@ def test_truncated_bptt_fields_keep_their_yaml_keys_and_bounds() -> None:
     with pytest.raises(ConfigValueError, match="^lanes: expected >= 1, got 0$"):
         TruncatedBPTTConfig(lanes=0)
     with pytest.raises(ConfigError, match=r"^search\.grad_clip: expected > 0, got 0.0$"):
-        from_dict(SearchConfig, {"search": {"grad_clip": 0.0}})
+        from_dict(ExperimentConfig, {"search": {"grad_clip": 0.0}})

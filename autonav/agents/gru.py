@@ -19,10 +19,10 @@ from autonav.utils.threads import EVAL_ENVS
 
 if TYPE_CHECKING:
     from autonav.agents.task import TaskSpec
+    from autonav.experiment import ExperimentConfig
     from autonav.retrain.agent import TrainedAgent
     from autonav.retrain.evaluate import GruEvaluation
     from autonav.retrain.stages import RetrainOutcome
-    from autonav.search.config import SearchConfig
     from autonav.search_space import Architecture
 
 FORMAT = "autonav-agent"
@@ -54,7 +54,7 @@ class GruEvalOptions:
             raise ConfigError(f"--envs: expected >= 0, got {self.envs}")
 
 
-def build(arch: Architecture, config: SearchConfig, options: GruRetrainOptions | None = None) -> TrainedAgent:
+def build(arch: Architecture, config: ExperimentConfig, options: GruRetrainOptions | None = None) -> TrainedAgent:
     """A fresh, untrained agent as a retrain of ``config`` starts it: new encoder and policy (seeded by
     ``config.seed``), stage ``"init"``, the retrain's task spec and temperature."""
     from autonav.config import to_dict
@@ -70,7 +70,7 @@ def build(arch: Architecture, config: SearchConfig, options: GruRetrainOptions |
     return TrainedAgent(arch=arch, feature_dim=config.encoder.feature_dim, encoder=encoder, policy=policy,
                         channels=RGBD, blind=options.blind, stage="init", config=to_dict(config),
                         provenance={"seed": config.seed}, feature_source=retrain.feature_source,
-                        task=task_spec(config), temperature=retrain.temperature)
+                        task=task_spec(config.sim, retrain), temperature=retrain.temperature)
 
 
 def save(path: str | Path, agent: TrainedAgent) -> None:
@@ -91,7 +91,8 @@ def task_spec(agent: TrainedAgent, where: str) -> TaskSpec:
     return agent_task(agent, where)
 
 
-def retrain(arch: Architecture, config: SearchConfig, run: RetrainRun, options: GruRetrainOptions) -> RetrainOutcome:
+def retrain(arch: Architecture, config: ExperimentConfig, run: RetrainRun,
+            options: GruRetrainOptions) -> RetrainOutcome:
     """`autonav retrain --agent gru`: aux -> BC -> DAgger -> PPO in ``run.out``."""
     from autonav.retrain.stages import parse_stages, run_retrain
     from autonav.utils.run_folder import claim_run_folder

@@ -2,8 +2,8 @@
 the environment and its episodes, and nothing of the search / retrain config tree that produced it.
 
 A :class:`TaskSpec` is plain data under the checkpoint's ``config`` key (format version 2 of both agent
-kinds; format 1 stored the whole search config tree there, and each kind's loader derives the spec from
-that tree instead, without building a ``SearchConfig``)::
+kinds; format 1 stored the whole experiment config tree there, and each kind's loader derives the spec from
+that tree instead, without building an ``ExperimentConfig``)::
 
     task              "pointnav" (GRU agents) or "imagenav" (the topological agent)
     sim               the SimConfig fields: image height / width, hfov, camera, agent radius, step and turn

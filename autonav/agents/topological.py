@@ -20,10 +20,12 @@ from autonav.errors import ArchitectureError, ConfigError
 if TYPE_CHECKING:
     from autonav.agents.task import TaskSpec
     from autonav.retrain.stages import RetrainOutcome
-    from autonav.search.config import SearchConfig
+    from autonav.experiment import ExperimentConfig
     from autonav.search_space import Architecture
+    from autonav.sim.simulator import SimConfig
     from autonav.topological.checkpoint import TopologicalCheckpoint
     from autonav.topological.cli import TopologicalEvaluation
+    from autonav.topological.config import TopologicalConfig
 
 FORMAT = "autonav-topological-agent"
 NUM_ACTIONS = 4  # ImageNav with STOP
@@ -59,8 +61,8 @@ class TopologicalEvalOptions:
                                    "default: as trained)")
 
 
-def _loc_architecture(options: TopologicalRetrainOptions, config: SearchConfig) -> Architecture | None:
-    """``--loc-arch`` loaded and checked against the config (None: the retrain's default)."""
+def _loc_architecture(options: TopologicalRetrainOptions, sim: SimConfig) -> Architecture | None:
+    """``--loc-arch`` loaded and checked against the frames ``sim`` renders (None: the retrain's default)."""
     from autonav.retrain.stages import check_architecture
     from autonav.search_space import load_architecture
 
@@ -68,13 +70,13 @@ def _loc_architecture(options: TopologicalRetrainOptions, config: SearchConfig) 
         return None
     loc_arch = load_architecture(options.loc_arch)
     try:
-        check_architecture(loc_arch, config)
+        check_architecture(loc_arch, sim)
     except ArchitectureError as err:
         raise ArchitectureError(f"{options.loc_arch}: {err}") from None
     return loc_arch
 
 
-def build(arch: Architecture, config: SearchConfig,
+def build(arch: Architecture, config: ExperimentConfig,
           options: TopologicalRetrainOptions | None = None) -> TopologicalCheckpoint:
     """A fresh, untrained agent as a retrain of ``config`` builds it (stage ``"init"``), with its task spec."""
     import dataclasses
@@ -88,7 +90,7 @@ def build(arch: Architecture, config: SearchConfig,
     options = options or TopologicalRetrainOptions()
     topo, memory = config.topological, not options.no_memory
     size = (config.sim.height, config.sim.width)
-    loc_arch = (_loc_architecture(options, config) or baseline_architecture(4, size)) if memory else None
+    loc_arch = (_loc_architecture(options, config.sim) or baseline_architecture(4, size)) if memory else None
     navigation = dataclasses.replace(topo.navigation, use_memory=memory,
                                      max_time=max(topo.navigation.max_time, topo.task.max_steps + 1))
     with torch.random.fork_rng():
@@ -98,14 +100,14 @@ def build(arch: Architecture, config: SearchConfig,
                             navigation)
     return TopologicalCheckpoint(agent=agent, vis_arch=arch, loc_arch=loc_arch, feature_dim=config.encoder.feature_dim,
                                  stage="init", config=to_dict(config), provenance={"seed": config.seed},
-                                 task=task_spec_of(config))
+                                 task=task_spec_of(topo, config.sim))
 
 
-def task_spec_of(config: SearchConfig) -> TaskSpec:
-    """The ImageNav task spec of a search config's ``topological`` section."""
+def task_spec_of(topological: TopologicalConfig, sim: SimConfig) -> TaskSpec:
+    """The ImageNav task spec of an experiment's ``topological`` section, rendered with ``sim``."""
     from autonav.agents.task import TaskSpec
 
-    return TaskSpec.from_env_config(config.topological.task.env_config(config.sim))
+    return TaskSpec.from_env_config(topological.task.env_config(sim))
 
 
 def save(path: str | Path, ckpt: TopologicalCheckpoint) -> None:
@@ -133,14 +135,14 @@ def task_spec(ckpt: TopologicalCheckpoint, where: str) -> TaskSpec:
     return task
 
 
-def retrain(arch: Architecture, config: SearchConfig, run: RetrainRun,
+def retrain(arch: Architecture, config: ExperimentConfig, run: RetrainRun,
             options: TopologicalRetrainOptions) -> RetrainOutcome:
     """`autonav retrain --agent topological`: aux -> loc -> il -> dagger -> ppo in ``run.out``."""
     from autonav.topological.stages import parse_topological_stages, run_topological_retrain
     from autonav.utils.run_folder import claim_run_folder
 
     memory = not options.no_memory
-    loc_arch = _loc_architecture(options, config)
+    loc_arch = _loc_architecture(options, config.sim)
     stages = parse_topological_stages(run.stages, memory)
     with claim_run_folder(run.out, "retrain-topological"):
         return run_topological_retrain(arch, config, run.out, stages=stages, memory=memory, loc_arch=loc_arch,

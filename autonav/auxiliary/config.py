@@ -1,4 +1,5 @@
-"""Settings of Stage 1 (auxiliary pretraining), one field per knob (loaded by :func:`autonav.config.from_dict`)."""
+"""Settings of Stage 1: auxiliary pretraining (``auxiliary:``) and its frames (``frames:``), one field per knob
+(loaded by :func:`autonav.config.from_dict`)."""
 
 from __future__ import annotations
 
@@ -84,3 +85,25 @@ class AuxiliaryConfig:
     def tasks(self) -> list[str]:
         """Enabled tasks, in the order of §3.2."""
         return [t for t in TASKS if self.weights.get(t, 0.0) > 0]
+
+
+@dataclass
+class FramesConfig:
+    """Stage 1 data: frames from expert and random-walk trajectories (train scenes) plus a val hold-out.
+
+    The ``frames:`` section of an experiment, read by the search's and the retrain's Stage 1 (both collect
+    with :func:`autonav.auxiliary.collect.collect_frames`)."""
+
+    train_scenes: int = bounded(8, ge=1)
+    """Scenes of the ``train`` split to collect from."""
+    train_frames: int = bounded(4000, ge=1)
+    """Frames collected from the train scenes in total."""
+    val_scenes: int = bounded(2, ge=1)
+    """Scenes of the ``val`` split for the held-out frames."""
+    val_frames: int = bounded(512, ge=1)
+    """Held-out frames in total."""
+    workers: int = bounded(2, ge=1)
+    """Collection worker processes (one simulator each)."""
+
+    def __post_init__(self) -> None:
+        check_bounds(self)

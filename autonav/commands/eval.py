@@ -9,7 +9,7 @@ Figure 4, bottom) and top-down trajectory maps of the first few episodes in ``<s
 
 The checkpoint's format names its agent kind in the registry (:func:`autonav.agents.kind_of_checkpoint`);
 the kind loads it, reads the task spec it carries (env, step limit, reward, success distance, bands: no
-search config is parsed) and scores it on episodes made from that spec. Flags of another kind are refused.
+experiment config is parsed) and scores it on episodes made from that spec. Flags of another kind are refused.
 """
 
 from __future__ import annotations

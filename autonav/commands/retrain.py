@@ -20,8 +20,8 @@ import math
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from autonav.experiment import ExperimentConfig
     from autonav.retrain.stages import RetrainOutcome
-    from autonav.search.config import SearchConfig
     from autonav.search_space import Architecture
 
 
@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
 
     from autonav.agents import RetrainRun, UnknownAgentError, get_agent_kind, options_from_args
     from autonav.errors import ConfigError
-    from autonav.search.config import load_search_config
+    from autonav.experiment import load_experiment_config
     from autonav.search_space import load_architecture
 
     try:
@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--agent: {err}") from None
     options = options_from_args(kind, "retrain", args, f"this run is --agent {kind.name}")
     arch = load_architecture(args.arch)
-    config = load_search_config(args.config)
+    config = load_experiment_config(args.config)
     if args.seed is not None:
         config = dataclasses.replace(config, seed=args.seed)
     _check_architecture_file(arch, config, args.arch)
@@ -73,13 +73,13 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _check_architecture_file(arch: Architecture, config: SearchConfig, path: str) -> None:
+def _check_architecture_file(arch: Architecture, config: ExperimentConfig, path: str) -> None:
     """The retrain's input checks, with the file named: "in_channels: ..." alone does not say which file."""
     from autonav.errors import ArchitectureError
     from autonav.retrain.stages import check_architecture
 
     try:
-        check_architecture(arch, config)
+        check_architecture(arch, config.sim)
     except ArchitectureError as err:
         raise ArchitectureError(f"{path}: {err}") from None
 

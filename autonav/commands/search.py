@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import statistics
 
-from autonav.search.config import load_search_config
+from autonav.experiment import load_experiment_config
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -24,7 +24,7 @@ def run(args: argparse.Namespace) -> int:
 
     from autonav.utils.run_folder import claim_run_folder
 
-    config = load_search_config(args.config)
+    config = load_experiment_config(args.config)
     if args.seed is not None:
         config = dataclasses.replace(config, seed=args.seed)
     with claim_run_folder(args.out, "search"):  # before the heavy imports, so a refusal is instant

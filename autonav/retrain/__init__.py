@@ -2,14 +2,14 @@
 
 Public API:
 
-* :class:`RetrainConfig` -- the ``retrain:`` section of a search YAML (``bc``, ``ppo``, ``validation``);
+* :class:`RetrainConfig` -- the ``retrain:`` section of an experiment YAML (``bc``, ``ppo``, ``validation``);
 * :func:`run_retrain` / :func:`parse_stages` -- the `autonav retrain` pipeline, resumable stage by stage;
 * :class:`BCTrainer`, :func:`encode_demonstrations` -- behavioural cloning on a frozen encoder's features;
 * :class:`TrainedAgent`, :func:`save_agent`, :func:`load_agent`, :class:`AgentPolicy` -- ``agent.pt``;
 * :func:`evaluate_agent`, :func:`summarize`, :func:`plot_spl_vs_distance` -- what `autonav eval` uses.
 
-Names are imported on first use, so ``autonav.search.config`` can import the config without loading the
-trainers (and without a cycle through :mod:`autonav.search`).
+Names are imported on first use, so ``autonav.experiment`` can import the config without loading the
+trainers.
 """
 
 from __future__ import annotations

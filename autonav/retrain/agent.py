@@ -18,14 +18,14 @@ atomic ``torch.save`` of plain data and tensors, so ``torch.load(..., weights_on
     stage                       the last stage the agent went through: "bc", "dagger" or "ppo"
     config                      the agent's task spec (:class:`~autonav.agents.task.TaskSpec` as plain data:
                                 the env, step limit, reward, success distance and episode bands `autonav eval`
-                                rebuilds), not the search config tree
+                                rebuilds), not the experiment config tree
     temperature                 the action rule it was validated with (0: argmax; else sampled at that
                                 temperature), the default of `autonav eval`
     provenance                  free-form plain data (seed, stages, encoder source, validation)
 
-Format 1 (still read) stored the whole resolved search config tree under ``config``: the loader derives the
+Format 1 (still read) stored the whole resolved experiment config tree under ``config``: the loader derives the
 task spec from its ``sim`` and ``retrain`` sections alone (:func:`task_from_search_tree`, no
-``SearchConfig`` is built, so a later change of the config schema cannot make such an agent unloadable)
+``ExperimentConfig`` is built, so a later change of the config schema cannot make such an agent unloadable)
 and the temperature from ``retrain.temperature`` (absent: argmax).
 
 Loading rebuilds the encoder from the architecture and checks the weights against it tensor by tensor,
@@ -150,7 +150,7 @@ class TrainedAgent:
     provenance: dict[str, Any] = field(default_factory=dict)
     feature_source: str = "projection"
     task: TaskSpec | None = None
-    """The task it is trained for; None: derived from ``config`` (the search config tree the retrain passes)."""
+    """The task it is trained for; None: derived from ``config`` (the experiment config tree the retrain passes)."""
     temperature: float | None = None
     """Its validated action rule (0: argmax); None: ``config``'s ``retrain.temperature`` (absent: 0)."""
 
@@ -171,9 +171,9 @@ class TrainedAgent:
 
 
 def task_from_search_tree(tree: Mapping[str, Any], where: str) -> TaskSpec:
-    """A GRU agent's PointNav task from a search config tree (a format-1 ``config``, or the retrain's own).
+    """A GRU agent's PointNav task from a experiment config tree (a format-1 ``config``, or the retrain's own).
 
-    Reads ``sim`` and ``retrain.max_steps`` / ``retrain.reward`` only, each with the default a search config
+    Reads ``sim`` and ``retrain.max_steps`` / ``retrain.reward`` only, each with the default a experiment config
     gives it; the rest of the tree is not parsed. Equals ``TaskSpec.from_env_config(task_config(config))``.
     """
     from autonav.envs.config import PointNavConfig, RewardConfig
@@ -195,7 +195,7 @@ def task_from_search_tree(tree: Mapping[str, Any], where: str) -> TaskSpec:
 
 
 def legacy_temperature(tree: Mapping[str, Any] | None) -> float:
-    """``retrain.temperature`` of a search config tree; trees from before that setting: 0 (argmax)."""
+    """``retrain.temperature`` of a experiment config tree; trees from before that setting: 0 (argmax)."""
     retrain = (tree or {}).get("retrain") or {}
     return float(retrain.get("temperature", 0.0))
 
@@ -293,7 +293,7 @@ def load_agent(path: str | Path, state: Mapping[str, Any] | None = None) -> Trai
         temperature = state["temperature"]
         if isinstance(temperature, bool) or not isinstance(temperature, (int, float)) or not temperature >= 0:
             raise CheckpointError(f"{path}: temperature: expected a number >= 0, got {temperature!r}")
-    else:  # format 1: the whole search config tree; only its task settings are read
+    else:  # format 1: the whole experiment config tree; only its task settings are read
         config = dict(state.get("config") or {})
         task = task_from_search_tree(config, str(path))
         temperature = legacy_temperature(config)

@@ -1,4 +1,4 @@
-"""Settings of Stage 3 retraining (`autonav retrain`): the ``retrain:`` section of a search YAML.
+"""Settings of Stage 3 retraining (`autonav retrain`): the ``retrain:`` section of an experiment YAML.
 
 The same ``searches/<name>.yaml`` that ran the search carries these, so a retrain reuses the search's
 ``sim`` (image size), ``encoder.feature_dim``, ``frames`` and ``auxiliary`` (Stage 1 of the standalone
@@ -9,8 +9,8 @@ Adam 2.5e-4 with betas (0.5, 0.999), weight decay 1e-3 in PPO (BC trains without
 ``RetrainBCConfig.weight_decay``), gamma 0.99, GAE tau 0.95,
 clip 0.2, 128-step rollouts, 4 epochs.
 
-The top-level ``seed`` of the search config (or ``--seed``) fixes every random choice of the retrain;
-``ppo.seed`` is overwritten with it, as ``auxiliary.seed`` is in :class:`~autonav.search.config.SearchConfig`.
+The top-level ``seed`` of the experiment config (or ``--seed``) fixes every random choice of the retrain;
+``ppo.seed`` is overwritten with it, as ``auxiliary.seed`` is in :class:`~autonav.experiment.ExperimentConfig`.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Everything goes through :func:`autonav.evaluation.evaluate` (the one evaluation loop every command uses);
 this module adds the agent as a policy (:class:`~autonav.retrain.agent.AgentPolicy`), the task settings
 the agent was trained with (its :class:`~autonav.agents.task.TaskSpec`, read from ``agent.pt`` without any
-search config: :func:`agent_task`), and the aggregation of the records: means with 95% CIs overall, per
+experiment config: :func:`agent_task`), and the aggregation of the records: means with 95% CIs overall, per
 difficulty band and per episode (:func:`summarize`).
 """
 
@@ -23,28 +23,30 @@ from autonav.errors import CheckpointError, ConfigError, EpisodeError
 from autonav.evaluation import EvalResult, evaluate, evaluate_batched
 from autonav.metrics import EpisodeMetrics, aggregate, aggregate_by
 from autonav.retrain.agent import AgentPolicy, BatchedAgentPolicy, TrainedAgent, check_image_size
-from autonav.search.config import SearchConfig
+from autonav.sim.simulator import SimConfig
 from autonav.sim.splits import parse_scene_id, split_of
 
 if TYPE_CHECKING:
     from autonav.agents.registry import EvalRun
+    from autonav.experiment import ExperimentConfig
+    from autonav.retrain.config import RetrainConfig
 
 HEADLINE: tuple[str, ...] = ("success", "spl", "soft_spl", "distance_to_goal", "path_length", "collisions")
 """The metrics `autonav eval` reports (and validation logs), in this order."""
 
 
-def task_config(config: SearchConfig) -> PointNavConfig:
-    """PointNav settings of a retrain: the search's camera, the retrain's step limit and reward (AN-Eq. 1)."""
-    return PointNavConfig(sim=config.sim, max_steps=config.retrain.max_steps, reward=config.retrain.reward)
+def task_config(sim: SimConfig, retrain: RetrainConfig) -> PointNavConfig:
+    """PointNav settings of a retrain: the experiment's camera, the retrain's step limit and reward (AN-Eq. 1)."""
+    return PointNavConfig(sim=sim, max_steps=retrain.max_steps, reward=retrain.reward)
 
 
-def task_spec(config: SearchConfig) -> TaskSpec:
+def task_spec(sim: SimConfig, retrain: RetrainConfig) -> TaskSpec:
     """The task spec of a retrain (what its ``agent.pt`` stores): :func:`task_config` as plain settings."""
-    return TaskSpec.from_env_config(task_config(config))
+    return TaskSpec.from_env_config(task_config(sim, retrain))
 
 
 def agent_task(agent: TrainedAgent, where: str) -> TaskSpec:
-    """The task ``agent`` was trained for (from its ``agent.pt``; no search config is parsed), checked
+    """The task ``agent`` was trained for (from its ``agent.pt``; no experiment config is parsed), checked
     against its encoder's input size."""
     task = agent.task_spec(where)
     if task.task != "pointnav":
@@ -53,28 +55,31 @@ def agent_task(agent: TrainedAgent, where: str) -> TaskSpec:
     return task
 
 
-def agent_search_config(agent: TrainedAgent, where: str) -> SearchConfig:
-    """The search config stored in a format-1 agent checkpoint, validated again.
+def agent_experiment_config(agent: TrainedAgent, where: str) -> ExperimentConfig:
+    """The experiment config stored in a format-1 agent checkpoint, validated again.
 
     Format 2 stores the task spec instead (use :func:`agent_task`); such an agent is refused here rather
     than given a default config.
     """
+    from autonav.experiment import ExperimentConfig
+
     if not agent.config:
-        raise CheckpointError(f"{where}: this agent.pt stores its task spec, not the search config "
+        raise CheckpointError(f"{where}: this agent.pt stores its task spec, not the experiment config "
                               "(read it with autonav.retrain.evaluate.agent_task)")
     try:
-        config = from_dict(SearchConfig, agent.config)
+        config = from_dict(ExperimentConfig, agent.config)
     except ConfigError as err:
         raise CheckpointError(f"{where}: stored config is invalid ({err})") from None
     check_image_size(agent, config.sim.height, config.sim.width, where)
     return config
 
 
-def make_episodes(split: str, num: int, seed: int, config: SearchConfig | TaskSpec, bands: Sequence[str] = tuple(BANDS),
+def make_episodes(split: str, num: int, seed: int, sim: SimConfig, bands: Sequence[str] = tuple(BANDS),
                   episodes_per_scene: int = 10) -> list[Episode]:
-    """``num`` PointNav episodes on ``split``'s scenes, bands balanced, deterministic in ``seed``."""
+    """``num`` PointNav episodes on ``split``'s scenes rendered with ``sim``, bands balanced, deterministic in
+    ``seed``."""
     return generate_episodes(split, num, seed=seed, bands=list(bands), episodes_per_scene=episodes_per_scene,
-                             sim_config=config.sim)
+                             sim_config=sim)
 
 
 def check_split(episodes: Sequence[Episode], split: str, source: str) -> None:
@@ -224,6 +229,6 @@ def format_table(report: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["HEADLINE", "GruEvaluation", "acting_temperature", "agent_search_config", "agent_task", "check_split",
+__all__ = ["HEADLINE", "GruEvaluation", "acting_temperature", "agent_experiment_config", "agent_task", "check_split",
            "evaluate_agent", "format_table", "headline", "json_safe", "make_episodes", "scene_record", "summarize",
            "task_config", "task_spec"]

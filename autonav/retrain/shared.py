@@ -28,9 +28,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Generic, TypeVar
 
+from autonav.experiment import config_difference
 from autonav.retrain.config import RetrainPPOConfig
 from autonav.retrain.evaluate import json_safe
-from autonav.search.config import config_difference
 from autonav.utils.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
 from autonav.utils.staged_run import RunKind, StagedRun
 

@@ -11,7 +11,7 @@ Each stage writes its files under ``out_dir``, and a later stage reads an earlie
 there, so ``--stages`` can run a subset (``aux,bc`` today, ``ppo`` tomorrow)::
 
     out_dir/
-      config.yaml, run.json       the resolved search config and the run's flags (architecture, blind, ...)
+      config.yaml, run.json       the resolved experiment config and the run's flags (architecture, blind, ...)
       architecture.json           the architecture being retrained
       val_episodes.json.gz        the fixed validation episodes
       data/frames_train, frames_val, demos   Stage data (or under --data-dir, shareable between runs)
@@ -51,6 +51,7 @@ from torch import nn
 
 from autonav.config import to_dict
 from autonav.errors import ArchitectureError, ConfigError
+from autonav.experiment import ExperimentConfig
 from autonav.metrics import mean_ci95
 from autonav.policy.demos import DemoSet
 from autonav.retrain.agent import (
@@ -81,13 +82,13 @@ from autonav.retrain.shared import (
     run_ppo_stage,
     summary_files,
 )
-from autonav.search.config import SearchConfig
 from autonav.search_space import (
     Architecture,
     build_encoder,
     build_supernet,
     save_architecture,
 )
+from autonav.sim.simulator import SimConfig
 from autonav.utils.checkpoint import (
     atomic_write_json,
     load_checkpoint,
@@ -124,12 +125,12 @@ def parse_stages(text: str | None, blind: bool = False, inherit: bool = False) -
     return parse_stage_names(text, STAGES, excluded=excluded)
 
 
-def check_architecture(arch: Architecture, config: SearchConfig) -> None:
-    """The architecture must take the frames the config renders: RGB-D at ``sim.height x sim.width``."""
+def check_architecture(arch: Architecture, sim: SimConfig) -> None:
+    """The architecture must take the frames ``sim`` renders: RGB-D at ``sim.height x sim.width``."""
     if arch.in_channels != IN_CHANNELS:
         raise ArchitectureError(f"in_channels: retraining uses RGB-D input ({IN_CHANNELS} channels), "
                                 f"the architecture has {arch.in_channels}")
-    size = (config.sim.height, config.sim.width)
+    size = (sim.height, sim.width)
     if tuple(arch.image_size) != size:
         raise ArchitectureError(f"image_size: the architecture is built for {list(arch.image_size)} but the config "
                                 f"renders {list(size)} (sim.height, sim.width); export it at that size")
@@ -160,10 +161,10 @@ def _freeze(encoder: nn.Module) -> nn.Module:
 class Retrain:
     """One retrain folder and its stages (see the module docstring); :func:`run_retrain` drives it."""
 
-    def __init__(self, arch: Architecture, config: SearchConfig, out_dir: str | Path, *, blind: bool = False,
+    def __init__(self, arch: Architecture, config: ExperimentConfig, out_dir: str | Path, *, blind: bool = False,
                  inherit_supernet: str | Path | None = None, data_dir: str | Path | None = None,
                  progress: bool = True) -> None:
-        check_architecture(arch, config)
+        check_architecture(arch, config.sim)
         if blind and inherit_supernet is not None:
             raise ConfigError("--blind and --inherit-supernet exclude each other (a blind agent ignores its encoder)")
         self.arch, self.config, self.seed = arch, config, config.seed
@@ -172,10 +173,10 @@ class Retrain:
         self.layout = _Layout(Path(out_dir), Path(data_dir) if data_dir is not None else None)
         self.progress = progress
         self.feature_dim = config.encoder.feature_dim
-        self.task = task_config(config)
+        self.task = task_config(config.sim, config.retrain)
         val = config.retrain.validation
         self._val_episodes = CachedEpisodes(self.layout.out / "val_episodes.json.gz", lambda: make_episodes(
-            "val", val.episodes, val.seed, config, val.bands, val.episodes_per_scene), config.sim)
+            "val", val.episodes, val.seed, config.sim, val.bands, val.episodes_per_scene), config.sim)
 
     @property
     def run_info(self) -> dict[str, Any]:
@@ -489,7 +490,7 @@ class _ShardBar:
 
 def run_retrain(
     arch: Architecture,
-    config: SearchConfig,
+    config: ExperimentConfig,
     out_dir: str | Path,
     *,
     stages: Sequence[str] | None = None,

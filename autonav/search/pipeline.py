@@ -28,9 +28,9 @@ from torch.utils.tensorboard import SummaryWriter
 from autonav.auxiliary.collect import collect_frames
 from autonav.auxiliary.trainer import train_auxiliary
 from autonav.config import to_dict
+from autonav.experiment import ExperimentConfig, config_difference
 from autonav.policy.demos import collect_demonstrations, load_demonstrations, split_demonstrations
 from autonav.search.bc_search import BCSearch, RandomComparison, compare_with_random
-from autonav.search.config import SearchConfig, config_difference
 from autonav.search.plots import plot_beta_history
 from autonav.search_space import build_supernet, save_architecture
 from autonav.utils.checkpoint import load_checkpoint
@@ -53,14 +53,12 @@ class SearchOutcome:
     comparison: RandomComparison
 
 
-def search_config_difference(saved: object, config: SearchConfig) -> tuple[str, object, object] | None:
+def search_config_difference(saved: object, config: ExperimentConfig) -> tuple[str, object, object] | None:
     """:func:`config_difference` over what a search uses: the ``retrain:`` section is left out, so resizing
     the retrain of a named search does not make its finished search folders unresumable."""
-    from autonav.retrain.config import RetrainConfig
-
     if isinstance(saved, dict):
         saved = {k: v for k, v in saved.items() if k != "retrain"}
-    return config_difference(saved, dataclasses.replace(config, retrain=RetrainConfig()))
+    return config_difference(saved, dataclasses.replace(config, retrain=type(config.retrain)()))
 
 
 SEARCH = RunKind("search", noun="search", owner="the search in this folder", difference=search_config_difference,
@@ -74,7 +72,7 @@ from its own files (data stores, checkpoints) and handing its results on in memo
 class _Search:
     """The stages of one search (module docstring), passing their results on as attributes."""
 
-    def __init__(self, config: SearchConfig, out: Path, progress: bool) -> None:
+    def __init__(self, config: ExperimentConfig, out: Path, progress: bool) -> None:
         self.config, self.out, self.progress = config, out, progress
         self.summary: dict[str, Any] = {}
 
@@ -163,7 +161,8 @@ class _Search:
         )
 
 
-def run_search(config: SearchConfig, out_dir: str | Path, resume: bool = False, progress: bool = True) -> SearchOutcome:
+def run_search(config: ExperimentConfig, out_dir: str | Path, resume: bool = False,
+               progress: bool = True) -> SearchOutcome:
     """Run (or continue) a whole search and return where its results are."""
     search = _Search(config, Path(out_dir), progress)
     search.staged_run().run(resume=resume, closing=lambda result: search.summary)

@@ -12,7 +12,8 @@ The binding contract is ``docs/interfaces.md`` (section ``autonav.search_space``
 
 Modules, lowest first; each imports only modules listed before it (``tests/test_search_space_layers.py``):
 
-* ``layer_spec`` -- the shape contract of one layer; ``blocks``, ``complexity`` -- the torch building blocks
+* ``layer_spec`` -- the shape contract of one layer; ``config`` -- the ``encoder:`` section of an experiment
+  (:class:`~autonav.search_space.config.EncoderConfig`, no torch); ``blocks``, ``complexity`` -- the torch building blocks
   of the ops and the params / MACs counter;
 * ``ops``, ``spaces`` -- the op registry (timm style; the built-in factories import ``blocks`` when called)
   and the spaces, no torch at import;

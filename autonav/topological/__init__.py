@@ -14,8 +14,8 @@ localisation, multi-goal demonstrations). Modules, each with one job:
 * :mod:`~autonav.topological.stages` - `autonav retrain --agent topological`; :mod:`.evaluate`,
   :mod:`.viz` and :mod:`.cli` - `autonav eval` for this agent, node statistics and graph pictures.
 
-Names are imported on first use (the search config embeds :class:`TopologicalConfig`, and the stages
-import the search config).
+Names are imported on first use (the experiment config embeds :class:`TopologicalConfig`, and the stages
+import the experiment config).
 """
 
 from __future__ import annotations

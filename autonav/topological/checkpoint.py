@@ -14,15 +14,15 @@ One atomic ``torch.save`` of plain data and tensors (``torch.load(..., weights_o
     stage                    "il", "dagger" or "ppo"
     config                   the agent's task spec (:class:`~autonav.agents.task.TaskSpec` as plain data: the
                              ImageNav env, step limit, reward, success distance and bands `autonav eval`
-                             rebuilds), not the search config tree
+                             rebuilds), not the experiment config tree
     provenance               free-form plain data
 
 Loading rebuilds every module from the architectures and checks each state dict against it, so weights
 that belong to another architecture are a one-line :class:`~autonav.errors.CheckpointError`.
 
-Format 1 (still read) stored the whole resolved search config tree under ``config``; the loader derives
+Format 1 (still read) stored the whole resolved experiment config tree under ``config``; the loader derives
 the task spec from its ``sim`` and ``topological.task`` sections alone (:func:`task_from_search_tree`, no
-``SearchConfig`` is built).
+``ExperimentConfig`` is built).
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ class TopologicalCheckpoint:
     feature_dim: int
     stage: str
     config: dict[str, Any]
-    """The search config tree the retrain passes (loaded: a format-1 file's tree, else {})."""
+    """The experiment config tree the retrain passes (loaded: a format-1 file's tree, else {})."""
     provenance: dict[str, Any] = field(default_factory=dict)
     task: TaskSpec | None = None
     """The ImageNav task it is trained for; None: derived from ``config``."""
@@ -69,7 +69,7 @@ class TopologicalCheckpoint:
 
 
 def task_from_search_tree(tree: Any, where: str) -> TaskSpec:
-    """The agent's ImageNav task from a search config tree (a format-1 ``config``, or the retrain's own).
+    """The agent's ImageNav task from a experiment config tree (a format-1 ``config``, or the retrain's own).
 
     Reads ``sim`` and ``topological.task`` only, each key with its default; equals
     ``TaskSpec.from_env_config(config.topological.task.env_config(config.sim))`` of the parsed config.
@@ -144,7 +144,7 @@ def load_topological_agent(path: str | Path, state: dict[str, Any] | None = None
     if version >= 2:
         config: dict[str, Any] = {}
         task = TaskSpec.parse(state["config"], where)
-    else:  # format 1: the whole search config tree; only its task settings are read
+    else:  # format 1: the whole experiment config tree; only its task settings are read
         config = dict(state["config"] or {})
         task = task_from_search_tree(config, where)
     if task.task != "imagenav":

@@ -2,7 +2,7 @@
 
 The command (:mod:`autonav.commands.eval`) reaches it through the agent registry (kind ``topological``,
 :mod:`autonav.agents.topological`): it loads the checkpoint, makes the episodes from the agent's task spec
-and hands them to :class:`TopologicalEvaluation`; no search config is parsed.
+and hands them to :class:`TopologicalEvaluation`; no experiment config is parsed.
 
 Writes ``results.json`` (the same summary, per-band and per-episode layout as for the GRU agent, plus
 ``nodes``: mean and maximum nodes per episode), ``<stem>_spl_vs_distance.png`` and, for the first

@@ -1,6 +1,6 @@
-"""Settings of the topological-memory agent: the ``topological:`` section of a search YAML.
+"""Settings of the topological-memory agent: the ``topological:`` section of a experiment YAML.
 
-The agent (seed topological-memory-navigation §3, supplement §5) reuses the search config's camera
+The agent (seed topological-memory-navigation §3, supplement §5) reuses the experiment config's camera
 (``sim``), encoder size (``encoder.feature_dim``) and Stage 1 settings (``frames``, ``auxiliary``) for its
 visual encoder F_vis; this section adds what is its own: the ImageNav task it is trained and scored on,
 the graph memory, the navigation module, the localisation network's data and training, the multi-goal
@@ -138,7 +138,7 @@ def _validation_defaults() -> ValidationConfig:
 
 @dataclass
 class TopologicalConfig:
-    """Everything the topological agent adds to a search config (module docstring)."""
+    """Everything the topological agent adds to a experiment config (module docstring)."""
 
     task: TopologicalTaskConfig = field(default_factory=TopologicalTaskConfig)
     memory: MemoryConfig = field(default_factory=MemoryConfig)

@@ -44,6 +44,7 @@ import torch
 
 from autonav.config import to_dict
 from autonav.errors import ConfigError
+from autonav.experiment import ExperimentConfig
 from autonav.retrain.evaluate import headline, json_safe
 from autonav.retrain.shared import (
     RETRAIN_TOPOLOGICAL,
@@ -54,7 +55,6 @@ from autonav.retrain.shared import (
     summary_files,
 )
 from autonav.retrain.stages import Retrain, RetrainOutcome, check_architecture, retrain_outcome
-from autonav.search.config import SearchConfig
 from autonav.search_space import Architecture, architecture_to_dict, baseline_architecture, save_architecture
 from autonav.topological.agent import TopologicalAgent
 from autonav.topological.checkpoint import (
@@ -92,7 +92,7 @@ def parse_topological_stages(text: str | None, memory: bool = True) -> list[str]
 class TopologicalRetrain:
     """One retrain folder of the topological agent (module docstring); :func:`run_topological_retrain` drives it."""
 
-    def __init__(self, arch: Architecture, config: SearchConfig, out_dir: str | Path, *, memory: bool = True,
+    def __init__(self, arch: Architecture, config: ExperimentConfig, out_dir: str | Path, *, memory: bool = True,
                  loc_arch: Architecture | None = None, data_dir: str | Path | None = None,
                  vis_from: str | Path | None = None, loc_from: str | Path | None = None,
                  progress: bool = True) -> None:
@@ -106,7 +106,7 @@ class TopologicalRetrain:
         size = (config.sim.height, config.sim.width)
         self.loc_arch = (loc_arch or baseline_architecture(4, size)) if memory else None
         if self.loc_arch is not None:
-            check_architecture(self.loc_arch, config)
+            check_architecture(self.loc_arch, config.sim)
         self.out = Path(out_dir)
         self.data = self.base.layout.data
         self.progress = progress
@@ -435,7 +435,7 @@ class TopologicalRetrain:
 
 def run_topological_retrain(
     arch: Architecture,
-    config: SearchConfig,
+    config: ExperimentConfig,
     out_dir: str | Path,
     *,
     stages: Sequence[str] | None = None,

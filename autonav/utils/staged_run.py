@@ -14,7 +14,7 @@ and the mechanism owns the rest, the same for every kind:
 
 * the folder: claimed for the run (:func:`autonav.utils.run_folder.claim_run_folder`, re-entered when the
   command claimed it already); a folder with a ``config.yaml`` must have been started with this config
-  (the kind's ``difference``, e.g. :func:`autonav.search.config.config_difference`) and, where the kind
+  (the kind's ``difference``, e.g. :func:`autonav.experiment.config_difference`) and, where the kind
   keeps one, the same ``run.json``; a non-empty folder with neither is refused; a new one gets both;
 * status: ``done`` (the output exists), ``partial`` (only a started-marker does) or ``new``;
 * the resume rules: without ``resume`` a requested stage that is done or partial is refused (nothing is
