@@ -127,16 +127,35 @@ def test_all_stages_write_their_files_and_resume_skips_them(trained: dict[str, P
 
 def test_perception_stays_frozen_through_imitation_and_ppo(trained: dict[str, Path]) -> None:
     out = trained["memory"]
-    ckpt = load_topological_agent(out / "ppo" / "agent.pt")
+    ckpt = load_topological_agent(out / "ppo" / "last" / "agent.pt")  # what PPO trained (ppo.keep picks agent.pt)
     stage1 = load_checkpoint(out / "aux" / "encoder.pt")["model"]
     for key, tensor in ckpt.agent.encoder["vis"].state_dict().items():
         assert torch.equal(tensor, stage1[key]), key
     loc = load_checkpoint(out / "loc" / "localization.pt")["model"]
     for key, tensor in ckpt.agent.encoder["loc"].state_dict().items():
         assert torch.equal(tensor, loc[key]), key
-    il = load_topological_agent(out / "il" / "agent.pt").agent.policy.state_dict()
-    assert any(not torch.equal(il[k], v) for k, v in ckpt.agent.policy.state_dict().items())  # PPO moved the policy
+    start = load_topological_agent(out / "dagger" / "agent.pt").agent.policy.state_dict()
+    assert any(not torch.equal(start[k], v) for k, v in ckpt.agent.policy.state_dict().items())  # PPO moved the policy
     assert ckpt.stage == "ppo" and ckpt.agent.use_memory
+
+
+def test_topological_ppo_keeps_its_start_unless_the_paired_gain_is_significant(trained: dict[str, Path]) -> None:
+    # The GRU agent's keep rule (retrain.ppo.keep: significant, the default): the start is validated as
+    # update 0, and PPO's best is handed on only when its paired SPL gain over the start is significant.
+    out = trained["memory"]
+    updates = [int(v["update"]) for v in json.loads((out / "ppo" / "validation.json").read_text())]
+    assert updates[0] == 0 and len(updates) > 1
+    kept = load_topological_agent(out / "ppo" / "agent.pt")
+    assert (out / "ppo" / "best" / "agent.pt").is_file()
+    gain = kept.provenance["ppo_gain_over_start"]
+    kept_update = kept.provenance["ppo_kept_update"]
+    if gain is None:  # the best validation was the start itself
+        assert kept_update == 0
+    else:
+        assert (kept_update != 0) == (gain["low"] > 0)
+    if kept_update == 0:
+        start = load_topological_agent(out / "dagger" / "agent.pt").agent.policy.state_dict()
+        assert all(torch.equal(start[k], v) for k, v in kept.agent.policy.state_dict().items())
 
 
 def test_eval_reports_nodes_and_draws_the_graph(trained: dict[str, Path], tmp_path: Path) -> None:

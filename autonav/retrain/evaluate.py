@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from autonav.agents.task import TaskSpec
-from autonav.config import from_dict
 from autonav.envs import PointNavConfig
 from autonav.episodes import BANDS, Episode, generate_episodes, scene_ids_of
 from autonav.errors import CheckpointError, ConfigError, EpisodeError
@@ -28,7 +27,6 @@ from autonav.sim.splits import parse_scene_id, split_of
 
 if TYPE_CHECKING:
     from autonav.agents.registry import EvalRun
-    from autonav.experiment import ExperimentConfig
     from autonav.retrain.config import RetrainConfig
 
 HEADLINE: tuple[str, ...] = ("success", "spl", "soft_spl", "distance_to_goal", "path_length", "collisions")
@@ -53,25 +51,6 @@ def agent_task(agent: TrainedAgent, where: str) -> TaskSpec:
         raise CheckpointError(f"{where}: a GRU agent's task must be pointnav, got {task.task!r}")
     check_image_size(agent, task.sim.height, task.sim.width, where)
     return task
-
-
-def agent_experiment_config(agent: TrainedAgent, where: str) -> ExperimentConfig:
-    """The experiment config stored in a format-1 agent checkpoint, validated again.
-
-    Format 2 stores the task spec instead (use :func:`agent_task`); such an agent is refused here rather
-    than given a default config.
-    """
-    from autonav.experiment import ExperimentConfig
-
-    if not agent.config:
-        raise CheckpointError(f"{where}: this agent.pt stores its task spec, not the experiment config "
-                              "(read it with autonav.retrain.evaluate.agent_task)")
-    try:
-        config = from_dict(ExperimentConfig, agent.config)
-    except ConfigError as err:
-        raise CheckpointError(f"{where}: stored config is invalid ({err})") from None
-    check_image_size(agent, config.sim.height, config.sim.width, where)
-    return config
 
 
 def make_episodes(split: str, num: int, seed: int, sim: SimConfig, bands: Sequence[str] = tuple(BANDS),
@@ -229,6 +208,6 @@ def format_table(report: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["HEADLINE", "GruEvaluation", "acting_temperature", "agent_experiment_config", "agent_task", "check_split",
+__all__ = ["HEADLINE", "GruEvaluation", "acting_temperature", "agent_task", "check_split",
            "evaluate_agent", "format_table", "headline", "json_safe", "make_episodes", "scene_record", "summarize",
            "task_config", "task_spec"]

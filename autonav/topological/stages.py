@@ -45,6 +45,7 @@ import torch
 from autonav.config import to_dict
 from autonav.errors import ConfigError
 from autonav.experiment import ExperimentConfig
+from autonav.metrics import mean_ci95
 from autonav.retrain.evaluate import headline, json_safe
 from autonav.retrain.shared import (
     RETRAIN_TOPOLOGICAL,
@@ -254,10 +255,19 @@ class TopologicalRetrain:
         return self._val_episodes()
 
     def validate(self, agent: TopologicalAgent) -> dict[str, float]:
+        return headline(self._validation(agent).summary)
+
+    def _validation(self, agent: TopologicalAgent) -> Any:
         result = evaluate_topological(agent, self.validation_episodes(), self.topo, self.config.sim,
                                       workers=self.topo.validation.workers, split="val")
         agent.reset_memory()
-        return headline(result.summary)
+        return result
+
+    def paired_gain(self, agent: TopologicalAgent, reference: TopologicalAgent) -> dict[str, float]:
+        """SPL of ``agent`` minus ``reference`` on the same validation episodes: mean, 95% CI (PPO's keep rule)."""
+        spl = [[r.spl for r in self._validation(a).records] for a in (agent, reference)]
+        stats = mean_ci95([a - b for a, b in zip(*spl, strict=True)])
+        return {k: stats[k] for k in ("mean", "ci95", "low", "high", "n")}
 
     def _checkpoint(self, agent: TopologicalAgent, stage: str, provenance: dict[str, Any]) -> TopologicalCheckpoint:
         return TopologicalCheckpoint(agent=agent, vis_arch=self.arch, loc_arch=self.loc_arch,
@@ -410,12 +420,15 @@ class TopologicalRetrain:
     def stage_ppo(self) -> dict[str, Any]:
         """PPO fine-tuning of the DAgger (else the imitation) agent, perception frozen, validating every
         ``ppo_every`` updates (:func:`autonav.retrain.shared.run_ppo_stage`). The agent keeps one memory for
-        all its envs, so it is validated between ``train_ppo`` calls, on one env group, and the trained agent
-        is kept."""
+        all its envs, so it is validated between ``train_ppo`` calls, on one env group. Which agent is kept
+        is ``topological.ppo.keep``, the GRU agent's rule: the start is validated too (update 0), and under
+        ``significant`` PPO's best replaces it only with a paired SPL gain whose 95% CI is above 0."""
         outcome = run_ppo_stage(PPOStage(
             folder=self.out / "ppo", agent_file=self.out / "agent.pt", ppo=self.topo.ppo, seed=self.seed,
             validate_every=self.topo.validation.ppo_every, start=self._ppo_start, trainee=lambda ckpt: ckpt.agent,
             make_env=self._vec_env, validate=lambda ckpt: self.validate(ckpt.agent), save=save_topological_agent,
+            keep=self.topo.ppo.keep, load=load_topological_agent,
+            paired_gain=lambda ckpt, start: self.paired_gain(ckpt.agent, start.agent),
             validate_in_loop=False, before_train=lambda ckpt: ckpt.agent.reset_memory(), progress=self.progress))
         return {"updates": outcome.updates, "steps": outcome.steps, "validation": outcome.final,
                 "train_window": outcome.train_window}
