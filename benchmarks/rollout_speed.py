@@ -2,6 +2,11 @@
 
     python benchmarks/rollout_speed.py [--size 64] [--seconds 1] [--rounds 3] [--envs-per-worker 1 2 4 8]
                                        [--workers 1 2] [--learner-threads N] [--json out.json]
+                                       [--checkpoint AGENT.pt [--groups 1 2]] [--raw-scenes N]
+
+With ``--checkpoint`` it also times PPO's own :class:`~autonav.rl.RolloutCollector` with that trained agent
+(1 and 2 pipelined env groups), with the cores' busy share and the CPU milliseconds per env step spent
+in the env workers and in the learner: the accounting behind issue 12's ceiling.
 
 For every layout (W worker processes x K envs each) it measures, side by side:
 
@@ -190,7 +195,7 @@ def collector_rate(checkpoint: Path, cfg: PointNavConfig, workers: int, per_work
     agent = Agent(trained.view, trained.policy, trained.channels, freeze_encoder=True).eval()
     fns = [partial(PointNavEnv, cfg, "train") for _ in range(workers * per_worker)]
     envs = make_vec_env_groups(fns, workers, groups, start_method="spawn")
-    ratios, rates, raws, busy = [], [], [], []
+    ratios, rates, raws, busy, worker_ms, learner_ms = [], [], [], [], [], []
     pids = [proc.pid for vec in envs for proc in vec.processes]
     try:
         collector = RolloutCollector(agent, envs if groups > 1 else envs[0], 16, torch.Generator().manual_seed(0))
@@ -198,7 +203,7 @@ def collector_rate(checkpoint: Path, cfg: PointNavConfig, workers: int, per_work
         collector.collect()  # warm-up: scene builds, kernels
         for _ in range(rounds):
             raw, _ = raw_rate(sim, views)
-            steps, t0, c0 = 0, time.perf_counter(), cpu_seconds(pids)
+            steps, t0, c0, m0 = 0, time.perf_counter(), cpu_seconds(pids), time.process_time()
             while time.perf_counter() - t0 < seconds:
                 rollout, _ = collector.collect()
                 steps += rollout.num_steps * rollout.num_envs
@@ -207,13 +212,17 @@ def collector_rate(checkpoint: Path, cfg: PointNavConfig, workers: int, per_work
             ratios.append(rate / (raw * cores))
             rates.append(rate)
             raws.append(raw)
-            busy.append((cpu_seconds(pids) - c0) / (wall * cores))
+            total, learner = cpu_seconds(pids) - c0, time.process_time() - m0
+            busy.append(total / (wall * cores))
+            worker_ms.append((total - learner) / steps * 1e3)
+            learner_ms.append(learner / steps * 1e3)
     finally:
         for vec in envs:
             vec.close()
     return {"workers": workers, "envs_per_worker": per_worker, "groups": groups, "raw_fps": statistics.median(raws),
             "collector_sps": statistics.median(rates), "collector_ratio": statistics.median(ratios),
-            "cpu_busy": statistics.median(busy)}
+            "cpu_busy": statistics.median(busy), "worker_cpu_ms_per_step": statistics.median(worker_ms),
+            "learner_cpu_ms_per_step": statistics.median(learner_ms)}
 
 
 def main() -> None:
@@ -229,6 +238,8 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=Path,
                         help="a trained agent.pt: also time PPO's RolloutCollector with it, 1 and 2 env groups")
     parser.add_argument("--groups", type=int, nargs="+", default=[1, 2], help="env groups for --checkpoint")
+    parser.add_argument("--raw-scenes", type=int, default=0,
+                        help="also print the raw render rate over this many train scenes (it varies by scene)")
     args = parser.parse_args()
 
     load_before = os.getloadavg()
@@ -251,6 +262,16 @@ def main() -> None:
                   f"{row['random_cpu_ratio']:.3f}) | + encoder ({precision}, {row['learner_threads']} thr) "
                   f"{row['encoder_sps']:4.0f} steps/s ratio {row['encoder_ratio']:.3f} (per CPU s "
                   f"{row['encoder_cpu_ratio']:.3f})", flush=True)
+    if args.raw_scenes > 0:
+        spread = []
+        for seed in scene_seeds("train", args.raw_scenes):
+            other = Simulator(int(seed), cfg.sim)
+            other_views = raw_views(other, 60, seed=0)
+            raw_rate(other, other_views[:10])
+            spread.append(raw_rate(other, other_views)[0])
+            other.close()
+        print(f"raw getCameraImage over {len(spread)} train scenes: {min(spread):.0f}-{max(spread):.0f} fps, harmonic "
+              f"mean {len(spread) / sum(1 / r for r in spread):.0f} (the ratios use the first scene's)", flush=True)
     collector_rows = []
     if args.checkpoint is not None:
         own_sim, own = agent_views(args.checkpoint, cfg, RAW_FRAMES)
@@ -270,7 +291,8 @@ def main() -> None:
                 print(f"trained agent, PPO collector: W={row['workers']} K={per_worker:<2} groups={groups} raw "
                       f"{row['raw_fps']:4.0f} fps | {row['collector_sps']:4.0f} steps/s ratio "
                       f"{row['collector_ratio']:.3f} (to the agent's own views: {row['own_view_ratio']:.3f}) | cores busy "
-                      f"{row['cpu_busy']:.0%}", flush=True)
+                      f"{row['cpu_busy']:.0%}; CPU ms per env step: env workers {row['worker_cpu_ms_per_step']:.2f}, "
+                      f"learner {row['learner_cpu_ms_per_step']:.2f}", flush=True)
     sim.close()
     best = max(rows, key=lambda r: r["encoder_ratio"])
     load_after = os.getloadavg()
