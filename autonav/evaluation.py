@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import multiprocessing as mp
+import zlib
 from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -393,3 +394,19 @@ class ExpertPolicy:
             expert = ShortestPathExpert(state.sim, state.episode.goal_xy, self.goal_radius, with_stop=with_stop)
             state.memory["expert"] = expert
         return int(expert.action(state.agent))
+
+
+class RandomActions:
+    """Uniformly random motion actions, seeded per episode: the untrained floor of Table 1.
+
+    Here rather than in benchmarks/compare.py so evaluation workers can unpickle it from any parent
+    (a Ray worker's ``__main__`` is not the script).
+    """
+
+    def __init__(self, seed: int) -> None:
+        self.seed = seed
+
+    def __call__(self, obs: dict[str, Any], state: EvalState) -> int:
+        if "rng" not in state.memory:
+            state.memory["rng"] = np.random.default_rng([self.seed, zlib.crc32(state.episode.episode_id.encode())])
+        return int(state.memory["rng"].integers(state.num_actions))

@@ -1,7 +1,8 @@
 """The seed's Table 1 on our world in one command: encoders retrained alike, scored on unseen test scenes.
 
     python benchmarks/compare.py --config searches/quick.yaml --arch-s runs/quick/architecture.json \\
-        [--arch-l runs/quick-l/architecture.json] [--seeds 3] [--episodes 100] [--workers 2] [--out runs/compare]
+        [--arch-l runs/quick-l/architecture.json] [--seeds 3] [--episodes 100] [--workers 2] [--out runs/compare] \\
+        [--ray [ADDRESS]]
 
 At one training budget (the config's ``auxiliary``, ``demos`` and ``retrain`` sections), for each of N seeds,
 every agent goes through `autonav retrain`'s stages and is evaluated after BC, after DAgger and after PPO
@@ -18,6 +19,14 @@ Writes ``table.md`` (Method | BC | PPO | MACs | Params | SPL | Success | SoftSPL
 and ``results.json``. Every run lives in ``OUT/runs/<agent>/seed<k>`` and is resumed, and every evaluation
 is cached, so an interrupted comparison continues where it stopped. Frames and demonstrations are shared
 by all agents of a seed (``OUT/data/seed<k>``).
+
+Each (agent, seed) pair is a trial (:mod:`autonav.utils.trials`) with its run folder as its output folder;
+first one data trial per seed collects that seed's frames and demonstrations, then the agent trials run,
+and the table is assembled from the trial folders once all are done. Without ``--ray`` they run one after
+another in this process; ``--ray`` runs them as tasks on a Ray started on this machine, ``--ray ADDRESS``
+on that cluster (whose nodes must see ``--out``); a trial whose worker dies is retried (``--max-retries``)
+and resumes from its folder. Both ways run the same code and print the same rows (the header's wall time
+and load differ). Ray is the optional extra ``pip install autonav[ray]``.
 """
 
 from __future__ import annotations
@@ -28,7 +37,6 @@ import json
 import os
 import sys
 import time
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +45,7 @@ import numpy as np
 import torch
 
 from autonav.errors import AutonavError
-from autonav.evaluation import EvalState, evaluate
+from autonav.evaluation import RandomActions, evaluate
 from autonav.metrics import aggregate, mean_ci95
 from autonav.retrain.agent import load_agent
 from autonav.utils.threads import EVAL_ENVS
@@ -48,7 +56,7 @@ from autonav.retrain.evaluate import (
     task_config,
 )
 from autonav.retrain.plots import plot_spl_vs_distance
-from autonav.retrain.stages import run_retrain
+from autonav.retrain.stages import Retrain, run_retrain
 from autonav.experiment import ExperimentConfig, load_experiment_config
 from autonav.search_space import (
     Architecture,
@@ -58,6 +66,7 @@ from autonav.search_space import (
     sample_architectures,
 )
 from autonav.utils.checkpoint import atomic_write_bytes, atomic_write_json
+from autonav.utils.trials import LOCAL, Trial, check_reachable, import_ray, ray_session, run_trials
 
 METRICS = ("spl", "success", "soft_spl")
 
@@ -71,18 +80,6 @@ class Entry:
     arch: Architecture | None
     blind: bool = False
     trained: bool = True
-
-
-class RandomActions:
-    """Uniformly random motion actions, seeded per episode: the untrained floor of Table 1."""
-
-    def __init__(self, seed: int) -> None:
-        self.seed = seed
-
-    def __call__(self, obs: dict[str, Any], state: EvalState) -> int:
-        if "rng" not in state.memory:
-            state.memory["rng"] = np.random.default_rng([self.seed, zlib.crc32(state.episode.episode_id.encode())])
-        return int(state.memory["rng"].integers(state.num_actions))
 
 
 def entries(args: argparse.Namespace, size: tuple[int, int]) -> list[Entry]:
@@ -114,36 +111,79 @@ def _evaluate_cached(path: Path, run: Any, key: dict[str, Any]) -> list[dict[str
     return records
 
 
-def run_entry(entry: Entry, config: ExperimentConfig, seeds: list[int], episodes: list, args: argparse.Namespace
-              ) -> dict[str, Any]:
-    """Retrain ``entry`` once per seed and evaluate after BC and after PPO; per-seed records per stage."""
-    task = task_config(config.sim, config.retrain)
-    key = {"episodes": len(episodes), "episode_seed": args.episode_seed, "split": "test",
-           "temperature": config.retrain.temperature}
-    stages: dict[str, dict[int, list[dict[str, Any]]]] = {}
+def _read_cached(path: Path, key: dict[str, Any]) -> list[dict[str, Any]]:
+    """Records of an evaluation a trial wrote (``_evaluate_cached``), or an error when missing or stale."""
+    cached = json.loads(path.read_text()) if path.is_file() else None
+    if cached is None or cached.get("key") != key:
+        raise AutonavError(f"{path}: no evaluation made with {key} (the trial did not finish; rerun to resume)")
+    return cached["episodes"]
+
+
+def _eval_key(config: ExperimentConfig, episodes: list, args: argparse.Namespace) -> dict[str, Any]:
+    return {"episodes": len(episodes), "episode_seed": args.episode_seed, "split": "test",
+            "temperature": config.retrain.temperature}
+
+
+@dataclass(frozen=True)
+class Job:
+    """What one trial does: collect a seed's data (``entry`` is the agent whose stages need it), or train
+    and evaluate ``entry`` at ``seed``."""
+
+    kind: str  # "data" or "agent"
+    entry: Entry
+    seed: int
+    config: ExperimentConfig
+    episodes: list
+    args: argparse.Namespace
+
+
+def _run_dir(args: argparse.Namespace, entry: Entry, seed: int) -> Path:
+    return args.out / "runs" / entry.slug / f"seed{seed}"
+
+
+def run_trial(trial: Trial) -> None:
+    """One trial, in this process or a Ray worker: its results go to ``trial.out`` (read by :func:`read_entry`)."""
+    torch.set_num_threads(1)
+    job: Job = trial.args
+    args, entry, seed = job.args, job.entry, job.seed
+    cfg = dataclasses.replace(job.config, seed=seed)
+    if job.kind == "data":
+        Retrain(entry.arch, cfg, _run_dir(args, entry, seed), blind=entry.blind, data_dir=trial.out,
+                progress=not args.no_progress).collect_data()
+        return
+    task = task_config(cfg.sim, cfg.retrain)
+    key = _eval_key(cfg, job.episodes, args)
+    run_dir = trial.out
     if not entry.trained:
-        for seed in seeds:
-            path = args.out / "runs" / entry.slug / f"seed{seed}" / "eval.json"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            records = _evaluate_cached(path, lambda s=seed: evaluate(RandomActions(s), episodes, "pointnav", task,
-                                                                     split="test", num_workers=args.workers), key)
-            stages.setdefault("none", {})[seed] = records
-        return stages
+        _evaluate_cached(run_dir / "eval.json", lambda: evaluate(RandomActions(seed), job.episodes, "pointnav", task,
+                                                                 split="test", num_workers=args.workers), key)
+        return
+    started = time.perf_counter()
+    run_retrain(entry.arch, cfg, run_dir, blind=entry.blind, data_dir=args.out / "data" / f"seed{seed}",
+                resume=True, progress=not args.no_progress)
+    print(f"  {entry.slug} seed {seed}: trained in {time.perf_counter() - started:.0f} s", flush=True)
+    for stage in ("bc", "dagger", "ppo"):
+        if not (run_dir / stage / "agent.pt").is_file():  # a config without that stage
+            continue
+        agent = load_agent(run_dir / stage / "agent.pt")
+        _evaluate_cached(run_dir / f"eval_{stage}.json", lambda a=agent: evaluate_agent(
+            a, job.episodes, task, temperature=cfg.retrain.temperature, workers=args.workers, envs=EVAL_ENVS,
+            split="test"), key)
+
+
+def read_entry(entry: Entry, config: ExperimentConfig, seeds: list[int], episodes: list, args: argparse.Namespace
+               ) -> dict[str, dict[int, list[dict[str, Any]]]]:
+    """Per-seed records per stage of ``entry``, read from its finished trial folders."""
+    key = _eval_key(config, episodes, args)
+    stages: dict[str, dict[int, list[dict[str, Any]]]] = {}
     for seed in seeds:
-        run_dir = args.out / "runs" / entry.slug / f"seed{seed}"
-        cfg = dataclasses.replace(config, seed=seed)
-        started = time.perf_counter()
-        run_retrain(entry.arch, cfg, run_dir, blind=entry.blind, data_dir=args.out / "data" / f"seed{seed}",
-                    resume=True, progress=not args.no_progress)
-        print(f"  {entry.slug} seed {seed}: trained in {time.perf_counter() - started:.0f} s", flush=True)
+        run_dir = _run_dir(args, entry, seed)
+        if not entry.trained:
+            stages.setdefault("none", {})[seed] = _read_cached(run_dir / "eval.json", key)
+            continue
         for stage in ("bc", "dagger", "ppo"):
-            if not (run_dir / stage / "agent.pt").is_file():  # a config without that stage
-                continue
-            agent = load_agent(run_dir / stage / "agent.pt")
-            records = _evaluate_cached(run_dir / f"eval_{stage}.json", lambda a=agent: evaluate_agent(
-                a, episodes, task, temperature=config.retrain.temperature, workers=args.workers, envs=EVAL_ENVS,
-                split="test"), key)
-            stages.setdefault(stage, {})[seed] = records
+            if (run_dir / stage / "agent.pt").is_file():
+                stages.setdefault(stage, {})[seed] = _read_cached(run_dir / f"eval_{stage}.json", key)
     return stages
 
 
@@ -244,7 +284,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-blind", action="store_true", help="leave out the blind agent")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument("--out", type=Path, default=Path("runs/compare"))
+    parser.add_argument("--ray", nargs="?", const=LOCAL, default=None, metavar="ADDRESS",
+                        help="run the (agent, seed) trials on Ray: a local one sized to this machine, or the "
+                             "cluster at ADDRESS (needs pip install autonav[ray])")
+    parser.add_argument("--max-retries", type=int, default=2, help="with --ray: reruns of a trial whose worker dies")
+    parser.add_argument("--trial-cpus", type=float, default=1, help="with --ray: CPUs each trial reserves")
     args = parser.parse_args(argv)
+    args.out = args.out.resolve()  # Ray workers may start elsewhere
     torch.set_num_threads(1)
     try:
         return _run(args)
@@ -255,16 +301,34 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
+    if args.ray is not None:  # a missing Ray or an unreachable address stops the run before any work
+        import_ray()
+        if args.ray != LOCAL:
+            check_reachable(args.ray)
     config = load_experiment_config(args.config)
     size = (config.sim.height, config.sim.width)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     args.out.mkdir(parents=True, exist_ok=True)
     episodes = make_episodes("test", args.episodes, args.episode_seed, config.sim)
     rows, records_after = [], {}
-    for entry in entries(args, size):
-        print(f"{entry.label}", flush=True)
-        entry_seeds = seeds[: args.random_seeds] if entry.slug.startswith("random-") and args.random_seeds else seeds
-        stages = run_entry(entry, config, entry_seeds, episodes, args)
+    agents = entries(args, size)
+
+    def seeds_of(entry: Entry) -> list[int]:
+        return seeds[: args.random_seeds] if entry.slug.startswith("random-") and args.random_seeds else seeds
+
+    trained = [e for e in agents if e.trained]
+    data = [Trial(f"data/seed{seed}", args.out / "data" / f"seed{seed}", Job("data", trained[0], seed, config,
+                                                                             episodes, args))
+            for seed in sorted({s for e in trained for s in seeds_of(e)})] if trained else []
+    jobs = [Trial(f"{e.slug}/seed{seed}", _run_dir(args, e, seed), Job("agent", e, seed, config, episodes, args))
+            for e in agents for seed in seeds_of(e)]
+    where = "sequentially" if args.ray is None else f"on Ray ({args.ray})"
+    print(f"{len(data)} data trial(s), then {len(jobs)} (agent, seed) trial(s), {where}", flush=True)
+    with ray_session(args.ray):  # one Ray for both waves (nothing without --ray)
+        run_trials(data, run_trial, args.ray, args.max_retries, cpus_per_trial=args.trial_cpus)
+        run_trials(jobs, run_trial, args.ray, args.max_retries, cpus_per_trial=args.trial_cpus)
+    for entry in agents:
+        stages = read_entry(entry, config, seeds_of(entry), episodes, args)
         rows.extend(summarize_entry(entry, stages))
         final = stages.get("ppo") or stages.get("none") or {}
         records_after[entry.label.split(" (")[0]] = [r for recs in final.values() for r in recs]

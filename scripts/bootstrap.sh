@@ -14,5 +14,6 @@ echo "bootstrap: setting up $venv" >&2
 python3 -m venv "$venv"
 "$venv/bin/python" -m pip install --quiet --upgrade pip
 "$venv/bin/python" -m pip install --quiet "torch==2.13.0"
-"$venv/bin/python" -m pip install --quiet -e "$root[dev]"
+# the ray extra (~6 s, ray core, no torch): the Ray tests of tests/test_trials.py run in CI
+"$venv/bin/python" -m pip install --quiet -e "$root[dev,ray]"
 echo "$want" > "$stamp"

@@ -17,6 +17,26 @@ kind ``supernet`` or ``encoder``; evaluation is its validation, every ``eval_eve
 
 Files under ``out_dir``: ``checkpoint.pt`` (latest, atomic), ``encoder.pt`` and ``heads.pt`` (final
 weights), ``tb/`` (TensorBoard scalars), ``eval/`` (metrics JSON and PNG grids).
+
+**Data parallel** (redesign issue 14; under ``torchrun``, :mod:`autonav.utils.distributed`). ``batch_size`` is
+the global batch B; the world size W must divide it (else a one-line :class:`~autonav.errors.ConfigError`).
+Every rank reads the same stream batch and augments it with the same seeded generator, then keeps its
+contiguous share of B/W pairs (:func:`~autonav.utils.distributed.shard_indices`), so the generator -- and
+with it the SPOS path of step 2 -- is identical on every rank without any communication. Each loss term is
+scaled by W * (its valid elements in the share) / (its valid elements in the batch), so the mean of the rank
+gradients, one all-reduce (:func:`~autonav.utils.distributed.all_reduce_gradients`, DD-PPO's synchronous
+step, Wijmans et al. 2020), is the gradient of the full-batch loss: W ranks at B/W train the weights of one
+process at B, up to float rounding (fp32; bf16 autocast rounds a share differently from the whole batch),
+BatchNorm layers (the decoders') normalising over the global batch
+(:func:`~autonav.utils.distributed.global_batch_norm`). The one exception is ``center_prediction``, whose
+centring mean is taken over the rank's share. Plain all-reduce rather than ``DistributedDataParallel``: SPOS
+leaves every op off the sampled path without a gradient, which DDP's bucketed hooks must be told about
+(``find_unused_parameters``, a graph walk per step), and whether such an op then keeps ``grad = None`` (so
+Adam skips it) would rest on DDP's handling of unused parameters; the flat all-reduce keeps ``grad = None``
+exactly where one process would. Only rank 0 writes files (checkpoints, TensorBoard, ``eval/``,
+``encoder.pt``, ``heads.pt``); every rank evaluates (the same computation, so no state diverges), resumes
+from the same checkpoint and starts from rank 0's weights (broadcast once). Each rank still reads the whole
+batch from the stream: sharding the reads is left for later.
 """
 
 from __future__ import annotations
@@ -24,7 +44,8 @@ from __future__ import annotations
 import math
 import random
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from contextlib import nullcontext
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +54,7 @@ import torch
 from torch import nn
 from torch.utils.tensorboard import SummaryWriter
 
-from autonav.auxiliary.batch import augment, pairs_from_numpy
+from autonav.auxiliary.batch import PairBatch, augment, pairs_from_numpy
 from autonav.auxiliary.config import AuxiliaryConfig
 from autonav.auxiliary.evaluate import (
     depth_far,
@@ -49,6 +70,16 @@ from autonav.data.shards import FrameShards
 from autonav.errors import ArchitectureError, CheckpointError, ConfigError
 from autonav.search_space.strategies import UniformPath
 from autonav.utils.checkpoint import atomic_write_json, save_checkpoint
+from autonav.utils.distributed import (
+    all_reduce_gradients,
+    all_reduce_sum,
+    barrier,
+    broadcast_module,
+    check_divisible,
+    context,
+    global_batch_norm,
+    shard_indices,
+)
 from autonav.utils.precision import autocast_context, fp32_modules, resolve_precision
 from autonav.utils.training import StepCallback, TrainingLoop
 
@@ -172,6 +203,24 @@ def _check_resume(state: dict[str, Any], config: AuxiliaryConfig, data: FrameSha
                               f"{data.num_frames} (use the same frame store)")
 
 
+_LOSS_MASK = {"depth": "depth_valid", "normals": "normals_valid", "egomotion": "pair_valid",
+              "prediction": "pair_valid"}
+"""The mask each masked-mean loss of :meth:`AuxiliaryHeads.losses` averages over (others: every element)."""
+
+
+def shard_batch(batch: PairBatch, rank: int, world: int) -> tuple[PairBatch, dict[str, float]]:
+    """Rank ``rank``'s share of ``batch`` and the scale of each loss term on it (module docstring):
+    W * valid elements in the share / valid elements in the batch, 1 where the batch has none (the loss is 0)."""
+    rows = shard_indices(batch.size, rank, world)
+    part = slice(rows.start, rows.stop)
+    share = replace(batch, **{f.name: getattr(batch, f.name)[part] for f in fields(batch)})
+    scales: dict[str, float] = {}
+    for name, mask in _LOSS_MASK.items():
+        total = float(getattr(batch, mask).sum())
+        scales[name] = world * float(getattr(share, mask).sum()) / total if total > 0 else 1.0
+    return share, scales
+
+
 def _load_into(module: nn.Module, weights: dict[str, Any], what: str, path: Path) -> None:
     try:
         module.load_state_dict(weights)
@@ -200,8 +249,11 @@ def train_auxiliary(
     model = encoder_or_supernet
     data = data if isinstance(data, FrameShards) else FrameShards(data)
     eval_shards = None if eval_data is None else (eval_data if isinstance(eval_data, FrameShards) else FrameShards(eval_data))
+    dist = context()  # world size 1 without torchrun: every distributed branch below is skipped
+    check_divisible("auxiliary.batch_size", config.batch_size, dist.world_size)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if dist.main:
+        out_dir.mkdir(parents=True, exist_ok=True)
     image_size = data.image_size
     if image_size is None:
         raise ConfigError(f"{data.root}: index has no image_size")
@@ -224,7 +276,7 @@ def train_auxiliary(
     ckpt_path = out_dir / CHECKPOINT
     loop = TrainingLoop(kind, ckpt_path, config.iterations, log_every=config.log_every,
                         checkpoint_every=config.checkpoint_every, validate_every=config.eval_every, prefix="loss",
-                        progress=config.progress, desc=f"aux {kind}")
+                        progress=config.progress, desc=f"aux {kind}", main=dist.main)
 
     def load(state: dict[str, Any]) -> None:
         _check_resume(state, config, data, ckpt_path)
@@ -240,6 +292,7 @@ def train_auxiliary(
 
     if resume:
         loop.resume(load)
+    broadcast_module(model, heads)  # every rank starts from rank 0's weights (a no-op for one process)
     mean_depth = training_mean_depth(data) if eval_shards is not None else float("nan")
 
     def state() -> dict[str, Any]:
@@ -251,15 +304,30 @@ def train_auxiliary(
         np_batch = stream.next_batch()
         batch = pairs_from_numpy(np_batch, far, config.mask_collisions)
         batch = augment(batch, generator, flip=config.hflip, jitter=config.color_jitter)
-        arch = sample_path(model, generator) if supernet else None  # a_i ~ U (AN-Eq. 10)
+        arch = sample_path(model, generator) if supernet else None  # a_i ~ U (AN-Eq. 10), the same on every rank
+        scales: dict[str, float] = {}
+        if dist.distributed:
+            batch, scales = shard_batch(batch, dist.rank, dist.world_size)
         optimizer.zero_grad(set_to_none=True)  # unsampled ops keep grad None: no Adam step for them
-        with autocast_context(precision, device), fp32_modules(model, heads):
+        # BatchNorm (the decoders') over the global batch while training on shares; evaluation, where every
+        # rank sees the same frames, keeps the plain layers
+        sync_bn = global_batch_norm(model, heads) if dist.distributed else nullcontext()
+        with autocast_context(precision, device), fp32_modules(model, heads), sync_bn:
             out = encode(model, batch.encoder_input(), arch)
             losses = heads.losses(out.feature_map, out.feature, batch)  # AN-Eq. 4-8, in fp32
-        loss = total_loss(losses, config.weights)  # AN-Eq. 9
-        loss.backward()
+        if not dist.distributed:
+            loss = total_loss(losses, config.weights)  # AN-Eq. 9
+            loss.backward()
+            optimizer.step()
+            return {k: float(v.detach()) for k, v in losses.items()} | {"total": float(loss.detach())}
+        losses = {k: v * scales.get(k, 1.0) for k, v in losses.items()}  # rank mean of these = full-batch mean
+        total_loss(losses, config.weights).backward()
+        all_reduce_gradients(params)
         optimizer.step()
-        return {k: float(v.detach()) for k, v in losses.items()} | {"total": float(loss.detach())}
+        names = list(losses)
+        means = all_reduce_sum(torch.stack([losses[k].detach().float() for k in names])) / dist.world_size
+        logged = dict(zip(names, means))
+        return {k: float(v) for k, v in logged.items()} | {"total": float(total_loss(logged, config.weights))}
 
     def evaluate(iteration: int) -> dict[str, float]:
         """Metrics and a PNG grid per evaluated path; recorded here (``evaluations``), so the loop logs nothing."""
@@ -273,26 +341,33 @@ def train_auxiliary(
                 model, heads, eval_shards, mean_depth=mean_depth, arch=arch, max_frames=config.eval_frames,
                 calibration=data if supernet else None, calibration_batches=config.bn_calibration_batches,
                 calibration_batch_size=config.batch_size,
-                grid_path=out_dir / "eval" / f"grid_{iteration:07d}_{j}.png", grid_frames=config.grid_frames,
+                grid_path=out_dir / "eval" / f"grid_{iteration:07d}_{j}.png" if dist.main else None,
+                grid_frames=config.grid_frames,
                 mask_collisions=config.mask_collisions, seed=config.seed)
             entry = {"iteration": iteration, "model": kind, "arch": arch, **metrics}
             evaluations.append(entry)
-            for name, value in metrics.items():
-                writer.add_scalar(f"eval{j}/{name}", value, iteration)
-        atomic_write_json(out_dir / "eval" / "metrics.json", evaluations)
+            if writer is not None:
+                for name, value in metrics.items():
+                    writer.add_scalar(f"eval{j}/{name}", value, iteration)
+        if dist.main:
+            atomic_write_json(out_dir / "eval" / "metrics.json", evaluations)
         return {}
 
-    writer = loop.writer = SummaryWriter(str(out_dir / "tb"), purge_step=loop.iteration or None)
+    writer = loop.writer = (SummaryWriter(str(out_dir / "tb"), purge_step=loop.iteration or None) if dist.main
+                            else None)
     try:
         loop.run(step, state, None if eval_shards is None else evaluate, callback)
     finally:
-        writer.close()
+        if writer is not None:
+            writer.close()
 
     encoder_path = out_dir / "encoder.pt"
     heads_path = out_dir / "heads.pt"
     meta = {"kind": kind, "iterations": config.iterations, "config": to_dict(config), "precision": precision}
-    save_checkpoint(encoder_path, {"model": model.state_dict(), **meta})
-    save_checkpoint(heads_path, {"heads": heads.state_dict(), "tasks": heads.tasks, **meta})
+    if dist.main:
+        save_checkpoint(encoder_path, {"model": model.state_dict(), **meta})
+        save_checkpoint(heads_path, {"heads": heads.state_dict(), "tasks": heads.tasks, **meta})
+    barrier()  # every rank returns once rank 0's files are there
     return AuxiliaryResult(
         model=model, heads=heads, iterations=config.iterations, out_dir=out_dir, checkpoint=ckpt_path,
         precision=precision,

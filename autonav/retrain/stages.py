@@ -275,21 +275,39 @@ class Retrain:
                             feature_source=self.config.retrain.feature_source)
 
     # -- stage 2 ---------------------------------------------------------------------------------------
+    def _demos(self) -> Path:
+        """The demonstration store of this run's data folder (collected, or reused when complete)."""
+        from autonav.policy.demos import collect_demonstrations
+
+        d = self.config.demos
+        return collect_demonstrations(self.layout.data / "demos", num_episodes=d.episodes, num_scenes=d.scenes,
+                                      sim=self.config.sim, seed=self.seed, bands=d.bands,
+                                      action_noise=d.action_noise, max_steps=d.max_steps, workers=d.workers,
+                                      progress=self.progress)
+
+    def collect_data(self) -> Path:
+        """Collect the stage data into the data folder (the frames unless blind or inheriting, and the
+        demonstrations) exactly as the stages would, and return the folder.
+
+        For runs sharing one ``data_dir`` in parallel (benchmarks/compare.py ``--ray``): the collections
+        have no lock, so one job collects first and the runs then find the data complete and reuse it.
+        """
+        if not self.blind and self.inherit is None:
+            self._frames()
+        self._demos()
+        return self.layout.data
+
     def _features(self, view: nn.Module) -> DemoSet:
         """Frozen features of every demonstration, computed once and cached in ``bc/features.pt``."""
         from autonav.policy import Demonstration
-        from autonav.policy.demos import collect_demonstrations, load_demonstrations
+        from autonav.policy.demos import load_demonstrations
 
         def read(cached: dict[str, Any]) -> DemoSet:
             demos = [Demonstration(**{k: v.numpy() for k, v in d.items()}) for d in cached["demos"]]
             return DemoSet(demos, cached["scenes"].numpy())
 
         def compute() -> tuple[DemoSet, dict[str, Any]]:
-            d = self.config.demos
-            store = collect_demonstrations(self.layout.data / "demos", num_episodes=d.episodes, num_scenes=d.scenes,
-                                           sim=self.config.sim, seed=self.seed, bands=d.bands,
-                                           action_noise=d.action_noise, max_steps=d.max_steps, workers=d.workers,
-                                           progress=self.progress)
+            store = self._demos()
             features = encode_demonstrations(view, load_demonstrations(store), self.config.retrain.bc.feature_batch)
             return features, {"scenes": torch.from_numpy(features.scenes), "demos": [
                 {k: torch.from_numpy(np.asarray(getattr(demo, k))) for k in ("observation", "goal", "action", "label")}

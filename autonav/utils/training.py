@@ -90,13 +90,17 @@ class TrainingLoop:
 
     def __init__(self, kind: str, path: str | Path, total: int, *, log_every: int, checkpoint_every: int,
                  validate_every: int = 0, writer: ScalarWriter | None = None, prefix: str = "train",
-                 progress: bool = True, desc: str = "train") -> None:
+                 progress: bool = True, desc: str = "train", main: bool = True) -> None:
         if total < 1 or log_every < 1 or checkpoint_every < 1 or validate_every < 0:
             raise ValueError(f"TrainingLoop: total {total}, log_every {log_every} and checkpoint_every "
                              f"{checkpoint_every} must be >= 1, validate_every {validate_every} >= 0")
         self.kind, self.path, self.total = kind, Path(path), total
         self.log_every, self.checkpoint_every, self.validate_every = log_every, checkpoint_every, validate_every
         self.writer, self.prefix, self.progress, self.desc = writer, prefix, progress, desc
+        self.main = main
+        """False on the non-zero ranks of a data-parallel run (:mod:`autonav.utils.distributed`): they keep the
+        same iteration, history and validations but write no checkpoint, no TensorBoard and no progress bar,
+        so rank 0 is the only writer; every rank resumes by reading the same checkpoint."""
         self.iteration = 0
         self.window: list[dict[str, float]] = []
         """Values of the last ``log_every`` iterations, oldest first."""
@@ -112,7 +116,9 @@ class TrainingLoop:
 
     # -- checkpoints -----------------------------------------------------------------------------------
     def save(self, state: Callable[[], dict[str, Any]]) -> None:
-        """Write the trainer's ``state()`` and the loop's own into one atomic checkpoint."""
+        """Write the trainer's ``state()`` and the loop's own into one atomic checkpoint (rank 0 only)."""
+        if not self.main:
+            return
         save_checkpoint(self.path, {**state(), "kind": self.kind, "iteration": self.iteration,
                                     "window": self.window, "history": self.history,
                                     "validations": self.validations})
@@ -140,7 +146,7 @@ class TrainingLoop:
             callback: StepCallback | None = None) -> None:
         """Iterate from :attr:`iteration` up to ``total`` (module docstring)."""
         bar = tqdm(total=self.total, initial=min(self.iteration, self.total), desc=self.desc, unit="it",
-                   disable=not self.progress, dynamic_ncols=True, leave=False)
+                   disable=not (self.progress and self.main), dynamic_ncols=True, leave=False)
         try:
             while self.iteration < self.total:
                 values = step()
@@ -168,14 +174,14 @@ class TrainingLoop:
         names = dict.fromkeys(name for values in self.window for name in values)
         means = {name: float(np.mean([v[name] for v in self.window if name in v])) for name in names}
         self.history.append({"iteration": self.iteration, **means})
-        if self.writer is not None:
+        if self.writer is not None and self.main:
             for name, value in means.items():
                 self.writer.add_scalar(f"{self.prefix}/{name}", value, self.iteration)
 
     def _validate(self, validate: Validate) -> None:
         summary = dict(validate(self.iteration))
         self.validations.append({"iteration": self.iteration, **summary})
-        if self.writer is not None:
+        if self.writer is not None and self.main:
             for name, value in summary.items():
                 self.writer.add_scalar(f"val/{name}", value, self.iteration)
 
