@@ -112,8 +112,10 @@ def test_compare_unreachable_address(tmp_path: Path, monkeypatch: pytest.MonkeyP
 def test_ray_local_started_and_shut_down(tmp_path: Path) -> None:
     """No Ray running: ``"local"`` starts one sized to this machine for the trials, then shuts it down."""
     ray = pytest.importorskip("ray", reason="Ray not installed (pip install autonav[ray]); Ray tests skipped")
-    if ray.is_initialized():
-        pytest.skip("a Ray is already running in this process")
+    # The module's shared Ray (``ray_local``) is created by the tests after this one; anything left running
+    # would make run_trials join it instead, so the precondition "no Ray running" is made true here.
+    ray.shutdown()
+    assert not ray.is_initialized()
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
     assert [r["value"] for r in run_trials(_trials(tmp_path), square, LOCAL)] == [4, 9]
     assert not ray.is_initialized()

@@ -60,8 +60,9 @@ class Encoder(nn.Module):
         self.projection = nn.Linear(flat, feature_dim)
 
     channels_last: bool = True
-    """Feed the convolutions channels-last input: oneDNN runs them 25-30 % faster on it here (issue 12),
-    forward and backward, fp32 and bf16; the values are the same up to summation order."""
+    """Feed the convolutions channels-last input: oneDNN runs them faster on it here, forward and backward
+    (issue 12: PPO's collector with the baseline went from 0.235 to 0.320 of the renderer's limit,
+    ``benchmarks/rollout_speed.py --checkpoint``); the values are the same up to summation order."""
 
     def forward_features(self, x: Tensor) -> Tensor:
         check_input(x, self.in_channels, self.image_size)

@@ -40,9 +40,8 @@ MIN_PARALLEL_THREADS = 4
 """Fewer threads per process than this and the policy gives 1. Our ops are small (64x64 images, batches
 of 32): on this 2-core machine 2 threads (``OMP_WAIT_POLICY=PASSIVE``) were slower than 1 even with the
 machine to themselves, for a bf16 Stage 1 step (165 against 124 ms; 786 against 171 ms next to a busy
-2-thread process; ``benchmarks/stage1_speed.py --variants new new-1thr``) and for a BC-sized GRU update
-(85-98 against 72-75 ms). With spinning waits 2 threads gained 7 % quiet and lost 16x beside a busy
-process. Larger per-process shares (a big machine) keep the plain ``C // P``; ``--threads`` overrides."""
+2-thread process; ``benchmarks/stage1_speed.py --variants new new-spin new-1thr``). With spinning waits
+2 threads gained 7 % quiet and lost 16x beside a busy process. Larger per-process shares (a big machine) keep the plain ``C // P``; ``--threads`` overrides."""
 
 
 EVAL_ENVS = 0
