@@ -5,6 +5,10 @@ with exit status 2, never as a traceback.
 
 ``autonav --threads N COMMAND`` overrides the thread policy of :mod:`autonav.utils.threads` for the
 whole run (this process's intra-op threads; workers keep 1).
+
+Under ``torchrun --nproc-per-node K autonav ...`` every rank joins the process group before its command
+runs (:func:`autonav.utils.distributed.init_distributed`; a plain process stays a world of one), and only
+rank 0 prints a refusal: every rank raises it, so all exit with status 2.
 """
 
 from __future__ import annotations
@@ -50,14 +54,38 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.threads is not None:
         threads.set_threads_override(args.threads)
         threads.configure_threads(threads=args.threads)  # commands that never call the policy get it too
+    main_rank = True
     try:
+        main_rank = _join_ranks()
         return int(args.func(args) or 0)
     except AutonavError as err:
-        print(f"autonav {args.command}: error: {err}", file=sys.stderr)
+        if main_rank:
+            print(f"autonav {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"autonav {args.command}: interrupted (resume with --resume)", file=sys.stderr)
+        if main_rank:
+            print(f"autonav {args.command}: interrupted (resume with --resume)", file=sys.stderr)
         return 130
+    finally:
+        _leave_ranks()
+
+
+def _join_ranks() -> bool:
+    """Join torchrun's process group when this process is one of its ranks; True on rank 0 (or alone)."""
+    import os
+
+    if int(os.environ.get("WORLD_SIZE", "1") or 1) <= 1:
+        return True
+    from autonav.utils.distributed import init_distributed
+
+    return init_distributed().main
+
+
+def _leave_ranks() -> None:
+    if "torch.distributed" in sys.modules:
+        from autonav.utils.distributed import destroy
+
+        destroy()
 
 
 if __name__ == "__main__":

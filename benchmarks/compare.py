@@ -20,7 +20,8 @@ and ``results.json``. Every run lives in ``OUT/runs/<agent>/seed<k>`` and is res
 is cached, so an interrupted comparison continues where it stopped. Frames and demonstrations are shared
 by all agents of a seed (``OUT/data/seed<k>``).
 
-Each (agent, seed) pair is a trial (:mod:`autonav.utils.trials`) with its run folder as its output folder;
+Each (agent, seed) pair is a trial (:mod:`autonav.utils.trials`) with its run folder as its output folder
+(the random-architecture and random-action rows too, at their ``--random-seeds``);
 first one data trial per seed collects that seed's frames and demonstrations, then the agent trials run,
 and the table is assembled from the trial folders once all are done. Without ``--ray`` they run one after
 another in this process; ``--ray`` runs them as tasks on a Ray started on this machine, ``--ray ADDRESS``
@@ -37,6 +38,7 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -267,7 +269,9 @@ def plot_bars(rows: list[dict[str, Any]], path: Path) -> Path:
     return path
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, trial_fn: Callable[[Trial], None] = run_trial) -> int:
+    """The command; ``trial_fn`` runs each trial (:func:`run_trial`, or a wrapper of it: benchmarks/ray_fault.py
+    records which worker process runs which trial)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", type=Path, default=Path("searches/quick.yaml"), help="search YAML (budget)")
     parser.add_argument("--arch-s", type=Path, default=None, help="searched architecture of space S")
@@ -293,13 +297,13 @@ def main(argv: list[str] | None = None) -> int:
     args.out = args.out.resolve()  # Ray workers may start elsewhere
     torch.set_num_threads(1)
     try:
-        return _run(args)
+        return _run(args, trial_fn)
     except AutonavError as err:
         print(f"compare: error: {err}", file=sys.stderr)
         return 2
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace, trial_fn: Callable[[Trial], None]) -> int:
     started = time.perf_counter()
     if args.ray is not None:  # a missing Ray or an unreachable address stops the run before any work
         import_ray()
@@ -325,8 +329,8 @@ def _run(args: argparse.Namespace) -> int:
     where = "sequentially" if args.ray is None else f"on Ray ({args.ray})"
     print(f"{len(data)} data trial(s), then {len(jobs)} (agent, seed) trial(s), {where}", flush=True)
     with ray_session(args.ray):  # one Ray for both waves (nothing without --ray)
-        run_trials(data, run_trial, args.ray, args.max_retries, cpus_per_trial=args.trial_cpus)
-        run_trials(jobs, run_trial, args.ray, args.max_retries, cpus_per_trial=args.trial_cpus)
+        run_trials(data, trial_fn, args.ray, args.max_retries, cpus_per_trial=args.trial_cpus)
+        run_trials(jobs, trial_fn, args.ray, args.max_retries, cpus_per_trial=args.trial_cpus)
     for entry in agents:
         stages = read_entry(entry, config, seeds_of(entry), episodes, args)
         rows.extend(summarize_entry(entry, stages))

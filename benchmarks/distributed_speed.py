@@ -1,6 +1,15 @@
-"""Stage 1 steps/s: 2 gloo ranks (torch.distributed, one thread each) against 1 process, in one run.
+"""Stage 1 or BC steps/s: 2 gloo ranks (torch.distributed, one thread each) against 1 process, in one run.
 
-    python benchmarks/distributed_speed.py [--steps 12] [--batch 16] [--size 32] [--space S]
+    python benchmarks/distributed_speed.py [--steps 12] [--batch 16] [--size 32] [--space S] [--local-batch-norm]
+    python benchmarks/distributed_speed.py --stage bc [--steps 40] [--lanes 16] [--chunk-len 16]
+
+``--stage bc``: the retrain's BC update (:class:`autonav.retrain.BCTrainer`) on synthetic precomputed
+features (256-d, the retrain's GRU of 256 units), at ``--lanes`` lanes in total, half per rank.
+
+``--stage ppo``: DD-PPO (:func:`autonav.rl.train_ppo`) on real ``PointNavEnv`` envs at ``--size``, the
+baseline encoder (frozen, random weights) and a 256-unit GRU: one process with ``--envs`` envs against 2
+ranks with half each. The envs run inside each process (SB3's ``DummyVecEnv``), so the single process
+renders on one core and the 2 ranks on two. Prints env steps/s over the updates after the first.
 
 Both sides train the same supernet (``build_supernet(space, 4, 32, size)``) with ``train_auxiliary`` on the
 same synthetic frame store (the one ``tests/test_auxiliary_train.py`` builds) at the same global batch:
@@ -41,11 +50,18 @@ def _worker(rank: int, world: int, port: int, store: str, out: str, args: dict) 
     from autonav.utils import distributed
 
     distributed.init_distributed(backend="gloo")
+    if args["stage"] in ("bc", "ppo"):
+        try:
+            (_bc if args["stage"] == "bc" else _ppo)(world, out, args)
+        finally:
+            distributed.destroy()
+        return
     try:
         torch.manual_seed(0)
         net = build_supernet(args["space"], 4, 32, args["size"])
         cfg = AuxiliaryConfig(iterations=args["steps"], batch_size=args["batch"], checkpoint_every=10**6,
-                              log_every=10**6, progress=False, decoder_width=16, head_hidden=32, buffer_shards=2)
+                              log_every=10**6, progress=False, decoder_width=16, head_hidden=32, buffer_shards=2,
+                              global_batch_norm=not args["local_batch_norm"])
         stamps: list[float] = []
         train_auxiliary(net, cfg, store, Path(out) / f"w{world}",
                         callback=lambda _i, _v: stamps.append(time.perf_counter()))
@@ -54,6 +70,75 @@ def _worker(rank: int, world: int, port: int, store: str, out: str, args: dict) 
             (Path(out) / f"rate{world}.txt").write_text(f"{rate}")
     finally:
         distributed.destroy()
+
+
+def _bc(world: int, out: str, args: dict) -> None:
+    import numpy as np
+
+    from autonav.policy import Demonstration
+    from autonav.policy.demos import DemoSet
+    from autonav.retrain import BCTrainer, RetrainBCConfig
+    from autonav.retrain.agent import new_policy
+    from autonav.utils.distributed import is_main
+
+    rng = np.random.default_rng(0)
+    demos = []
+    for length in rng.integers(20, 60, 200):
+        label = rng.random((length, 3)).astype(np.float32)
+        demos.append(Demonstration(observation=rng.normal(size=(length, 256)).astype(np.float32),
+                                   goal=rng.normal(size=(length, 2)).astype(np.float32),
+                                   action=rng.integers(0, 3, length), label=label / label.sum(1, keepdims=True)))
+    cfg = RetrainBCConfig(iterations=args["steps"], lanes=args["lanes"], chunk_len=args["chunk_len"],
+                          checkpoint_every=10**6, log_every=10**6)
+    trainer = BCTrainer(new_policy(256, 256, seed=0), DemoSet(demos, np.zeros(len(demos), dtype=np.int64)), cfg, 0,
+                        Path(out) / f"bc{world}", progress=False)
+    stamps: list[float] = []
+    step = trainer.step
+
+    def timed() -> tuple[float, float]:
+        result = step()
+        stamps.append(time.perf_counter())
+        return result
+
+    trainer.step = timed  # type: ignore[method-assign]
+    trainer.run(resume=False)
+    if is_main():
+        rate = (len(stamps) - WARMUP) / (stamps[-1] - stamps[WARMUP - 1])
+        (Path(out) / f"rate{world}.txt").write_text(f"{rate}")
+
+
+def _ppo(world: int, out: str, args: dict) -> None:
+    from functools import partial
+
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from autonav.envs import PointNavConfig, PointNavEnv
+    from autonav.policy import Agent
+    from autonav.retrain.agent import new_policy
+    from autonav.rl import train_ppo
+    from autonav.rl.config import PPOConfig
+    from autonav.search_space import baseline_architecture, build_encoder
+    from autonav.sim.simulator import SimConfig
+    from autonav.utils.distributed import is_main
+
+    size, envs = args["size"], args["envs"] // world
+    cfg = PointNavConfig(sim=SimConfig(width=size, height=size), num_scenes=2, episodes_per_scene=1000)
+    torch.manual_seed(0)
+    agent = Agent(build_encoder(baseline_architecture(4, size), 256), new_policy(256, 256, seed=0),
+                  freeze_encoder=True)
+    vec = DummyVecEnv([partial(PointNavEnv, cfg, "train") for _ in range(envs)])
+    ppo = PPOConfig(num_steps=args["num_steps"], num_epochs=2, num_minibatches=1, critic_warmup_updates=0,
+                    checkpoint_interval=10**6, seed=0)
+    stamps: list[float] = []
+    batch = args["envs"] * ppo.num_steps
+    try:
+        train_ppo(agent, vec, ppo, args["updates"] * batch, Path(out) / f"ppo{world}", progress=False,
+                  callback=lambda _u, _s: stamps.append(time.perf_counter()), callback_every=1)
+    finally:
+        vec.close()
+    if is_main():
+        rate = (len(stamps) - 1) * batch / (stamps[-1] - stamps[0])
+        (Path(out) / f"rate{world}.txt").write_text(f"{rate}")
 
 
 def _free_port() -> int:
@@ -68,8 +153,16 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=16)
     parser.add_argument("--size", type=int, default=32, help="image side; the synthetic store is 32x32")
     parser.add_argument("--space", default="S")
+    parser.add_argument("--stage", choices=("stage1", "bc", "ppo"), default="stage1")
+    parser.add_argument("--local-batch-norm", action="store_true",
+                        help="stage1: per-rank BatchNorm statistics (auxiliary.global_batch_norm: false)")
+    parser.add_argument("--envs", type=int, default=4, help="ppo: envs in total")
+    parser.add_argument("--num-steps", type=int, default=32, help="ppo: rollout length")
+    parser.add_argument("--updates", type=int, default=4, help="ppo: updates (the first is warm-up)")
+    parser.add_argument("--lanes", type=int, default=16, help="bc: lanes in total (the batch)")
+    parser.add_argument("--chunk-len", type=int, default=16, help="bc: steps per chunk")
     args = vars(parser.parse_args())
-    if args["size"] != 32:
+    if args["size"] != 32 and args["stage"] == "stage1":
         parser.error("the synthetic store is 32x32: --size 32")
     from tests.test_auxiliary_train import _make_store
 
@@ -80,10 +173,19 @@ def main() -> None:
             mp.start_processes(_worker, args=(world, _free_port(), store, tmp, args), nprocs=world, join=True,
                                start_method="spawn")
             rates[world] = float((Path(tmp) / f"rate{world}.txt").read_text())
-    print(f"Stage 1, supernet {args['space']}, global batch {args['batch']} pairs at {args['size']}x{args['size']}, "
-          f"{args['steps']} steps ({WARMUP} warm-up), {os.cpu_count()} CPUs")
-    print(f"  1 process (1 thread):         {rates[1]:.2f} steps/s")
-    print(f"  2 gloo ranks (1 thread each): {rates[2]:.2f} steps/s")
+    unit = "env steps/s" if args["stage"] == "ppo" else "steps/s"
+    if args["stage"] == "ppo":
+        print(f"PPO on PointNavEnv {args['size']}x{args['size']} (baseline encoder, GRU 256), {args['envs']} envs x "
+              f"{args['num_steps']} steps in total, {args['updates']} updates (1 warm-up), {os.cpu_count()} CPUs")
+    elif args["stage"] == "bc":
+        print(f"BC (GRU 256, 256-d features), {args['lanes']} lanes x {args['chunk_len']} steps in total, "
+              f"{args['steps']} steps ({WARMUP} warm-up), {os.cpu_count()} CPUs")
+    else:
+        print(f"Stage 1, supernet {args['space']}, global batch {args['batch']} pairs at {args['size']}x"
+              f"{args['size']}, {args['steps']} steps ({WARMUP} warm-up), {os.cpu_count()} CPUs, BatchNorm "
+              f"{'per rank' if args['local_batch_norm'] else 'over the global batch'}")
+    print(f"  1 process (1 thread):         {rates[1]:.2f} {unit}")
+    print(f"  2 gloo ranks (1 thread each): {rates[2]:.2f} {unit}")
     print(f"  ratio 2 ranks / 1 process:    {rates[2] / rates[1]:.2f}x")
 
 

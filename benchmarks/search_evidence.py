@@ -7,7 +7,8 @@ demonstrations, and evaluate the D_V behavioural-cloning loss of the derived arc
 ``--random`` uniformly random architectures through the same supernet and policy (single path each).
 Prints α*'s rank among them, then how far the runs' α* agree (layer by layer) and how close their final
 softmax(β) are. Run the searches first, e.g.
-``autonav search --config searches/quick.yaml --out runs/quick-seed1 --seed 1``.
+``autonav search --config searches/quick.yaml --out runs/quick-seed1 --seed 1``, or let
+``benchmarks/repeat_search.py`` run the searches (as Ray trials with ``--ray``) and this evaluation per seed.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from autonav.utils.checkpoint import load_checkpoint
 
 
 def evaluate_run(run: Path, num_random: int) -> dict:
+    """α*, its D_V loss, rank among ``num_random`` random architectures and softmax(β) of a finished search."""
     config = from_dict(ExperimentConfig, yaml.safe_load((run / "config.yaml").read_text()))
     sim, cfg = config.sim, config.search
     supernet = build_supernet(config.encoder.space, 4, config.encoder.feature_dim, (sim.height, sim.width))

@@ -40,3 +40,11 @@ search:
   checkpoint_every: 5000
   log_every: 100
   eval_random_archs: 20
+retrain:
+  # The seed's 16 PPO envs and a BC batch of 32 lanes, totals over the ranks: they split evenly over
+  # 1, 2, 4, 8 or 16 torchrun ranks (2 nodes x 8 GPUs: one env and two lanes per GPU; README "Scaling out").
+  bc:
+    lanes: 32
+  ppo:
+    num_envs: 16
+    num_minibatches: 1

@@ -196,6 +196,33 @@ def test_two_ranks_resume_from_rank0_checkpoint(store, tmp_path):
         assert worst < 1e-5, (rank, worst)
 
 
+def _local_bn_worker(rank: int, port: int, out: str, store: str, kwargs: dict) -> None:
+    from autonav.auxiliary.trainer import train_auxiliary
+    from tests.test_auxiliary_train import TinySupernet, _config
+
+    _join(rank, port)
+    try:
+        torch.manual_seed(rank)
+        model = TinySupernet()
+        result = train_auxiliary(model, _config(**kwargs), store, Path(out) / "shared")
+        torch.save({"model": model.state_dict(), "heads": result.heads.state_dict()}, Path(out) / f"local{rank}.pt")
+    finally:
+        D.destroy()
+
+
+def test_per_rank_batch_norm_keeps_the_ranks_alike(store, tmp_path):
+    """``global_batch_norm: false``: per-rank statistics (plain DDP), yet both ranks end with the same weights
+    and rank 0's running statistics, and the result differs from the global-batch one only through them."""
+    kwargs = dict(iterations=4, batch_size=8, checkpoint_every=2, log_every=1, center_prediction=False,
+                  precision="fp32", global_batch_norm=False)
+    _spawn(_local_bn_worker, _free_port(), str(tmp_path), str(store.root), kwargs)
+    ranks = [torch.load(tmp_path / f"local{rank}.pt", weights_only=True) for rank in range(WORLD)]
+    for name in ("model", "heads"):
+        for key, value in ranks[0][name].items():
+            assert torch.equal(value, ranks[1][name][key]), (name, key)
+    assert any("running_mean" in key for key in ranks[0]["heads"])  # the heads hold BatchNorms
+
+
 def test_without_torchrun_nothing_changes(monkeypatch):
     for name in ENV:
         monkeypatch.delenv(name, raising=False)

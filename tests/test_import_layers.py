@@ -11,7 +11,7 @@ Layers, lowest first (same-layer imports are allowed, downward imports are the p
     rl                           autonav.rl
     search/retrain/topological   autonav.search, autonav.retrain, autonav.topological, autonav.agents,
                                  autonav.experiment
-    commands                     autonav.commands, autonav.cli
+    commands                     autonav.commands, autonav.cli, autonav.launch
 
 The top-level modules sit where their imports put them: ``episodes`` (episode sets over sim scenes),
 ``metrics`` (SPL and friends, imports nothing), ``viz`` (maps of scenes and episodes) and ``evaluation``
@@ -46,7 +46,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("rl", ("autonav.rl",)),
     ("search/retrain/topological", ("autonav.search", "autonav.retrain", "autonav.topological", "autonav.agents",
                                     "autonav.experiment")),
-    ("commands", ("autonav.commands", "autonav.cli")),
+    ("commands", ("autonav.commands", "autonav.cli", "autonav.launch")),
 )
 
 # (importing file, imported module) pairs that may cross the rule, each with its reason. Kept to the one

@@ -561,10 +561,11 @@ def test_env_groups_give_the_rollout_of_one_vector_env() -> None:
     for _ in range(2):  # the second rollout continues the first one's episodes
         one, episodes_one = single.collect()
         two, episodes_two = grouped.collect()
-        for name in ("features", "goals", "prev_actions", "masks", "actions", "rewards", "hidden0", "last_mask"):
+        for name in ("features", "goals", "prev_actions", "masks", "actions", "rewards", "last_mask"):
             assert torch.equal(getattr(one, name), getattr(two, name)), name
-        for name in ("log_probs", "values", "bootstrap", "last_value"):
-            torch.testing.assert_close(getattr(one, name), getattr(two, name), rtol=0, atol=1e-6)  # batch-size ulps
+        # batch-size ulps (the GRU and heads at batch 4 against 2 x 2; 4.5e-8 in hidden0 on an AMD EPYC)
+        for name in ("log_probs", "values", "bootstrap", "last_value", "hidden0"):
+            torch.testing.assert_close(getattr(one, name), getattr(two, name), rtol=0, atol=1e-6)
         assert (one.bootstrap != 0).any()  # truncations were bootstrapped in both
         assert sorted(episodes_one) == sorted(episodes_two)
     # Pipelined: group b's actions go out before group a's results are awaited, at every step.

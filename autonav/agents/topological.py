@@ -141,6 +141,11 @@ def retrain(arch: Architecture, config: ExperimentConfig, run: RetrainRun,
     from autonav.topological.stages import parse_topological_stages, run_topological_retrain
     from autonav.utils.run_folder import claim_run_folder
 
+    from autonav.utils.distributed import context
+
+    if context().distributed:
+        raise ConfigError("--agent topological: its stages run in one process (one memory graph for all envs); "
+                          "start it without torchrun")
     memory = not options.no_memory
     loc_arch = _loc_architecture(options, config.sim)
     stages = parse_topological_stages(run.stages, memory)

@@ -44,6 +44,12 @@ class AuxiliaryConfig:
     """Strength of brightness/contrast/saturation jitter on RGB only (0 disables; 0.2 is mild)."""
     mask_collisions: bool = True
     """Drop pairs whose step collided from the egomotion and prediction losses (the view may not move)."""
+    global_batch_norm: bool = True
+    """Under torchrun, BatchNorm normalises over the global batch, so W ranks train what one process does
+    (:func:`autonav.utils.distributed.global_batch_norm`). False: per-rank statistics, as plain DDP has them,
+    with one collective per step instead of two per BatchNorm layer. On this 2-core machine's gloo, 2 ranks
+    ran a Stage 1 step at 0.45x one process with it and at 1.05x without it (benchmarks/distributed_speed.py);
+    on NCCL a collective costs far less. Ignored in one process."""
     buffer_shards: int = bounded(4, ge=1)
     """Shards held in memory at once by the stream; frames are shuffled within this buffer."""
     seed: int = 0

@@ -28,7 +28,8 @@ gradients, one all-reduce (:func:`~autonav.utils.distributed.all_reduce_gradient
 step, Wijmans et al. 2020), is the gradient of the full-batch loss: W ranks at B/W train the weights of one
 process at B, up to float rounding (fp32; bf16 autocast rounds a share differently from the whole batch),
 BatchNorm layers (the decoders') normalising over the global batch
-(:func:`~autonav.utils.distributed.global_batch_norm`). The one exception is ``center_prediction``, whose
+(:func:`~autonav.utils.distributed.global_batch_norm`; ``global_batch_norm: false`` keeps per-rank
+statistics, which is faster where collectives are slow and no longer exact). The one exception is ``center_prediction``, whose
 centring mean is taken over the rank's share. Plain all-reduce rather than ``DistributedDataParallel``: SPOS
 leaves every op off the sampled path without a gradient, which DDP's bucketed hooks must be told about
 (``find_unused_parameters``, a graph walk per step), and whether such an op then keeps ``grad = None`` (so
@@ -74,6 +75,7 @@ from autonav.utils.distributed import (
     all_reduce_gradients,
     all_reduce_sum,
     barrier,
+    broadcast_buffers,
     broadcast_module,
     check_divisible,
     context,
@@ -311,7 +313,8 @@ def train_auxiliary(
         optimizer.zero_grad(set_to_none=True)  # unsampled ops keep grad None: no Adam step for them
         # BatchNorm (the decoders') over the global batch while training on shares; evaluation, where every
         # rank sees the same frames, keeps the plain layers
-        sync_bn = global_batch_norm(model, heads) if dist.distributed else nullcontext()
+        sync_bn = (global_batch_norm(model, heads) if dist.distributed and config.global_batch_norm
+                   else nullcontext())
         with autocast_context(precision, device), fp32_modules(model, heads), sync_bn:
             out = encode(model, batch.encoder_input(), arch)
             losses = heads.losses(out.feature_map, out.feature, batch)  # AN-Eq. 4-8, in fp32
@@ -324,6 +327,8 @@ def train_auxiliary(
         total_loss(losses, config.weights).backward()
         all_reduce_gradients(params)
         optimizer.step()
+        if not config.global_batch_norm:  # per-rank statistics: every rank keeps rank 0's, as DDP does
+            broadcast_buffers(model, heads)
         names = list(losses)
         means = all_reduce_sum(torch.stack([losses[k].detach().float() for k in names])) / dist.world_size
         logged = dict(zip(names, means))

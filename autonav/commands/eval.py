@@ -70,6 +70,11 @@ def run(args: argparse.Namespace) -> int:
     from autonav.retrain.plots import plot_spl_vs_distance
     from autonav.utils.checkpoint import atomic_write_json, load_checkpoint
 
+    from autonav.utils.distributed import context
+
+    if context().distributed:
+        raise ConfigError("autonav eval runs in one process (--workers parallelises the episodes); start it "
+                          "without torchrun")
     check_episode_options(args)
     if args.workers < 0 or args.maps < 0:
         raise ConfigError("--workers and --maps: expected >= 0")

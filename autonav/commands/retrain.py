@@ -69,7 +69,10 @@ def run(args: argparse.Namespace) -> int:
     run_settings = RetrainRun(out=args.out, stages=args.stages, data_dir=args.data_dir, resume=args.resume,
                               progress=not args.no_progress)
     outcome = kind.retrain(arch, config, run_settings, options)
-    print(format_summary(outcome))
+    from autonav.utils.distributed import is_main
+
+    if is_main():  # under torchrun: one summary, from rank 0
+        print(format_summary(outcome))
     return 0
 
 

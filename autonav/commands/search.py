@@ -31,7 +31,10 @@ def run(args: argparse.Namespace) -> int:
         from autonav.search.pipeline import run_search
 
         outcome = run_search(config, args.out, resume=args.resume, progress=not args.no_progress)
-    print(format_summary(outcome))
+    from autonav.utils.distributed import is_main
+
+    if is_main():  # under torchrun: one summary, from rank 0
+        print(format_summary(outcome))
     return 0
 
 

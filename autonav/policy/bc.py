@@ -216,6 +216,10 @@ class SequenceBatch:
         """Copy of the batch with every tensor on ``device``."""
         return SequenceBatch(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
 
+    def lanes(self, index: slice) -> SequenceBatch:
+        """The lanes ``index`` of every field (a data-parallel rank's share of the batch)."""
+        return SequenceBatch(**{f.name: getattr(self, f.name)[:, index] for f in fields(self)})
+
 
 def plan_chunks(
     lengths: Sequence[int], chunk_len: int, num_lanes: int, rng: np.random.Generator | None = None

@@ -11,6 +11,12 @@ expert's soft labels as targets (:func:`autonav.policy.bc_loss`).
 The loop is :class:`autonav.utils.training.TrainingLoop`; its checkpoint (kind ``retrain-bc``) holds the
 policy, Adam, the stream position and carried state besides the loop's own (iteration, log window,
 validations), so a resumed run ends at exactly the weights of an uninterrupted one.
+
+**Data parallel** (under ``torchrun``, :mod:`autonav.utils.distributed`): every rank walks the same stream,
+builds the same ``(T, N)`` batch and keeps its ``N/W`` lanes (``retrain.bc.lanes`` must divide by W). Its
+loss is scaled by W x (its weighted valid steps) / (the batch's), so the mean of the rank gradients, one
+all-reduce before the clip, is the full batch's gradient; the lanes' new hidden states are summed over the
+ranks so every rank carries (and rank 0 checkpoints) the whole batch's. Rank 0 alone writes.
 """
 
 from __future__ import annotations
@@ -36,10 +42,19 @@ from autonav.policy import (
     inflection_coefficient,
     inflection_weights,
 )
+from autonav.policy.bc import SequenceBatch
 from autonav.policy.chunks import ChunkStream
 from autonav.policy.demos import DemoSet
 from autonav.retrain.agent import check_weights
 from autonav.retrain.config import RetrainBCConfig
+from autonav.utils.distributed import (
+    all_reduce_gradients,
+    all_reduce_sum,
+    broadcast_module,
+    check_divisible,
+    context,
+    shard_indices,
+)
 from autonav.utils.training import TrainingLoop
 
 CHECKPOINT = "checkpoint.pt"
@@ -104,6 +119,8 @@ class BCTrainer:
         if first.ndim != 2 or first.shape[1] != policy.feature_dim:
             raise ValueError(f"BCTrainer: expected precomputed features [L, {policy.feature_dim}], got {first.shape}"
                              " (run encode_demonstrations first)")
+        self.dist = context()
+        check_divisible("retrain.bc.lanes", config.lanes, self.dist.world_size)
         self.policy, self.config, self.seed = policy, config, seed
         self.out_dir = Path(out_dir)
         self.writer, self.validate = writer, validate
@@ -114,7 +131,8 @@ class BCTrainer:
         self.blocked = BlockedWeights(demos.demos, config.blocked_weight) if config.blocked_weight != 1.0 else None
         self.loop = TrainingLoop(KIND, self.out_dir / CHECKPOINT, config.iterations, log_every=config.log_every,
                                  checkpoint_every=config.checkpoint_every, validate_every=validate_every,
-                                 writer=writer, prefix="bc", progress=progress, desc="retrain bc")
+                                 writer=writer, prefix="bc", progress=progress, desc="retrain bc",
+                                 main=self.dist.main)
 
     @property
     def iteration(self) -> int:
@@ -145,15 +163,17 @@ class BCTrainer:
             gen = torch.Generator().manual_seed(self.seed * 1_000_003 + self.iteration)
             drop = torch.rand(prev_action.shape, generator=gen) < self.config.prev_action_dropout
             prev_action = torch.where(drop, torch.full_like(prev_action, NO_ACTION), prev_action)
-        out = self.policy.forward_sequence(batch.observation.float().reshape(t, n, -1),
-                                           encode_pointgoal(batch.goal.float()), prev_action, hidden,
-                                           batch.masks)
         weight = None
         if self.inflection_coefficient is not None:  # the taken previous action, not the dropped-out input
             weight = inflection_weights(batch.label, batch.prev_action, self.inflection_coefficient)
         if self.blocked is not None:
             blocked = self.blocked(batch.episode, batch.step).to(batch.label.device)
             weight = blocked if weight is None else weight * blocked
+        if self.dist.distributed:
+            return self._step_share(batch, hidden, prev_action, weight)
+        out = self.policy.forward_sequence(batch.observation.float().reshape(t, n, -1),
+                                           encode_pointgoal(batch.goal.float()), prev_action, hidden,
+                                           batch.masks)
         loss = bc_loss(out.logits, batch.label, batch.valid, weight)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -162,10 +182,39 @@ class BCTrainer:
         self.stream.hidden = out.hidden.detach()
         return float(loss.detach()), float(bc_accuracy(out.logits.detach(), batch.label, batch.valid))
 
+    def _step_share(self, batch: SequenceBatch, hidden: torch.Tensor, prev_action: torch.Tensor,
+                    weight: torch.Tensor | None) -> tuple[float, float]:
+        """:meth:`step` on this rank's lanes of the batch every rank built alike (module docstring). The
+        batch's step counts are known to every rank, so the only collectives are the gradient average and
+        one sum of the lanes' new hidden states with the logged loss and hits."""
+        t, n = batch.action.shape
+        world = self.dist.world_size
+        share = shard_indices(n, self.dist.rank, world)
+        lanes = slice(share.start, share.stop)
+        mask = batch.valid.float() if weight is None else batch.valid.float() * weight.float()
+        scale = world * mask[:, lanes].sum().clamp(min=1.0) / mask.sum().clamp(min=1.0)
+        part = batch.lanes(lanes)
+        out = self.policy.forward_sequence(part.observation.float().reshape(t, share.stop - share.start, -1),
+                                           encode_pointgoal(part.goal.float()), prev_action[:, lanes],
+                                           hidden[:, lanes], part.masks)
+        loss = bc_loss(out.logits, part.label, part.valid, None if weight is None else weight[:, lanes]) * scale
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        all_reduce_gradients(self.policy.parameters())  # the mean of the rank gradients: the full batch's
+        nn.utils.clip_grad_norm_(self.policy.parameters(), self.config.grad_clip)
+        self.optimizer.step()
+        hits = bc_accuracy(out.logits.detach(), part.label, part.valid) * part.valid.float().sum()
+        whole = torch.zeros_like(self.stream.hidden)
+        whole[:, lanes] = out.hidden.detach()
+        summed = all_reduce_sum(torch.cat([whole.flatten(), torch.stack([loss.detach() / world, hits])]))
+        self.stream.hidden = summed[:-2].view_as(whole)
+        return float(summed[-2]), float(summed[-1] / batch.valid.float().sum().clamp(min=1.0))
+
     def run(self, resume: bool = True) -> BCResult:
         """Train up to ``config.iterations`` updates, checkpointing and validating on the way."""
         if resume:
             self.loop.resume(self.load_state_dict)
+        broadcast_module(self.policy)  # every rank from rank 0's weights (a no-op for one process)
         self.policy.train()
         self.loop.run(self._update, self.state_dict, None if self.validate is None else self._validate)
         last = self.loop.last

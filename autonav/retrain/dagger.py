@@ -52,6 +52,7 @@ from autonav.data.collect import describe_difference
 from autonav.data.shards import read_index, write_index
 from autonav.utils.files import atomic_write_bytes
 from autonav.utils.workers import ignore_sigint
+from autonav.utils.distributed import barrier, context, on_main
 from autonav.episodes import Episode, episode_from_dict, generate_episodes
 from autonav.errors import ConfigError
 from autonav.policy import Demonstration, NO_ACTION, observations_to_image, pointgoal_from_observations
@@ -388,23 +389,35 @@ def collect_round(
     """Collect (or finish collecting) one round into ``data_dir``; refuse data another policy collected.
 
     ``digest`` names the collecting agent's weights (:func:`agent_digest`); ``collector_path`` holds them.
+    Under torchrun the shards still to collect are dealt out over the ranks (rank r takes every W-th, each
+    with its own envs and workers) and rank 0 writes the index once all are there.
     """
     provenance = {"kind": "dagger", "round": spec.round_index, "collector_digest": digest, "beta": spec.beta,
                   "temperature": spec.temperature,
                   "seed": spec.seed, "num_episodes": spec.num_episodes,
                   "episodes_per_scene": spec.episodes_per_scene, "bands": list(spec.bands), "task": task}
-    index = existing_round(data_dir, spec.round_index, provenance)
-    if index is not None and index.get("complete") and all((data_dir / s["file"]).is_file() for s in index["shards"]):
+    def complete() -> bool:
+        index = existing_round(data_dir, spec.round_index, provenance)
+        return bool(index is not None and index.get("complete")
+                    and all((data_dir / s["file"]).is_file() for s in index["shards"]))
+
+    if on_main(complete):  # rank 0's view, so every rank takes the same branch
         return data_dir
-    data_dir.mkdir(parents=True, exist_ok=True)
     episodes = round_episodes(spec, sim)
     jobs = [ShardJob(str(data_dir / f"shard_{n:05d}.npz"), [ep.to_dict() for ep in episodes[lo:lo + EPISODES_PER_SHARD]],
                      lo, str(collector_path), digest, task, spec.beta, spec.seed * 1000 + spec.round_index,
                      temperature=spec.temperature)
             for n, lo in enumerate(range(0, len(episodes), EPISODES_PER_SHARD))]
-    write_index(data_dir, shards=[], fields={}, image_size=None, provenance=provenance, complete=False)
-    todo = [j for j in jobs if not Path(j.path).is_file()]
-    done = len(jobs) - len(todo)
+
+    def start() -> list[str]:
+        data_dir.mkdir(parents=True, exist_ok=True)
+        write_index(data_dir, shards=[], fields={}, image_size=None, provenance=provenance, complete=False)
+        return [j.path for j in jobs if not Path(j.path).is_file()]
+
+    missing = set(on_main(start))  # decided before any rank writes a shard
+    ranks = context()
+    todo = [j for j in jobs if j.path in missing][ranks.rank::ranks.world_size]
+    done = len(jobs) - len(missing)
     if progress:
         progress(done, len(jobs))
     if todo and spec.envs > 0:
@@ -429,12 +442,17 @@ def collect_round(
                 if progress:
                     progress(done, len(jobs))
             torch.set_num_threads(threads)
-    shards = []
-    for job in jobs:
-        with np.load(job.path) as data:
-            shards.append({"file": Path(job.path).name, "frames": int(data["action"].shape[0]),
-                           "episodes": int(data["outcomes"].shape[0])})
-    write_index(data_dir, shards=shards, fields={}, image_size=None, provenance=provenance, complete=True)
+    barrier()  # every rank's shards are written
+
+    def finish() -> None:
+        shards = []
+        for job in jobs:
+            with np.load(job.path) as data:
+                shards.append({"file": Path(job.path).name, "frames": int(data["action"].shape[0]),
+                               "episodes": int(data["outcomes"].shape[0])})
+        write_index(data_dir, shards=shards, fields={}, image_size=None, provenance=provenance, complete=True)
+
+    on_main(finish)
     return data_dir
 
 

@@ -32,6 +32,7 @@ from autonav.experiment import config_difference
 from autonav.retrain.config import RetrainPPOConfig
 from autonav.retrain.evaluate import json_safe
 from autonav.utils.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
+from autonav.utils.distributed import barrier, is_main, on_main
 from autonav.utils.staged_run import RunKind, StagedRun
 
 T = TypeVar("T")
@@ -171,9 +172,11 @@ def run_ppo_stage(stage: PPOStage[T]) -> PPOOutcome[T]:
     batch = ppo.num_envs * config.num_steps
     num_updates = math.ceil(ppo.total_steps / batch)
     history = stage.folder / "validation.json"
-    validations: list[dict[str, Any]] = json.loads(history.read_text()) if history.is_file() else []
+    validations: list[dict[str, Any]] = on_main(lambda: json.loads(history.read_text()) if history.is_file() else [])
     best_dir, last_dir = stage.folder / "best", stage.folder / "last"
-    writer = SummaryWriter(str(stage.folder / "tb"))
+    main = is_main()  # under torchrun rank 0 alone writes; every rank trains and gets the same validations
+    writer = SummaryWriter(str(stage.folder / "tb")) if main else None
+    save = stage.save if main else (lambda path, record: None)
 
     def best_validation() -> dict[str, Any]:
         return max(validations, key=lambda v: (v["spl"], -v["update"]))
@@ -182,11 +185,13 @@ def run_ppo_stage(stage: PPOStage[T]) -> PPOOutcome[T]:
         means = stage.validate(record)
         validations[:] = [v for v in validations if int(v["update"]) != update]
         validations.append({"update": update, "global_step": global_step, **means})
-        for name, value in means.items():
-            writer.add_scalar(f"val/{name}", value, global_step)
+        if writer is not None:
+            for name, value in means.items():
+                writer.add_scalar(f"val/{name}", value, global_step)
         if stage.keep is not None and best_validation()["update"] == update:
-            stage.save(best_dir / "agent.pt", record)
-        atomic_write_json(history, json_safe(validations))
+            save(best_dir / "agent.pt", record)
+        if main:
+            atomic_write_json(history, json_safe(validations))
 
     if stage.keep is not None and not any(int(v["update"]) == 0 for v in validations):
         record_validation(0, 0)  # the start is a candidate: PPO never hands on a worse-validated policy
@@ -219,14 +224,17 @@ def run_ppo_stage(stage: PPOStage[T]) -> PPOOutcome[T]:
     finally:
         for group in env if isinstance(env, list) else [env]:
             group.close()
-        writer.close()
+        if writer is not None:
+            writer.close()
+    barrier()  # rank 0's best/ and last/ agents are written before any rank reads them
 
     info = {"ppo_updates": num_updates, "ppo_steps": num_updates * batch, **stage.info(record, started_from)}
     kept, final, gain = record, validations[-1] if validations else None, None
     if stage.keep is not None:
         assert stage.load is not None
         record.provenance.update({**info, "ppo_kept_update": num_updates, "validation": validations[-1]})
-        stage.save(last_dir / "agent.pt", record)
+        save(last_dir / "agent.pt", record)
+        barrier()
         best = best_validation()
         if stage.keep != "last":
             kept, final = stage.load(best_dir / "agent.pt"), best
@@ -238,14 +246,17 @@ def run_ppo_stage(stage: PPOStage[T]) -> PPOOutcome[T]:
             if not gain["low"] > 0:  # not shown better than where PPO started: hand the start on
                 start.stage = "ppo"
                 kept, final = start, next(v for v in validations if int(v["update"]) == 0)
-            atomic_write_json(stage.folder / "keep.json", json_safe(gain))
+            if main:
+                atomic_write_json(stage.folder / "keep.json", json_safe(gain))
         info["ppo_gain_over_start"] = gain
         assert final is not None
         kept.provenance.update({**info, "ppo_kept_update": int(final["update"]), "validation": final})
     else:
         kept.provenance.update({**info, "validation": final})
-    stage.save(stage.folder / "agent.pt", kept)
-    shutil.copyfile(stage.folder / "agent.pt", stage.agent_file)
+    if main:
+        stage.save(stage.folder / "agent.pt", kept)
+        shutil.copyfile(stage.folder / "agent.pt", stage.agent_file)
+    barrier()
     return PPOOutcome(updates=num_updates, steps=num_updates * batch, started_from=started_from,
                       validations=validations, kept=kept, final=final, gain=gain, train=summary)
 

@@ -30,6 +30,13 @@ documents: same weights and optimiser, fresh episodes). :meth:`Retrain.staged_ru
 :mod:`autonav.utils.staged_run`, which applies these rules; the PPO stage is
 :func:`autonav.retrain.shared.run_ppo_stage`, shared with the topological agent.
 
+**Under torchrun** (``torchrun --nproc-per-node K autonav retrain ...``; :mod:`autonav.utils.distributed`)
+every rank runs every stage. Rank 0 alone collects the frames and demonstrations, generates the validation
+episodes, caches the features and validates (its scores are handed to all, so every rank keeps the same
+agent); the training is data-parallel (Stage 1's pairs, BC's lanes, each DAgger round's shards and its BC,
+PPO's envs: ``retrain.ppo.num_envs`` is the total over the ranks) and rank 0 alone writes. Every rank
+resumes from the same files.
+
 Options: ``blind`` feeds the encoder zeros (the control agent; no Stage 1), and ``inherit_supernet`` takes
 the encoder's weights from a search run's supernet (``RUN/stage1/encoder.pt``) instead of Stage 1.
 """
@@ -94,6 +101,7 @@ from autonav.utils.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
+from autonav.utils.distributed import barrier, broadcast_object, check_divisible, context, is_main, main_first, on_main
 from autonav.utils.staged_run import Need, Stage, StagedResult, StagedRun, parse_stage_names, plain
 
 IN_CHANNELS = 4  # RGB-D, the seed's input and what the frame and demonstration stores hold
@@ -178,6 +186,24 @@ class Retrain:
         self._val_episodes = CachedEpisodes(self.layout.out / "val_episodes.json.gz", lambda: make_episodes(
             "val", val.episodes, val.seed, config.sim, val.bands, val.episodes_per_scene), config.sim)
 
+    def check_world(self, stages: Sequence[str]) -> None:
+        """Under torchrun, the batches of the requested stages must split evenly over the ranks: one-line
+        refusals before anything runs (a single process accepts everything)."""
+        world = context().world_size
+        if world == 1:
+            return
+        retrain = self.config.retrain
+        if "aux" in stages:
+            check_divisible("auxiliary.batch_size", self.config.auxiliary.batch_size, world)
+        if "bc" in stages or "dagger" in stages:
+            check_divisible("retrain.bc.lanes", retrain.bc.lanes, world)
+        if "ppo" in stages:
+            local = rank_envs(retrain.ppo.num_envs, retrain.ppo.env_groups)
+            if retrain.ppo.num_minibatches > local:
+                raise ConfigError(f"retrain.ppo.num_minibatches = {retrain.ppo.num_minibatches} is more than the "
+                                  f"{local} envs of each of {world} ranks (minibatches hold whole envs); lower it or "
+                                  "raise retrain.ppo.num_envs")
+
     @property
     def run_info(self) -> dict[str, Any]:
         return {"arch_string": self.arch.to_string(), "image_size": list(self.arch.image_size), "blind": self.blind,
@@ -203,6 +229,9 @@ class Retrain:
 
     # -- stage 1 ---------------------------------------------------------------------------------------
     def _frames(self) -> tuple[Path, Path]:
+        return main_first(self._collect_frames)  # rank 0 collects, the other ranks find the stores complete
+
+    def _collect_frames(self) -> tuple[Path, Path]:
         from autonav.auxiliary.collect import collect_frames
 
         frames, sim = self.config.frames, self.config.sim
@@ -249,24 +278,30 @@ class Retrain:
     # -- validation -------------------------------------------------------------------------------------
     def validation_episodes(self) -> list:
         """The fixed ``val`` episodes (generated once, kept in ``val_episodes.json.gz``)."""
-        return self._val_episodes()
+        return main_first(self._val_episodes)
 
     def validate(self, agent: TrainedAgent) -> dict[str, float]:
         """Success / SPL / ... means of ``agent`` on the validation episodes, acting as it will be evaluated
         (``retrain.temperature``; the sampled actions are seeded per episode, so this is reproducible)."""
         val = self.config.retrain.validation
-        result = evaluate_agent(agent, self.validation_episodes(), self.task, temperature=self.config.retrain.temperature,
-                                workers=val.workers, envs=val.envs, split="val")
-        return headline(result.summary)
+        episodes = self.validation_episodes()
+        return on_main(lambda: headline(evaluate_agent(  # one rank validates; every rank gets its scores
+            agent, episodes, self.task, temperature=self.config.retrain.temperature, workers=val.workers,
+            envs=val.envs, split="val").summary))
 
     def paired_gain(self, agent: TrainedAgent, reference: TrainedAgent) -> dict[str, float]:
         """SPL of ``agent`` minus ``reference`` on the same validation episodes: mean, 95% CI (``low``, ``high``)."""
         val, temperature = self.config.retrain.validation, self.config.retrain.temperature
-        spl = [[r.spl for r in evaluate_agent(a, self.validation_episodes(), self.task, temperature=temperature,
-                                              workers=val.workers, envs=val.envs, split="val").records]
-               for a in (agent, reference)]
-        stats = mean_ci95([a - b for a, b in zip(*spl, strict=True)])
-        return {k: stats[k] for k in ("mean", "ci95", "low", "high", "n")}
+        episodes = self.validation_episodes()
+
+        def gain() -> dict[str, float]:
+            spl = [[r.spl for r in evaluate_agent(a, episodes, self.task, temperature=temperature,
+                                                  workers=val.workers, envs=val.envs, split="val").records]
+                   for a in (agent, reference)]
+            stats = mean_ci95([a - b for a, b in zip(*spl, strict=True)])
+            return {k: stats[k] for k in ("mean", "ci95", "low", "high", "n")}
+
+        return on_main(gain)
 
     def _agent(self, encoder: nn.Module, policy: Any, stage: str, provenance: dict[str, Any]) -> TrainedAgent:
         return TrainedAgent(arch=self.arch, feature_dim=self.feature_dim, encoder=encoder, policy=policy,
@@ -280,10 +315,10 @@ class Retrain:
         from autonav.policy.demos import collect_demonstrations
 
         d = self.config.demos
-        return collect_demonstrations(self.layout.data / "demos", num_episodes=d.episodes, num_scenes=d.scenes,
+        return main_first(lambda: collect_demonstrations(self.layout.data / "demos", num_episodes=d.episodes, num_scenes=d.scenes,
                                       sim=self.config.sim, seed=self.seed, bands=d.bands,
                                       action_noise=d.action_noise, max_steps=d.max_steps, workers=d.workers,
-                                      progress=self.progress)
+                                      progress=self.progress))
 
     def collect_data(self) -> Path:
         """Collect the stage data into the data folder (the frames unless blind or inheriting, and the
@@ -314,7 +349,7 @@ class Retrain:
                 for demo in features.demos]}
 
         digest = f"{state_digest(view)}/{self.config.retrain.feature_source}/blind={self.blind}"
-        return cached_by_digest(self.layout.bc / "features.pt", digest, read, compute)
+        return main_first(lambda: cached_by_digest(self.layout.bc / "features.pt", digest, read, compute))
 
     def stage_bc(self) -> dict[str, Any]:
         """Stage 2: behavioural cloning of a fresh GRU policy on the frozen encoder's features."""
@@ -330,27 +365,35 @@ class Retrain:
 
         def validate(iteration: int) -> dict[str, float]:
             summary = self.validate(draft)
-            atomic_write_json(self.layout.bc / "validation.json",
-                              json_safe([*trainer.validations, {"iteration": iteration, **summary}]))
+            if is_main():
+                atomic_write_json(self.layout.bc / "validation.json",
+                                  json_safe([*trainer.validations, {"iteration": iteration, **summary}]))
             return summary
 
-        writer = SummaryWriter(str(self.layout.bc / "tb"))
+        writer = SummaryWriter(str(self.layout.bc / "tb")) if is_main() else None
         try:
             trainer = BCTrainer(policy, demos, retrain.bc, self.seed, self.layout.bc, writer, validate,
                                 retrain.validation.every, self.progress)
             result = trainer.run(resume=True)
         finally:
-            writer.close()
+            if writer is not None:
+                writer.close()
         steps = int(sum(len(d) for d in demos.demos))
         agent = self._agent(encoder, policy, "bc", {
             "encoder_source": source, "encoder_digest": state_digest(encoder), "bc_iterations": result.iterations,
             "demonstrations": len(demos), "demonstration_steps": steps, "bc_loss": result.loss,
             "bc_accuracy": result.accuracy, "validation": result.validations[-1] if result.validations else None})
-        save_agent(self.layout.bc / "agent.pt", agent)
-        shutil.copyfile(self.layout.bc / "agent.pt", self.layout.agent)
+        self._save_agent(self.layout.bc / "agent.pt", agent)
         return {"iterations": result.iterations, "loss": result.loss, "accuracy": result.accuracy,
                 "demonstrations": len(demos), "steps": steps, "encoder_source": source,
                 "validation": result.validations[-1] if result.validations else None}
+
+    def _save_agent(self, path: Path, agent: TrainedAgent) -> None:
+        """Rank 0 writes a stage's agent and copies it to ``agent.pt``; every rank returns once it is there."""
+        if is_main():
+            save_agent(path, agent)
+            shutil.copyfile(path, self.layout.agent)
+        barrier()
 
     def _start_agent(self, stage: str) -> TrainedAgent:
         """The agent a later stage starts from: DAgger's if that stage is done (PPO only), else BC's."""
@@ -377,25 +420,27 @@ class Retrain:
         cfg = retrain.dagger
         sets = [self._features(agent.view)]
         start_path = self.layout.dagger / "start_validation.json"
-        if cfg.keep == "best" and not start_path.is_file():  # the BC agent is a candidate too (round 0)
-            atomic_write_json(start_path, json_safe(self.validate(agent)))
+        if cfg.keep == "best" and not broadcast_object(start_path.is_file()):  # the BC agent is a candidate too
+            start = self.validate(agent)  # (round 0)
+            if is_main():
+                atomic_write_json(start_path, json_safe(start))
         start_policy = {k: v.clone() for k, v in agent.policy.state_dict().items()}
         # Rollouts end at dagger.max_steps (Ross et al. roll out T steps; our T is shorter than the task's limit)
         task = dagger.task_fields(dataclasses.replace(self.task, max_steps=min(cfg.max_steps, self.task.max_steps)))
         rounds: list[dict[str, Any]] = []
-        writer = SummaryWriter(str(self.layout.dagger / "tb"))
+        writer = SummaryWriter(str(self.layout.dagger / "tb")) if is_main() else None
         try:
             for r in range(1, cfg.rounds + 1):
                 folder = self.layout.dagger / f"round_{r:02d}"
                 finished = folder / "policy.pt"
-                if finished.is_file():
+                if broadcast_object(finished.is_file()):  # rank 0's view: the ranks take the same branch
                     state = load_checkpoint(finished)
                     check_weights(agent.policy, state["policy"], "policy", str(finished))
                     sets.append(dagger.load_round(folder / "data"))
                     rounds.append(state["summary"])
                     continue
                 beta = dagger.mixing_rate(r, cfg.beta, cfg.beta_decay)
-                digest = dagger.save_collector(folder / "collector.pt", agent)
+                digest = on_main(lambda: dagger.save_collector(folder / "collector.pt", agent))
                 spec = dagger.RoundSpec(r, cfg.episodes, cfg.episodes_per_scene, tuple(cfg.bands), beta, self.seed,
                                         cfg.workers, retrain.temperature, cfg.envs, cfg.groups)
                 bar = _ShardBar(f"dagger round {r}", self.progress)
@@ -414,15 +459,18 @@ class Retrain:
                            "demonstrations": len(aggregate),
                            "steps": int(sum(len(d) for d in aggregate.demos)), "loss": result.loss,
                            "accuracy": result.accuracy, "validation": self.validate(agent)}
-                for name, value in summary["validation"].items():
-                    writer.add_scalar(f"val/{name}", value, r)
-                for name, value in summary["rollouts"].items():
-                    writer.add_scalar(f"rollouts/{name}", value, r)
-                save_checkpoint(finished, {"policy": agent.policy.state_dict(), "summary": json_safe(summary)})
                 rounds.append(summary)
-                atomic_write_json(self.layout.dagger / "validation.json", json_safe(rounds))
+                if writer is not None:  # rank 0
+                    for name, value in summary["validation"].items():
+                        writer.add_scalar(f"val/{name}", value, r)
+                    for name, value in summary["rollouts"].items():
+                        writer.add_scalar(f"rollouts/{name}", value, r)
+                    save_checkpoint(finished, {"policy": agent.policy.state_dict(), "summary": json_safe(summary)})
+                    atomic_write_json(self.layout.dagger / "validation.json", json_safe(rounds))
         finally:
-            writer.close()
+            if writer is not None:
+                writer.close()
+        barrier()  # the rounds' files are written before any rank reads the kept one
         kept, validation = cfg.rounds, rounds[-1]["validation"]
         if cfg.keep == "best":
             candidates = [(0, json.loads(start_path.read_text())), *((r["round"], r["validation"]) for r in rounds)]
@@ -433,8 +481,7 @@ class Retrain:
         agent.stage = "dagger"
         agent.provenance.update({"dagger_rounds": cfg.rounds, "dagger": json_safe(rounds), "dagger_kept_round": kept,
                                  "validation": validation})
-        save_agent(self.layout.dagger / "agent.pt", agent)
-        shutil.copyfile(self.layout.dagger / "agent.pt", self.layout.agent)
+        self._save_agent(self.layout.dagger / "agent.pt", agent)
         return {"rounds": json_safe(rounds), "kept_round": kept, "validation": validation}
 
     # -- stage 3 ---------------------------------------------------------------------------------------
@@ -447,13 +494,13 @@ class Retrain:
 
         ppo = self.config.retrain.ppo
         cfg = dataclasses.replace(self.task, num_scenes=ppo.scenes, episodes_per_scene=ppo.episodes_per_scene)
-        fns = [partial(PointNavEnv, cfg, "train") for _ in range(ppo.num_envs)]
+        fns = [partial(PointNavEnv, cfg, "train") for _ in range(rank_envs(ppo.num_envs, ppo.env_groups))]
         if ppo.vec_env == "dummy":
             return DummyVecEnv(fns)
         if ppo.vec_env == "subproc":
             configure_threads(processes=1 + ppo.num_envs)
             return SubprocVecEnv(fns, start_method="spawn")
-        workers = min(ppo.env_workers, ppo.num_envs)
+        workers = min(ppo.env_workers, len(fns))
         configure_threads(processes=1 + workers)  # the learner beside its env workers: threads x processes <= cores
         if ppo.env_groups > 1:
             return make_vec_env_groups(fns, workers, ppo.env_groups, start_method="spawn")
@@ -483,6 +530,16 @@ class Retrain:
                 "kept": retrain.ppo.keep, "kept_update": int(final["update"]), "validation": final,
                 "gain_over_start": outcome.gain, "validation_start": outcome.start_validation,
                 "train_window": outcome.train_window, "last_update": outcome.last_update}
+
+
+def rank_envs(num_envs: int, groups: int = 1) -> int:
+    """This rank's share of ``retrain.ppo.num_envs`` (all of them for one process), in whole env groups."""
+    world = context().world_size
+    check_divisible("retrain.ppo.num_envs", num_envs, world)
+    if (num_envs // world) % groups:
+        raise ConfigError(f"retrain.ppo.num_envs = {num_envs} over {world} ranks leaves {num_envs // world} envs per "
+                          f"rank, which retrain.ppo.env_groups = {groups} does not divide")
+    return num_envs // world
 
 
 class _ShardBar:
@@ -522,6 +579,7 @@ def run_retrain(
     stages = list(stages) if stages is not None else parse_stages(None, blind, inherit_supernet is not None)
     run = Retrain(arch, config, out_dir, blind=blind, inherit_supernet=inherit_supernet, data_dir=data_dir,
                   progress=progress)
+    run.check_world(stages)
     staged = run.staged_run()
     out = run.layout.out
     result = staged.run(stages, resume=resume,

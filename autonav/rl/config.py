@@ -3,7 +3,8 @@ GAE 0.95, weight decay 1e-3, 128-step rollouts, 4 epochs, "batch size 1" read as
 and PPO's usual values (Schulman et al. 2017; habitat-baselines) elsewhere.
 
 The number of environments is not a setting here: it is whatever the vector env passed to
-:func:`autonav.rl.train_ppo` holds (the paper uses 16).
+:func:`autonav.rl.train_ppo` holds (the paper uses 16); under ``torchrun`` each rank passes its own share
+(DD-PPO, :mod:`autonav.rl.trainer`).
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ class PPOConfig:
     num_epochs: int = bounded(4, ge=1, integer=True)
     """Passes over each rollout in the update."""
     num_minibatches: int = bounded(1, ge=1, integer=True)
-    """Minibatches per epoch; each holds whole environment sequences (``num_envs`` must be >= this)."""
+    """Minibatches per epoch; each holds whole environment sequences (``num_envs`` must be >= this; under
+    torchrun the envs of each rank, since every rank splits its own envs into this many groups)."""
     gamma: float = bounded(0.99, ge=0.0, le=1.0)
     """Discount factor."""
     gae_lambda: float = bounded(0.95, ge=0.0, le=1.0)
@@ -60,8 +62,15 @@ class PPOConfig:
     """Stop an update's remaining epochs once the mean approx-KL of an epoch exceeds this (None: never)."""
     checkpoint_interval: int = bounded(10, ge=1, integer=True)
     """Write the resumable checkpoint every this many updates (and after the last one)."""
+    preempt_threshold: float | None = bounded(None, gt=0.0, le=1.0)
+    """DD-PPO's preemption threshold (Wijmans et al. 2020, Sec. 4): once this fraction of the ranks has
+    collected its whole rollout, the stragglers stop theirs early (the paper uses 0.6). None: never; ignored
+    in a world of one. A preempted rollout is shorter, so runs with it are not reproducible bitwise."""
+    preempt_min_fraction: float = bounded(0.25, ge=0.0, le=1.0)
+    """No rank is preempted before it has collected this fraction of ``num_steps`` (DD-PPO: 0.25)."""
     seed: int = 0
-    """Seeds action sampling, minibatch shuffling and the vector env's resets."""
+    """Seeds action sampling, minibatch shuffling and the vector env's resets (offset per rank under torchrun,
+    rank 0 unchanged)."""
 
     def __post_init__(self) -> None:
         check_bounds(self)

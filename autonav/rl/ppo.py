@@ -12,6 +12,18 @@ new weights (no stale states from collection time).
 
 The inputs are the stored frozen-encoder features, so no CNN runs in the update and the optimiser holds
 only the policy's parameters.
+
+**Data parallel (DD-PPO, Wijmans et al. 2020).** Under torchrun every rank holds its own envs' rollout and
+the same weights and numpy ``rng``; each splits its envs into ``num_minibatches`` groups with that rng, and
+global minibatch ``j`` is the union of the ranks' ``j``-th groups. Per minibatch: the advantages are
+normalised with the global mean / std (one all-reduce of count, sum and sum of squares), each rank's loss
+is weighted by ``W * n_rank / n_global`` (its share of the global minibatch's samples: shares differ where
+preemption cut a rollout short), so the rank-averaged gradient (:func:`all_reduce_gradients`) is that of
+the global minibatch's per-sample mean loss; the norm clip then sees the global gradient, every rank takes
+the same optimiser step, and the logged means (losses, ``approx_kl``, ``clip_fraction``, explained
+variance) are global, so ``target_kl`` stops the same epoch on every rank. The result equals one process
+holding all the envs, up to float rounding. In a world of one none of this runs: the update is bitwise
+what it was.
 """
 
 from __future__ import annotations
@@ -23,6 +35,7 @@ from torch import Tensor, nn
 from autonav.policy import RecurrentPolicy
 from autonav.rl.config import PPOConfig
 from autonav.rl.rollout import Rollout
+from autonav.utils.distributed import all_reduce_gradients, all_reduce_sum, context
 
 
 def make_optimizer(policy: RecurrentPolicy, config: PPOConfig) -> torch.optim.Adam:
@@ -52,6 +65,52 @@ def explained_variance(predicted: Tensor, target: Tensor) -> float:
     if var == 0:
         return float("nan")
     return float(1.0 - (target - predicted).var(unbiased=False) / var)
+
+
+def global_explained_variance(predicted: Tensor, target: Tensor) -> float:
+    """:func:`explained_variance` over every rank's samples (the function itself in a world of one)."""
+    if not context().distributed:
+        return explained_variance(predicted, target)
+    t, e = target.detach().double(), (target - predicted).detach().double()
+    n = torch.tensor(float(t.numel()), dtype=torch.float64, device=t.device)
+    n, st, stt, se, see = all_reduce_sum(torch.stack([n, t.sum(), (t * t).sum(), e.sum(), (e * e).sum()])).tolist()
+    var = stt / n - (st / n) ** 2
+    if var <= 0:
+        return float("nan")
+    return float(1.0 - (see / n - (se / n) ** 2) / var)
+
+
+class _Share:
+    """This rank's part of a global minibatch (DD-PPO): its sample count against the global one."""
+
+    def __init__(self, count: int, total: float) -> None:
+        self.count, self.total = count, total
+
+    @property
+    def weight(self) -> float:
+        """Loss weight making the rank-mean gradient the global per-sample mean's: ``W * n / N``."""
+        return context().world_size * self.count / self.total
+
+    def mean(self, stats: dict[str, float], device: torch.device) -> dict[str, float]:
+        """Global per-sample means of this rank's per-sample means ``stats`` (one all-reduce)."""
+        local = torch.tensor([stats[k] * self.count for k in stats], dtype=torch.float64, device=device)
+        return dict(zip(stats, (all_reduce_sum(local) / self.total).tolist()))
+
+
+def _global_moments(x: Tensor) -> tuple[_Share, Tensor, Tensor]:
+    """The share of ``x`` in the global minibatch, and the global mean and (unbiased) std of ``x``."""
+    x64 = x.detach().double()
+    n = torch.tensor(float(x.numel()), dtype=torch.float64, device=x.device)
+    total, s, ss = all_reduce_sum(torch.stack([n, x64.sum(), (x64 * x64).sum()])).unbind()
+    mean = s / total
+    var = ((ss - s * mean) / (total - 1).clamp_min(1)).clamp_min(0)
+    return _Share(x.numel(), float(total)), mean.to(x.dtype), var.sqrt().to(x.dtype)
+
+
+def _global_count(count: int, device: torch.device) -> _Share:
+    """The share of ``count`` samples in the global minibatch (one all-reduce)."""
+    total = all_reduce_sum(torch.tensor([float(count)], dtype=torch.float64, device=device))
+    return _Share(count, float(total))
 
 
 def ppo_update(
@@ -84,7 +143,7 @@ def ppo_update(
         if config.target_kl is not None and float(np.mean(epoch_kl)) > config.target_kl:
             break
     result = {key: float(np.mean(values)) for key, values in totals.items()}
-    result["explained_variance"] = explained_variance(rollout.values.flatten(), returns.flatten())
+    result["explained_variance"] = global_explained_variance(rollout.values.flatten(), returns.flatten())
     result["epochs"] = float(epochs_run)
     result["lr"] = float(optimizer.param_groups[0]["lr"])
     return result
@@ -99,7 +158,8 @@ def _minibatch_step(
     config: PPOConfig,
     env_index: np.ndarray,
 ) -> dict[str, float]:
-    """One gradient step on the envs ``env_index`` (their whole ``[T, n]`` sequences)."""
+    """One gradient step on the envs ``env_index`` (their whole ``[T, n]`` sequences); under torchrun on this
+    rank's part of the global minibatch (module docstring)."""
     mb = rollout.select_envs(env_index)
     idx = torch.as_tensor(env_index, dtype=torch.long, device=advantages.device)
     mb_adv, mb_ret = advantages[:, idx], returns[:, idx]
@@ -111,7 +171,12 @@ def _minibatch_step(
         approx_kl = ((ratio - 1.0) - log_ratio).mean()
         clip_fraction = ((ratio - 1.0).abs() > config.clip_coef).float().mean()
 
-    if config.norm_adv and mb_adv.numel() > 1:
+    share: _Share | None = None
+    if context().distributed:
+        share, adv_mean, adv_std = _global_moments(mb_adv)
+        if config.norm_adv and share.total > 1:
+            mb_adv = (mb_adv - adv_mean) / (adv_std + 1e-8)
+    elif config.norm_adv and mb_adv.numel() > 1:
         mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
     clipped_ratio = ratio.clamp(1.0 - config.clip_coef, 1.0 + config.clip_coef)
     policy_loss = torch.max(-mb_adv * ratio, -mb_adv * clipped_ratio).mean()
@@ -125,17 +190,20 @@ def _minibatch_step(
 
     loss = policy_loss - config.entropy_coef * entropy + config.value_coef * value_loss
     optimizer.zero_grad(set_to_none=True)
-    loss.backward()
+    (loss if share is None else loss * share.weight).backward()
+    all_reduce_gradients(policy.parameters())  # before the clip: it must see the global gradient
     grad_norm = nn.utils.clip_grad_norm_(policy.parameters(), config.max_grad_norm)
     optimizer.step()
-    return {
+    stats = {
         "policy_loss": float(policy_loss.detach()),
         "value_loss": float(value_loss.detach()),
         "entropy": float(entropy.detach()),
         "approx_kl": float(approx_kl),
         "clip_fraction": float(clip_fraction),
-        "grad_norm": float(grad_norm),
     }
+    if share is not None:
+        stats = share.mean(stats, advantages.device)
+    return {**stats, "grad_norm": float(grad_norm)}
 
 
 def value_only_update(
@@ -149,9 +217,12 @@ def value_only_update(
     """Critic warm-up: ``critic_warmup_epochs`` passes of unclipped value regression on one rollout.
 
     Only the value head is in ``optimizer`` and the GRU outputs it reads are replayed once without
-    gradient, so every action probability stays bitwise what it was.
+    gradient, so every action probability stays bitwise what it was. Under torchrun the minibatches are
+    global and the gradients averaged as in :func:`ppo_update`.
     """
     core = _core_outputs(policy, rollout)  # [T, N, H], fixed while only the head learns
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    distributed = context().distributed
     losses = []
     for _ in range(config.critic_warmup_epochs):
         for env_index in env_minibatches(rollout.num_envs, config.num_minibatches, rng):
@@ -159,11 +230,17 @@ def value_only_update(
             value = policy.critic(core[:, idx]).squeeze(-1)
             loss = 0.5 * ((value - returns[:, idx]) ** 2).mean()
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            if distributed:
+                share = _global_count(value.numel(), returns.device)
+                (loss * share.weight).backward()
+                all_reduce_gradients(params)
+                losses.append(share.mean({"value_loss": float(loss.detach())}, returns.device)["value_loss"])
+            else:
+                loss.backward()
+                losses.append(float(loss.detach()))
             optimizer.step()
-            losses.append(float(loss.detach()))
     return {"value_loss": float(np.mean(losses)),
-            "explained_variance": explained_variance(rollout.values.flatten(), returns.flatten())}
+            "explained_variance": global_explained_variance(rollout.values.flatten(), returns.flatten())}
 
 
 def _core_outputs(policy: RecurrentPolicy, rollout: Rollout) -> Tensor:
@@ -179,5 +256,5 @@ def _core_outputs(policy: RecurrentPolicy, rollout: Rollout) -> Tensor:
     return captured[0].detach()
 
 
-__all__ = ["critic_parameters", "env_minibatches", "explained_variance", "make_optimizer", "ppo_update",
-           "value_only_update"]
+__all__ = ["critic_parameters", "env_minibatches", "explained_variance", "global_explained_variance", "make_optimizer",
+           "ppo_update", "value_only_update"]

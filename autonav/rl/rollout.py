@@ -27,27 +27,43 @@ must not change that state.
 the hidden state *after* step ``t`` (the episode's history, not a reset state), ``prev_action = a_t`` and
 ``mask = 1``, and stored in ``bootstrap[t]``; :func:`autonav.rl.gae.compute_gae` adds ``gamma`` times it
 to ``r_t``.
+
+**Preemption (DD-PPO, Wijmans et al. 2020, Sec. 4).** Under torchrun one slow rank would hold every other
+rank at the gradient all-reduce. :meth:`RolloutCollector.collect` takes a ``stop`` test, asked before each
+step after the first, and ends the rollout there: it is then ``T' < num_steps`` steps long and ends as any
+rollout does (``last_value`` is the value of the state it stopped in, the episodes go on in the next
+rollout), so GAE bootstraps from that state and ``hidden0`` / the masks keep their meaning.
+:class:`RolloutPreemption` is that test: every rank adds 1 to a per-rollout counter in a
+``torch.distributed`` store when its rollout is done, and a rank still collecting stops once the counter
+reaches ``threshold * world_size`` (after a minimum share of its steps).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import math
+import os
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
+from datetime import timedelta
 from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 from stable_baselines3.common.vec_env import VecEnv
+import torch.distributed as dist
 from torch import Tensor
 
 from autonav.policy import NO_ACTION, Agent
+from autonav.utils.distributed import TIMEOUT_ENV, broadcast_object, context
 
 Observations = Mapping[str, np.ndarray]
 
 
 @dataclass(frozen=True)
 class Rollout:
-    """``T`` steps of ``N`` envs, time-major; row ``t`` is what the policy saw and did at step ``t``."""
+    """``T`` steps of ``N`` envs, time-major; row ``t`` is what the policy saw and did at step ``t``.
+
+    ``T`` is the collector's ``num_steps``, or fewer where DD-PPO's preemption stopped the rollout early."""
 
     features: Tensor  # [T, N, D] frozen-encoder features
     goals: Tensor  # [T, N, G] goal vectors (agent.goal_fn)
@@ -157,8 +173,12 @@ class RolloutCollector:
         return self.agent.encode_step(obs, self.masks[sl])
 
     @torch.no_grad()
-    def collect(self) -> tuple[Rollout, list[EpisodeRecord]]:
-        """Run ``num_steps`` steps in every env; return the rollout and the episodes that ended in it."""
+    def collect(self, stop: Callable[[int], bool] | None = None) -> tuple[Rollout, list[EpisodeRecord]]:
+        """Run ``num_steps`` steps in every env; return the rollout and the episodes that ended in it.
+
+        ``stop(t)`` is asked before each step ``t >= 1`` (``t`` steps are done); True ends the rollout there,
+        ``t`` steps long (DD-PPO's preemption, module docstring). None: always ``num_steps``.
+        """
         if any(e is None for e in self._encoded):
             raise RuntimeError("RolloutCollector.collect: call reset() first")
         t_len, groups = self.num_steps, len(self.groups)
@@ -196,19 +216,23 @@ class RolloutCollector:
             self.prev_action[sl] = torch.where(masks > 0, act.action, torch.full_like(act.action, NO_ACTION))
             self._encoded[g] = self._encode(next_obs, sl)
 
+        done = t_len
         for t in range(t_len):
+            if t > 0 and stop is not None and stop(t):
+                done = t  # every group has step t - 1 in flight: finish it and end here
+                break
             for g in range(groups):
                 if t > 0:
                     finish(g, t - 1)
                 start(g, t)
         for g in range(groups):
-            finish(g, t_len - 1)
+            finish(g, done - 1)
 
         features = torch.cat([e[0] for e in self._encoded])  # type: ignore[index]
         goals = torch.cat([e[1] for e in self._encoded])  # type: ignore[index]
         last = policy.forward_step(features, goals, self.prev_action, self.hidden, self.masks)
         rollout = Rollout(
-            **{name: torch.stack([torch.cat(parts) for parts in per_step]) for name, per_step in steps.items()},
+            **{name: torch.stack([torch.cat(parts) for parts in per_step[:done]]) for name, per_step in steps.items()},
             hidden0=hidden0,
             last_value=last.value,
             last_mask=self.masks.clone(),
@@ -261,6 +285,48 @@ class RolloutCollector:
         return finished
 
 
+class RolloutPreemption:
+    """DD-PPO's preemption threshold for stragglers (Wijmans et al. 2020, Sec. 4), over a ``TCPStore``.
+
+    Each rollout gets its own counter key (the ranks collect in lockstep, so the ``i``-th rollout of every
+    rank uses key ``i``; no counter is ever reset, so no rank can miss one). A rank adds 1 when its rollout
+    ends; a rank still collecting stops once the count is ``>= threshold * world_size`` and it has at least
+    ``min_steps`` steps. Rank 0 serves the store on a free port (habitat-lab's DD-PPO serves its own beside
+    torchrun's, at ``MASTER_PORT + 1``) and hands the port to the others, which connect to ``MASTER_ADDR``:
+    no port is assumed free, but rank 0 must run on the ``MASTER_ADDR`` host (torchrun's static rendezvous).
+    """
+
+    def __init__(self, store: dist.Store, threshold: float, min_steps: int, world_size: int) -> None:
+        self.store, self.min_steps = store, min_steps
+        self.needed = threshold * world_size
+        self._rollouts = 0
+
+    @classmethod
+    def connect(cls, threshold: float, min_fraction: float, num_steps: int) -> RolloutPreemption:
+        """Open the store on every rank (a collective: every rank must call it)."""
+        ctx = context()
+        host = os.environ.get("MASTER_ADDR", "127.0.0.1")
+        timeout = timedelta(seconds=float(os.environ.get(TIMEOUT_ENV, 6 * 3600)))
+        server = dist.TCPStore(host, 0, None, True, timeout, wait_for_workers=False) if ctx.main else None
+        port = broadcast_object(server.port if server is not None else 0)
+        store = server if server is not None else dist.TCPStore(host, port, None, False, timeout)
+        min_steps = max(1, math.ceil(min_fraction * num_steps))
+        return cls(dist.PrefixStore("autonav/ddppo/rollout", store), threshold, min_steps, ctx.world_size)
+
+    def collect(self, collector: RolloutCollector) -> tuple[Rollout, list[EpisodeRecord]]:
+        """``collector.collect()`` stopped early once enough ranks have finished theirs."""
+        key = str(self._rollouts)
+        self._rollouts += 1
+
+        def stop(steps_done: int) -> bool:
+            return steps_done >= self.min_steps and self.store.add(key, 0) >= self.needed
+
+        try:
+            return collector.collect(stop=stop)
+        finally:
+            self.store.add(key, 1)
+
+
 def _stack(observations: Sequence[Mapping[str, Any]]) -> dict[str, np.ndarray]:
     """List of single (unbatched) Dict observations -> one batched Dict observation."""
     return {key: np.stack([np.asarray(o[key]) for o in observations]) for key in observations[0]}
@@ -270,4 +336,4 @@ def _optional_float(value: Any) -> float | None:
     return None if value is None else float(value)
 
 
-__all__ = ["EpisodeRecord", "Rollout", "RolloutCollector"]
+__all__ = ["EpisodeRecord", "Rollout", "RolloutCollector", "RolloutPreemption"]

@@ -19,6 +19,28 @@ resumed one does (envs reset with ``seed + update + warm-ups``; the cut episodes
 of the state they were cut in, like a time limit). A run resumed from a checkpoint therefore ends with
 bitwise the weights of an uninterrupted one. A checkpoint records a digest of the frozen encoder's weights, and resuming with
 a different encoder is refused: the policy was trained on that encoder's features.
+
+**Data parallel (DD-PPO, Wijmans et al. 2020).** Under ``torchrun --nproc-per-node W`` every rank calls
+:func:`train_ppo` with its own vector env, an equal share of the envs; the ranks then compute what one
+process holding all the envs would, up to float rounding (:mod:`autonav.rl.ppo` for the update):
+
+* every rank starts from rank 0's policy (broadcast once, after a resume too) and checks that its frozen
+  encoder is rank 0's;
+* rank ``r``'s envs are seeded as the global envs ``r * n ...`` of one process with all of them (``seed +
+  r * n + i``), and its action sampling generator starts at ``seed + r * RANK_SEED_STRIDE``; rank 0 and a
+  world of one are unchanged. The numpy ``rng`` that draws the minibatch partitions is the same on every
+  rank, so the minibatches are the same global ones everywhere;
+* ``global_step`` and ``episodes`` count every rank's steps and episodes, and the episode window holds
+  every rank's episodes (all-gathered each update, in rank order), so it is the same on every rank;
+* rank 0 alone writes the checkpoint (with every rank's sampling-generator state, so each rank resumes
+  its own stream), logs to ``writer`` and shows the progress bar; a barrier after each checkpoint lets no
+  rank read it early. Every rank resumes from that one file. ``callback`` runs on every rank;
+* **preemption** (DD-PPO Sec. 4, ``PPOConfig.preempt_threshold``): once that fraction of the ranks has
+  finished its rollout, the others stop theirs early (:class:`autonav.rl.rollout.RolloutPreemption`) and
+  bootstrap from where they stopped; the update weights each rank by its sample count and
+  ``global_step`` counts the steps actually taken. Ignored in a world of one.
+
+A world of one runs exactly as before, bitwise.
 """
 
 from __future__ import annotations
@@ -41,8 +63,9 @@ from autonav.policy import Agent
 from autonav.rl.config import PPOConfig
 from autonav.rl.gae import compute_gae
 from autonav.rl.ppo import critic_parameters, make_optimizer, ppo_update, value_only_update
-from autonav.rl.rollout import EpisodeRecord, RolloutCollector
+from autonav.rl.rollout import EpisodeRecord, Rollout, RolloutCollector, RolloutPreemption
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
+from autonav.utils.distributed import DistContext, all_reduce_sum, barrier, broadcast_module, broadcast_object, context
 
 if TYPE_CHECKING:
     from torch.utils.tensorboard import SummaryWriter
@@ -52,6 +75,9 @@ CHECKPOINT_NAME = "checkpoints/ppo_last.pt"
 
 EPISODE_WINDOW = 100
 """Finished episodes averaged for the reported return / Success / SPL (as SB3's ``ep_info_buffer``)."""
+
+RANK_SEED_STRIDE = 1_000_003
+"""A prime: rank ``r`` seeds its action sampling with ``seed + r * RANK_SEED_STRIDE`` (rank 0: ``seed``)."""
 
 
 def train_ppo(
@@ -68,7 +94,9 @@ def train_ppo(
 ) -> dict[str, Any]:
     """Fine-tune ``agent.policy`` with recurrent PPO on ``env`` for at least ``total_steps`` env steps.
 
-    ``env`` may be several vector envs, stepped as pipelined groups (:class:`RolloutCollector`).
+    ``env`` may be several vector envs, stepped as pipelined groups (:class:`RolloutCollector`). Under
+    torchrun it is this rank's equal share of the envs and ``total_steps`` counts every rank's steps
+    (DD-PPO, module docstring): one update is ``world_size * num_envs * num_steps`` steps.
 
     ``agent.encoder`` must be frozen (``Agent(freeze_encoder=True)``): it runs in eval mode under no-grad,
     is not given to the optimiser, and its weights are bitwise unchanged afterwards. With ``resume`` the run
@@ -82,47 +110,55 @@ def train_ppo(
         raise ValueError("train_ppo: Stage 3 fine-tunes the policy only; build the Agent with freeze_encoder=True")
     if total_steps < 1:
         raise ValueError(f"total_steps: expected >= 1, got {total_steps}")
-    num_envs = env.num_envs if isinstance(env, VecEnv) else sum(group.num_envs for group in env)
-    if config.num_minibatches > num_envs:
-        raise ValueError(
-            f"num_minibatches={config.num_minibatches} > num_envs={num_envs}: minibatches hold whole envs"
-        )
-    batch_size = num_envs * config.num_steps
-    num_updates = math.ceil(total_steps / batch_size)
+    ctx = context()
     device = agent.policy.actor.weight.device
+    num_envs = env.num_envs if isinstance(env, VecEnv) else sum(group.num_envs for group in env)
+    global_envs = _check_env_shares(num_envs, config.num_minibatches, ctx, device)
+    batch_size = global_envs * config.num_steps
+    num_updates = math.ceil(total_steps / batch_size)
     ckpt_path = Path(out_dir) / CHECKPOINT_NAME
+    env_seed_offset = ctx.rank * num_envs  # rank r's envs are the global envs r * n .. r * n + n - 1
 
     optimizer = make_optimizer(agent.policy, config)
     critic_optimizer = torch.optim.Adam(critic_parameters(agent.policy), lr=config.critic_warmup_lr,
                                         eps=config.adam_eps)
-    generator = torch.Generator(device=device).manual_seed(config.seed)
-    rng = np.random.default_rng(config.seed)
+    generator = torch.Generator(device=device).manual_seed(config.seed + ctx.rank * RANK_SEED_STRIDE)
+    rng = np.random.default_rng(config.seed)  # the same on every rank: it draws the global minibatches
     window: deque[EpisodeRecord] = deque(maxlen=EPISODE_WINDOW)
     start_update, global_step, warmed = 0, 0, 0
-    if ckpt_path.exists() and not resume:
+    if ctx.distributed:
+        _check_same_encoder(agent.encoder)  # before the resume's own encoder check: every rank raises alike
+    exists = broadcast_object(ckpt_path.exists())  # rank 0's view decides, so every rank takes one branch
+    if exists and not resume:
         raise CheckpointError(f"{ckpt_path}: a PPO checkpoint exists; pass resume=True or use another out_dir")
-    if resume and ckpt_path.exists():
+    if resume and exists:
         start_update, global_step, warmed = _restore(ckpt_path, agent, optimizer, critic_optimizer, generator, rng,
-                                                     window)
+                                                     window, ctx.rank)
+    broadcast_module(agent.policy)  # DD-PPO: one set of weights, kept equal by identical steps
+    preemption = _preemption(config, ctx)
 
     encoder_was_training = agent.encoder.training
     agent.encoder.eval()  # frozen also means no BatchNorm statistics updates
     collector = RolloutCollector(agent, env, config.num_steps, generator)
-    collector.reset(seed=config.seed + start_update + warmed)
+    collector.reset(seed=config.seed + start_update + warmed + env_seed_offset)
     stats: dict[str, float] = {}
     finished = 0
-    bar = _progress_bar(progress, num_updates, start_update)
+    bar = _progress_bar(progress and ctx.main, num_updates, start_update)
+    writer = writer if ctx.main else None
+
+    def collect() -> tuple[Rollout, list[EpisodeRecord]]:
+        return collector.collect() if preemption is None else preemption.collect(collector)
 
     def save(update: int, more: bool) -> None:
         """Checkpoint, then restart the episodes exactly as a run resumed from this checkpoint will."""
         _save(ckpt_path, agent, optimizer, critic_optimizer, generator, rng, window, config, update, global_step,
-              warmed)
+              warmed, ctx)
         if more:
-            collector.reset(seed=config.seed + update + warmed)
+            collector.reset(seed=config.seed + update + warmed + env_seed_offset)
 
     try:
         while start_update == 0 and warmed < config.critic_warmup_updates:
-            rollout, _ = collector.collect()
+            rollout, _ = collect()
             gae = compute_gae(rollout.rewards, rollout.values, rollout.masks, rollout.last_value, rollout.last_mask,
                               config.gamma, 1.0, bootstrap=rollout.bootstrap)  # Monte Carlo targets
             warm = value_only_update(agent.policy, critic_optimizer, rollout, gae.returns, config, rng)
@@ -137,8 +173,9 @@ def train_ppo(
                 for group in optimizer.param_groups:
                     group["lr"] = config.lr * (1.0 - update / num_updates)
 
-            rollout, episodes = collector.collect()
-            global_step += batch_size
+            rollout, episodes = collect()
+            steps, episodes = _gather_rollout_counts(rollout, episodes, ctx)
+            global_step += steps
             window.extend(episodes)
             finished += len(episodes)
 
@@ -172,6 +209,56 @@ def train_ppo(
         **_episode_means(window),
         "stats": stats,
     }
+
+
+def _check_env_shares(num_envs: int, num_minibatches: int, ctx: DistContext, device: torch.device) -> int:
+    """The global number of envs; a one-line error unless every rank holds as many and can split them into
+    ``num_minibatches`` groups (DD-PPO minibatches are unions of one group per rank)."""
+    if not ctx.distributed:
+        if num_minibatches > num_envs:
+            raise ValueError(
+                f"num_minibatches={num_minibatches} > num_envs={num_envs}: minibatches hold whole envs"
+            )
+        return num_envs
+    shares = torch.zeros(ctx.world_size, dtype=torch.float64, device=device)
+    shares[ctx.rank] = num_envs
+    counts = [int(n) for n in all_reduce_sum(shares).tolist()]
+    if len(set(counts)) > 1:
+        raise ValueError(f"train_ppo: every rank needs the same number of envs under torchrun, got {counts}")
+    if num_minibatches > num_envs:
+        raise ValueError(
+            f"num_minibatches={num_minibatches} > {num_envs} envs per rank ({sum(counts)} envs over "
+            f"{ctx.world_size} ranks): every rank splits its own envs into the minibatches; use at most {num_envs}"
+        )
+    return sum(counts)
+
+
+def _check_same_encoder(encoder: nn.Module) -> None:
+    """Refuse ranks whose frozen encoders differ: rank 0's policy would act on other features there."""
+    digests: list[str | None] = [None] * context().world_size
+    torch.distributed.all_gather_object(digests, _encoder_digest(encoder))
+    if len(set(digests)) > 1:
+        raise ValueError("train_ppo: the frozen encoder differs between ranks; load the same encoder weights "
+                         "on every rank")
+
+
+def _preemption(config: PPOConfig, ctx: DistContext) -> RolloutPreemption | None:
+    """DD-PPO's straggler preemption when it is asked for and there are ranks to wait for."""
+    if config.preempt_threshold is None or not ctx.distributed:
+        return None
+    return RolloutPreemption.connect(config.preempt_threshold, config.preempt_min_fraction, config.num_steps)
+
+
+def _gather_rollout_counts(rollout: Rollout, episodes: list[EpisodeRecord],
+                           ctx: DistContext) -> tuple[int, list[EpisodeRecord]]:
+    """Env steps of this update summed over the ranks, and every rank's finished episodes in rank order."""
+    steps = rollout.num_steps * rollout.num_envs
+    if not ctx.distributed:
+        return steps, episodes
+    gathered: list[tuple[int, list[EpisodeRecord]] | None] = [None] * ctx.world_size
+    torch.distributed.all_gather_object(gathered, (steps, [tuple(e) for e in episodes]))
+    rows = [part for part in gathered if part is not None]
+    return sum(n for n, _ in rows), [EpisodeRecord(*e) for _, part in rows for e in part]
 
 
 def _episode_means(episodes: Iterable[EpisodeRecord]) -> dict[str, float]:
@@ -232,7 +319,33 @@ def _save(
     update: int,
     global_step: int,
     warmed: int,
+    ctx: DistContext,
 ) -> None:
+    """Rank 0 writes the checkpoint, with every rank's sampling-generator state; the others wait for it."""
+    rank_states: list[Any] = [None] * ctx.world_size
+    if ctx.distributed:
+        torch.distributed.all_gather_object(rank_states, generator.get_state())
+    if ctx.main:
+        _write(path, agent, optimizer, critic_optimizer, generator, rng, window, config, update, global_step,
+               warmed, rank_states if ctx.distributed else None)
+    barrier()
+
+
+def _write(
+    path: Path,
+    agent: Agent,
+    optimizer: torch.optim.Optimizer,
+    critic_optimizer: torch.optim.Optimizer,
+    generator: torch.Generator,
+    rng: np.random.Generator,
+    window: deque[EpisodeRecord],
+    config: PPOConfig,
+    update: int,
+    global_step: int,
+    warmed: int,
+    rank_states: list[Any] | None,
+) -> None:
+    extra = {} if rank_states is None else {"torch_rng_ranks": rank_states}
     save_checkpoint(
         path,
         {
@@ -248,6 +361,7 @@ def _save(
             "episodes": [list(e) for e in window],
             "encoder_digest": _encoder_digest(agent.encoder),
             "config": to_dict(config),
+            **extra,
         },
     )
 
@@ -260,8 +374,12 @@ def _restore(
     generator: torch.Generator,
     rng: np.random.Generator,
     window: deque[EpisodeRecord],
+    rank: int = 0,
 ) -> tuple[int, int, int]:
-    """Load a :func:`_save` checkpoint into the given objects; returns ``(update, global_step, warm-ups)``."""
+    """Load a :func:`_save` checkpoint into the given objects; returns ``(update, global_step, warm-ups)``.
+
+    Rank ``r > 0`` takes its own sampling-generator state where the checkpoint has one (saved at the same
+    or a larger world size), else a fresh stream of its own."""
     state = load_checkpoint(path)
     if state.get("kind") != "ppo":
         raise CheckpointError(f"{path}: not a PPO checkpoint (kind={state.get('kind')!r})")
@@ -275,10 +393,18 @@ def _restore(
     except (RuntimeError, ValueError, KeyError) as err:
         first = str(err).strip().splitlines()[0]
         raise CheckpointError(f"{path}: does not match this policy ({first})") from None
-    generator.set_state(state["torch_rng"])
+    update, warmed = int(state["update"]), int(state.get("warmup_updates", 0))
+    rank_states = state.get("torch_rng_ranks") or []
+    if rank == 0:
+        generator.set_state(state["torch_rng"])
+    elif rank < len(rank_states):
+        generator.set_state(rank_states[rank])
+    else:
+        seed = int(state["config"].get("seed", 0)) + rank * RANK_SEED_STRIDE + update + warmed
+        generator.manual_seed(seed)
     rng.bit_generator.state = state["numpy_rng"]
     window.extend(EpisodeRecord(*row) for row in state["episodes"])
-    return int(state["update"]), int(state["global_step"]), int(state.get("warmup_updates", 0))
+    return update, int(state["global_step"]), warmed
 
 
 def _progress_bar(enabled: bool, total: int, initial: int) -> Any:

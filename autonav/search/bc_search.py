@@ -24,6 +24,28 @@ The loop is :class:`autonav.utils.training.TrainingLoop`: its checkpoint (kind `
 policy, β, both optimisers, the path generator, each split's position and carried state and the β history
 besides the loop's own (iteration, log window), so a killed search resumes to exactly the result an
 uninterrupted one gets. ``beta_history.json`` is rewritten whenever the β history grows.
+
+**Data parallel** (redesign issue 14; under ``torchrun``, :mod:`autonav.utils.distributed`). A step's batch is
+``lanes`` sequences of ``chunk_len`` steps; the world size W must divide ``search.lanes`` (else a one-line
+:class:`~autonav.errors.ConfigError`). Every rank walks both streams in full, as one process does, and keeps
+its contiguous share of N/W lanes (and of the carried GRU state, which is per lane). The BC loss of a share
+is its mean over the share's valid steps, so it is scaled by W * (valid steps in the share) / (valid steps in
+the batch): the mean of the rank gradients, one all-reduce for β before the :class:`MaskedAdam` step and one
+for ω_π before clipping and the Adam step, is the full-batch gradient, and W ranks at N/W lanes take the
+steps of one process at N lanes, up to float rounding. The lanes' new GRU states are summed back into the
+whole ``[1, N, H]`` state on every rank, so each rank's stream (and rank 0's checkpoint) holds all lanes.
+The supernet stays in eval mode (ω_f frozen), so its BatchNorm layers use their running statistics and no
+statistic couples the lanes.
+
+The paths are the same on every rank without any communication, as in Stage 1: both strategies draw from
+``path_generator``, seeded from ``seed`` on every rank (restored from the same checkpoint on a resume), in
+the same order. The uniform policy path (AN-Eq. 13) depends on the generator alone; the two-path draw
+(AN-Eq. 11) also reads softmax(β), and β is bitwise the same on every rank: it starts from rank 0's values
+(broadcast once at the start, after any resume) and every rank applies the same deterministic MaskedAdam
+step to the same all-reduced gradient. We chose this over broadcasting rank 0's draw because it needs no
+collective per draw and the generator state in rank 0's checkpoint is then every rank's. Rank 0 alone
+writes (``checkpoint.pt``, ``beta_history.json``, TensorBoard); the logged losses are the means over the
+whole batch, and every rank ends with the same β, policy and history.
 """
 
 from __future__ import annotations
@@ -47,6 +69,15 @@ from autonav.search_space.spaces import sample_architectures
 from autonav.search_space.strategies import FixedPath, PathChoice, SamplingStrategy, TwoPath, UniformPath
 from autonav.search_space.supernet import Supernet
 from autonav.utils.checkpoint import atomic_write_json
+from autonav.utils.distributed import (
+    all_reduce_gradients,
+    all_reduce_sum,
+    barrier,
+    broadcast_module,
+    check_divisible,
+    context,
+    shard_indices,
+)
 from autonav.utils.training import TrainingLoop
 
 NUM_ACTIONS = 3  # PointNav without STOP (the seed's setting)
@@ -139,6 +170,27 @@ def policy_loss(
     return loss, bc_accuracy(out.logits.detach(), batch.label, batch.valid), out.hidden.detach()
 
 
+def shard_lanes(batch: SequenceBatch, hidden: Tensor, rank: int, world: int) -> tuple[SequenceBatch, Tensor, float]:
+    """Rank ``rank``'s contiguous share of the lanes of ``batch`` and of ``hidden [1, N, H]``, and the scale of
+    its BC loss (module docstring): W * valid steps in the share / valid steps in the batch (1 where the
+    batch has none, the loss is then 0), so the rank mean of the scaled losses is the full-batch loss."""
+    lanes = shard_indices(int(batch.action.shape[1]), rank, world)
+    part = slice(lanes.start, lanes.stop)
+    share = batch.lanes(part)
+    total = float(batch.valid.sum())
+    scale = world * float(share.valid.sum()) / total if total > 0 else 1.0
+    return share, hidden[:, part], scale
+
+
+def join_lanes(share: Tensor, lanes: int, rank: int, world: int) -> Tensor:
+    """The whole ``[1, N, H]`` state from every rank's ``[1, N/W, H]`` share: each rank puts its own in
+    place of zeros and the sum over ranks fills every lane (exactly: x + 0 = x)."""
+    rows = shard_indices(lanes, rank, world)
+    whole = share.new_zeros(share.shape[0], lanes, *share.shape[2:])
+    whole[:, rows.start:rows.stop] = share
+    return all_reduce_sum(whole)
+
+
 @dataclass
 class SearchResult:
     """What Stage 2 produced."""
@@ -159,9 +211,11 @@ class BCSearch:
         self, supernet: Supernet, train: DemoSet, val: DemoSet, config: BCSearchConfig, seed: int,
         out_dir: str | Path, writer: Any | None = None, progress: bool = True,
     ) -> None:
+        self.dist = context()  # world size 1 without torchrun: every rank-specific branch is skipped
+        check_divisible("search.lanes", config.lanes, self.dist.world_size)
         self.supernet, self.config, self.seed = supernet, config, seed
         self.out_dir = Path(out_dir)
-        self.writer = writer
+        self.writer = writer if self.dist.main else None
         # ω_f frozen throughout (Algorithm 1); β is the only supernet tensor that learns.
         supernet.set_weights_trainable(False)
         supernet.set_arch_trainable(True)
@@ -176,6 +230,7 @@ class BCSearch:
             supernet.arch_parameters(), lr=config.arch_lr, betas=config.arch_betas,
             weight_decay=config.arch_weight_decay,
         )
+        # Seeded alike on every rank: the same paths everywhere without communication (module docstring).
         self.path_generator = torch.Generator().manual_seed(seed)
         self.uniform = UniformPath(generator=self.path_generator)
         self.two_path = TwoPath(generator=self.path_generator)
@@ -183,8 +238,8 @@ class BCSearch:
         self.train_stream = ChunkStream(train, config.chunk_len, config.lanes, h, seed, _SPLIT_SALT["train"])
         self.val_stream = ChunkStream(val, config.chunk_len, config.lanes, h, seed, _SPLIT_SALT["val"])
         self.loop = TrainingLoop(KIND, self.out_dir / "checkpoint.pt", config.iterations, log_every=config.log_every,
-                                 checkpoint_every=config.checkpoint_every, writer=writer, prefix="stage2",
-                                 progress=progress, desc="stage 2: BC search")
+                                 checkpoint_every=config.checkpoint_every, writer=self.writer, prefix="stage2",
+                                 progress=progress, desc="stage 2: BC search", main=self.dist.main)
         self.history: list[dict[str, Any]] = []
         """softmax(β) at iteration 0 and every ``log_every`` policy updates."""
 
@@ -195,29 +250,54 @@ class BCSearch:
     # -- the two alternating steps -------------------------------------------------------------------
     def arch_step(self) -> float:
         """Step (a): update β on a D_V batch with two sampled paths per layer (AN-Eq. 11-12)."""
-        batch, hidden = self.val_stream.next()
+        batch, hidden, scale = self._share(*self.val_stream.next())
         with _frozen(self.policy):
-            loss, _, self.val_stream.hidden = policy_loss(
+            loss, _, last = policy_loss(
                 self.supernet, self.policy, self.two_path, batch, hidden, grad_to_encoder=True
             )
+            self.val_stream.hidden = self._join(last)
             self.arch_optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            # AN-Eq. 12 on the two drawn logits per layer only, "as if the others did not exist" (AN-Eq. 11)
+            (loss * scale).backward()  # scale 1 in a world of one: the same gradient bitwise
             beta = self.supernet.arch_parameters()
+            all_reduce_gradients(beta)  # the full-batch gradient of β on every rank
+            # AN-Eq. 12 on the two drawn logits per layer only, "as if the others did not exist" (AN-Eq. 11)
             self.arch_optimizer.step(drawn_masks(self.two_path.last_paths, beta))
-        return float(loss.detach())
+        return self._batch_mean(scale, loss)[0]
 
     def policy_step(self) -> tuple[float, float]:
         """Step (b): update ω_π on a D_T batch through one uniformly sampled path (AN-Eq. 13)."""
-        batch, hidden = self.train_stream.next()
-        loss, acc, self.train_stream.hidden = policy_loss(
+        batch, hidden, scale = self._share(*self.train_stream.next())
+        loss, acc, last = policy_loss(
             self.supernet, self.policy, self.uniform, batch, hidden, grad_to_encoder=False
         )
+        self.train_stream.hidden = self._join(last)
         self.policy_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        (loss * scale).backward()
+        all_reduce_gradients(self.policy.parameters())  # clip and step on the full-batch gradient
         nn.utils.clip_grad_norm_(self.policy.parameters(), self.config.grad_clip)
         self.policy_optimizer.step()
-        return float(loss.detach()), float(acc)
+        loss_mean, acc_mean = self._batch_mean(scale, loss, acc)
+        return loss_mean, acc_mean
+
+    # -- this rank's share of a batch (module docstring); the identity in a world of one ---------------
+    def _share(self, batch: SequenceBatch, hidden: Tensor) -> tuple[SequenceBatch, Tensor, float]:
+        if not self.dist.distributed:
+            return batch, hidden, 1.0
+        return shard_lanes(batch, hidden, self.dist.rank, self.dist.world_size)
+
+    def _join(self, hidden: Tensor) -> Tensor:
+        """The carried GRU state of every lane, from this rank's lanes."""
+        if not self.dist.distributed:
+            return hidden
+        return join_lanes(hidden, self.config.lanes, self.dist.rank, self.dist.world_size)
+
+    def _batch_mean(self, scale: float, *means: Tensor) -> list[float]:
+        """Full-batch values of this share's ``means`` (valid-step means, as the loss): the rank mean of
+        ``scale * mean``, one all-reduce; the values themselves in a world of one."""
+        if not self.dist.distributed:
+            return [float(v.detach()) for v in means]
+        scaled = torch.stack([v.detach().float() * scale for v in means])
+        return [float(v) for v in all_reduce_sum(scaled) / self.dist.world_size]
 
     def step(self) -> dict[str, float]:
         """One iteration: (b), then (a) once past the warm-up and every ``arch_every``; β history when due."""
@@ -235,10 +315,12 @@ class BCSearch:
     def run(self, resume: bool = True) -> SearchResult:
         """Alternate (a) and (b) up to ``config.iterations`` policy updates, checkpointing as it goes."""
         if resume:
-            self.loop.resume(self.load_state_dict)
+            self.loop.resume(self.load_state_dict)  # every rank reads rank 0's checkpoint
+        broadcast_module(self.supernet, self.policy)  # every rank starts from rank 0's weights and β
         if self.iteration == 0:
             self._record_history(0)
         self.loop.run(self.step, self.state_dict)
+        barrier()  # every rank returns once rank 0's checkpoint and β history are written
         history = list(self.history)
         if history[-1]["iteration"] != self.iteration:  # the plot ends at the final beta
             history.append(self._history_entry(self.iteration))
@@ -258,8 +340,10 @@ class BCSearch:
                 "probs": [[round(v, 6) for v in p.tolist()] for p in self.supernet.arch_probabilities()]}
 
     def _record_history(self, iteration: int) -> None:
-        """Append softmax(β), rewrite ``beta_history.json`` and log the largest probability per layer."""
+        """Append softmax(β); rank 0 rewrites ``beta_history.json`` and logs the largest probability per layer."""
         self.history.append(self._history_entry(iteration))
+        if not self.dist.main:
+            return
         atomic_write_json(self.out_dir / "beta_history.json", {"space": self.supernet.space.name,
                                                                "candidates": _candidates(self.supernet),
                                                                "history": self.history})

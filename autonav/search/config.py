@@ -19,7 +19,8 @@ class BCSearchConfig(TruncatedBPTTConfig):
 
     ``iterations`` (policy updates), ``chunk_len``, ``lanes``, ``grad_clip`` (of the policy update),
     ``checkpoint_every`` (``stage2/checkpoint.pt``) and ``log_every`` (TensorBoard and the beta history) come
-    from :class:`~autonav.utils.training.TruncatedBPTTConfig`."""
+    from :class:`~autonav.utils.training.TruncatedBPTTConfig`. Under ``torchrun`` ``lanes`` is the global batch
+    of both steps, shared out lane by lane, so the world size must divide it (:mod:`autonav.search.bc_search`)."""
 
     warmup_iterations: int = bounded(100, ge=0)
     """Policy-only updates before beta starts to move (beta needs a policy that can tell paths apart)."""

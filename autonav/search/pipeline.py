@@ -14,6 +14,15 @@ re-run with ``resume=True`` skips what is complete and continues what was interr
       architecture.json            α* (AN-Eq. 14) with β, probabilities, params/MACs/FLOPs, provenance
       beta_history.png             softmax(β) per layer over the search
       search_summary.json          D_V loss of α* and of random architectures, where everything is
+
+**Under torchrun** every rank calls every stage function (:mod:`autonav.utils.staged_run`), so each is safe
+to run on every rank and leaves every rank with the same results in memory: the data stores are collected
+by rank 0 first (:func:`~autonav.utils.distributed.main_first`; the collectors reuse a complete store, so the
+other ranks then just open it), Stage 1 and Stage 2 are data-parallel (their own module docstrings), only
+rank 0 opens a TensorBoard writer, and the checks and files after the search (the D_V comparison with random
+architectures, ``architecture.json``, ``beta_history.png``) are made by rank 0 and handed to every rank
+(:func:`~autonav.utils.distributed.on_main`), so the rank that writes the file is the one whose numbers all
+ranks report.
 """
 
 from __future__ import annotations
@@ -34,6 +43,7 @@ from autonav.search.bc_search import BCSearch, RandomComparison, compare_with_ra
 from autonav.search.plots import plot_beta_history
 from autonav.search_space import build_supernet, save_architecture
 from autonav.utils.checkpoint import load_checkpoint
+from autonav.utils.distributed import check_divisible, context, is_main, main_first, on_main
 from autonav.utils.staged_run import Need, RunKind, Stage, StagedRun
 
 IN_CHANNELS = 4  # RGB-D, the seed's input
@@ -92,11 +102,14 @@ class _Search:
         config, out, progress = self.config, self.out, self.progress
         sim, seed, frames = config.sim, config.seed, config.frames
         image_size = (sim.height, sim.width)
-        self.train_frames = collect_frames(out / "data" / "frames_train", "train", frames.train_scenes,
-                                           frames.train_frames, image_size, frames.workers, seed, sim_config=sim,
-                                           progress=progress)
-        self.val_frames = collect_frames(out / "data" / "frames_val", "val", frames.val_scenes, frames.val_frames,
-                                         image_size, frames.workers, seed + 1, sim_config=sim, progress=progress)
+        progress = progress and is_main()
+        # rank 0 collects, the other ranks then open the complete stores (collect_frames reuses them)
+        self.train_frames = main_first(lambda: collect_frames(
+            out / "data" / "frames_train", "train", frames.train_scenes, frames.train_frames, image_size,
+            frames.workers, seed, sim_config=sim, progress=progress))
+        self.val_frames = main_first(lambda: collect_frames(
+            out / "data" / "frames_val", "val", frames.val_scenes, frames.val_frames, image_size, frames.workers,
+            seed + 1, sim_config=sim, progress=progress))
 
     def stage_stage1(self) -> None:
         """Stage 1 (AN-Eq. 10): the supernet's shared weights on the auxiliary tasks, one uniform path per step."""
@@ -111,37 +124,46 @@ class _Search:
         """Demonstrations, Stage 2 and the derived architecture α* (AN-Eq. 14)."""
         config, out, progress, supernet, stage1 = self.config, self.out, self.progress, self.supernet, self.stage1
         sim, seed = config.sim, config.seed
-        # Demonstrations, split into D_T (policy) and D_V (architecture), Algorithm 1.
+        main = is_main()
+        # Demonstrations, split into D_T (policy) and D_V (architecture), Algorithm 1; rank 0 collects first,
+        # the other ranks reuse the complete store, and every rank splits it alike (seeded).
         demo_cfg = config.demos
-        demo_path = collect_demonstrations(
+        demo_path = main_first(lambda: collect_demonstrations(
             out / "data" / "demos", num_episodes=demo_cfg.episodes, num_scenes=demo_cfg.scenes, sim=sim, seed=seed,
             bands=demo_cfg.bands, action_noise=demo_cfg.action_noise, max_steps=demo_cfg.max_steps,
-            workers=demo_cfg.workers, progress=progress,
-        )
+            workers=demo_cfg.workers, progress=progress and main,
+        ))
         train_demos, val_demos = split_demonstrations(load_demonstrations(demo_path), demo_cfg.val_fraction,
                                                       demo_cfg.split_by_scene, seed)
 
         # Stage 2: alternate β (two paths, D_V) and ω_π (one uniform path, D_T) with ω_f frozen.
         encoder_state = load_checkpoint(stage1.encoder_path)["model"]
         supernet.load_state_dict(encoder_state)
-        writer = SummaryWriter(str(out / "stage2" / "tb"))
+        writer = SummaryWriter(str(out / "stage2" / "tb")) if main else None
         search = BCSearch(supernet, train_demos, val_demos, config.search, seed, out / "stage2", writer, progress)
         result = search.run(resume=True)
-        writer.close()
+        if writer is not None:
+            writer.close()
 
-        # Evidence that the search beats chance: D_V loss of α* against uniformly random architectures.
+        # Evidence that the search beats chance: D_V loss of α* against uniformly random architectures,
+        # evaluated by rank 0, whose numbers every rank then reports.
         cfg = config.search
-        comparison = compare_with_random(supernet, result.policy, result.arch, val_demos, cfg.eval_random_archs,
-                                         seed + 100, cfg.chunk_len, cfg.lanes)
+        comparison = on_main(lambda: compare_with_random(supernet, result.policy, result.arch, val_demos,
+                                                         cfg.eval_random_archs, seed + 100, cfg.chunk_len, cfg.lanes))
 
         provenance: dict[str, Any] = {"config": to_dict(config), "seed": seed,
                                       "stage1_iterations": stage1.iterations, "stage2_iterations": search.iteration}
         arch = supernet.architecture(result.arch, provenance=provenance)
         arch_path = out / "architecture.json"
-        record = save_architecture(arch, arch_path, feature_dim=config.encoder.feature_dim)
-        plot_beta_history(result.history,
-                          [list(supernet.space.candidates(i)) for i in range(supernet.space.num_layers)],
-                          out / "beta_history.png")
+        candidates = [list(supernet.space.candidates(i)) for i in range(supernet.space.num_layers)]
+
+        def export() -> dict[str, Any]:
+            """architecture.json and the β plot, written once; the record (params, MACs) goes to every rank."""
+            record = save_architecture(arch, arch_path, feature_dim=config.encoder.feature_dim)
+            plot_beta_history(result.history, candidates, out / "beta_history.png")
+            return record
+
+        record = on_main(export)
         summary = {
             "architecture": str(arch_path), "arch_string": arch.to_string(), "arch": list(result.arch),
             "probabilities": result.probabilities,
@@ -156,7 +178,7 @@ class _Search:
             out_dir=out, architecture_path=arch_path, arch_string=arch.to_string(),
             params=int(record["params"]), macs=int(record["macs"]),
             probabilities=result.probabilities,
-            candidates=[list(supernet.space.candidates(i)) for i in range(supernet.space.num_layers)],
+            candidates=candidates,
             comparison=comparison,
         )
 
@@ -164,6 +186,9 @@ class _Search:
 def run_search(config: ExperimentConfig, out_dir: str | Path, resume: bool = False,
                progress: bool = True) -> SearchOutcome:
     """Run (or continue) a whole search and return where its results are."""
+    world = context().world_size  # under torchrun the batches must split over the ranks: refused before any work
+    check_divisible("auxiliary.batch_size", config.auxiliary.batch_size, world)
+    check_divisible("search.lanes", config.search.lanes, world)
     search = _Search(config, Path(out_dir), progress)
     search.staged_run().run(resume=resume, closing=lambda result: search.summary)
     return search.outcome

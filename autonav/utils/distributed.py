@@ -16,9 +16,10 @@ Base layer: imports only torch, the standard library and :mod:`autonav.errors`.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from datetime import timedelta
 from typing import TypeVar
 
 import torch
@@ -30,6 +31,24 @@ T = TypeVar("T")
 
 _ENV = ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")
 """What torchrun sets for every rank; without all of them a process is a world of one."""
+
+TIMEOUT_ENV = "AUTONAV_DIST_TIMEOUT"
+"""Seconds a rank waits in a collective (default 6 hours): the other ranks wait while rank 0 alone collects
+a run's data or validates, which at paper scale takes longer than torch's 30-minute default."""
+
+
+_SOLO = [0]
+"""Depth of :func:`on_main` / :func:`main_first` bodies being run: inside one a rank works alone, so nested
+calls just run their function (a collective there would wait for ranks that are not coming)."""
+
+
+@contextmanager
+def _solo() -> Iterator[None]:
+    _SOLO[0] += 1
+    try:
+        yield
+    finally:
+        _SOLO[0] -= 1
 
 
 @dataclass(frozen=True)
@@ -86,7 +105,8 @@ def init_distributed(backend: str | None = None) -> DistContext:
         backend = "nccl" if torch.cuda.is_available() else "gloo"
     if backend == "nccl":
         torch.cuda.set_device(local)
-    dist.init_process_group(backend=backend, rank=rank, world_size=world)
+    timeout = timedelta(seconds=float(os.environ.get(TIMEOUT_ENV, 6 * 3600)))
+    dist.init_process_group(backend=backend, rank=rank, world_size=world, timeout=timeout)
     return DistContext(rank=rank, world_size=world, local_rank=local, backend=backend)
 
 
@@ -97,17 +117,66 @@ def is_main() -> bool:
 
 def barrier() -> None:
     """Wait for every rank (e.g. until rank 0 has written a file the others read); no-op in a world of one."""
-    if context().distributed:
+    if context().distributed and not _SOLO[0]:
         dist.barrier()
 
 
 def broadcast_object(obj: T) -> T:
     """Rank 0's ``obj`` on every rank (picklable objects: a sampled path, a decision); identity in a world of one."""
-    if not context().distributed:
+    if not context().distributed or _SOLO[0]:
         return obj
     box = [obj]
     dist.broadcast_object_list(box, src=0)
     return box[0]
+
+
+def on_main(fn: Callable[[], T]) -> T:
+    """``fn()`` run by rank 0 alone and its (picklable) result handed to every rank; in a world of one, ``fn()``.
+
+    For work whose outcome every rank needs but only one should do: a validation whose score decides what
+    is kept, a file written once. An exception on rank 0 is raised on every rank (the others do not hang
+    in a collective); it must pickle, as :class:`autonav.errors.AutonavError` does. Every rank must call
+    it at the same point; ``fn`` itself must not use collectives (nested calls run ``fn`` directly)."""
+    if not context().distributed or _SOLO[0]:
+        return fn()
+    outcome: tuple[bool, object] = (True, None)
+    if context().main:
+        try:
+            with _solo():
+                outcome = (True, fn())
+        except Exception as err:  # handed on, then raised here too
+            outcome = (False, err if _picklable(err) else RuntimeError(f"rank 0: {type(err).__name__}: {err}"))
+    ok, value = broadcast_object(outcome)
+    if not ok:
+        raise value  # type: ignore[misc]
+    return value  # type: ignore[return-value]
+
+
+def _picklable(obj: object) -> bool:
+    import pickle
+
+    try:
+        pickle.dumps(obj)
+    except Exception:
+        return False
+    return True
+
+
+def main_first(fn: Callable[[], T]) -> T:
+    """``fn()`` on rank 0, then on every other rank; returns each rank's own result.
+
+    For idempotent compute-or-load steps (collect a data store, cache features, generate episodes): rank 0
+    computes and writes the files, the others then call the same function, find the files complete and
+    read them, so each rank holds its own objects without pickling them. An exception on rank 0 is raised
+    on every rank before the others start."""
+    if not context().distributed or _SOLO[0]:
+        return fn()
+    box: list[T] = []
+    on_main(lambda: box.append(fn()))  # rank 0 computes; an error there is raised on every rank
+    if box:
+        return box[0]
+    with _solo():
+        return fn()
 
 
 def all_reduce_gradients(parameters: Iterable[torch.nn.Parameter]) -> None:
@@ -158,6 +227,26 @@ def broadcast_module(*modules: torch.nn.Module) -> None:
                 dist.broadcast(tensor, src=0)
 
 
+def broadcast_buffers(*modules: torch.nn.Module) -> None:
+    """Rank 0's buffers (BatchNorm running statistics) in every rank's ``modules``: one flat broadcast per
+    dtype, as ``DistributedDataParallel(broadcast_buffers=True)`` does each step, so ranks whose BatchNorms
+    see only their own share still evaluate and save alike. No-op in a world of one."""
+    if not context().distributed:
+        return
+    by_dtype: dict[torch.dtype, list[torch.Tensor]] = {}
+    for module in modules:
+        for buffer in module.buffers():
+            by_dtype.setdefault(buffer.dtype, []).append(buffer)
+    with torch.no_grad():
+        for buffers in by_dtype.values():
+            flat = torch.cat([b.reshape(-1) for b in buffers])
+            dist.broadcast(flat, src=0)
+            offset = 0
+            for b in buffers:
+                b.copy_(flat[offset:offset + b.numel()].view_as(b))
+                offset += b.numel()
+
+
 def all_reduce_sum(values: torch.Tensor) -> torch.Tensor:
     """Sum of ``values`` over the ranks (a copy; the input in a world of one), e.g. a step's logged losses."""
     if not context().distributed:
@@ -185,8 +274,9 @@ class _SumOverRanks(torch.autograd.Function):
 
 class _GlobalBatchNorm:
     """Mixed in before a BatchNorm class: in training, with more than one rank, normalise with the statistics
-    of the whole global batch (sum and centred sum of squares, each one autograd all-reduce) and update the
-    running statistics as one process on that batch would. ``torch.nn.SyncBatchNorm`` does the same but only
+    of the whole global batch and update the running statistics as one process on that batch would. The sum
+    and the sum of squares go in one autograd all-reduce (one each way), the variance is E[x^2] - mean^2 in
+    float64. ``torch.nn.SyncBatchNorm`` does the same but only
     for GPU inputs; this works on gloo too. Backward through the all-reduce sums every rank's gradient, so a
     rank's input gradient is that of the sum of the rank losses, and the gradient average that follows is the
     gradient of their mean. Every rank must hold an equal share (the global count is W times the local)."""
@@ -201,9 +291,14 @@ class _GlobalBatchNorm:
         dims = [0, *range(2, input.dim())]
         shape = [1, -1] + [1] * (input.dim() - 2)
         n = input.numel() // input.shape[1] * ctx.world_size
-        mean = all_reduce(input.sum(dims)) / n
+        # One all-reduce of (sum, sum of squares), accumulated in float64: each collective costs ~1-2 ms of
+        # latency on gloo here, and a supernet path has dozens of BatchNorms (benchmarks/distributed_speed.py)
+        sums = all_reduce(torch.stack([input.sum(dims, dtype=torch.float64),
+                                       (input * input).sum(dims, dtype=torch.float64)])) / n
+        mean = sums[0]
+        var = (sums[1] - mean * mean).clamp_min(0).to(input.dtype)
+        mean = mean.to(input.dtype)
         centred = input - mean.view(shape)
-        var = all_reduce((centred * centred).sum(dims)) / n
         out = centred * torch.rsqrt(var + bn.eps).view(shape)
         if bn.affine:
             out = out * bn.weight.view(shape) + bn.bias.view(shape)
@@ -265,6 +360,6 @@ def destroy() -> None:
         dist.destroy_process_group()
 
 
-__all__ = ["DistContext", "SINGLE", "all_reduce_gradients", "all_reduce_sum", "barrier", "broadcast_module",
-           "broadcast_object", "check_divisible", "context", "destroy", "global_batch_norm", "init_distributed",
-           "is_main", "shard_indices"]
+__all__ = ["DistContext", "SINGLE", "TIMEOUT_ENV", "all_reduce_gradients", "all_reduce_sum", "barrier",
+           "broadcast_buffers", "broadcast_module", "broadcast_object", "check_divisible", "context", "destroy", "global_batch_norm",
+           "init_distributed", "is_main", "main_first", "on_main", "shard_indices"]

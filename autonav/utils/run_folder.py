@@ -84,14 +84,44 @@ def claim_run_folder(out: str | Path, kind: str) -> Iterator[Path]:
 
     A refused or failed start that wrote nothing leaves the folder as it was (no lock file, no record).
     Within the process holding ``out`` a second claim of the same kind re-enters it (and does nothing).
+    Under torchrun rank 0 alone takes the lock and the other ranks share its claim: they enter the body
+    once rank 0 holds the folder, or raise the refusal rank 0 got.
     """
     out = Path(out)
-    held = _HELD.get(os.path.realpath(out))
+    key = os.path.realpath(out)
+    held = _HELD.get(key)
     if held is not None:
         if held != kind:
             raise RunFolderError(f"{out}: this process holds it for a {held} run, not a {kind} run")
         yield out
         return
+    ranks = _ranks()
+    if ranks is not None and not ranks.context().main:
+        ranks.on_main(lambda: None)  # rank 0's claim below; its refusal is raised here too
+        _HELD[key] = kind
+        try:
+            yield out
+        finally:
+            _HELD.pop(key, None)
+        return
+    claim: list[tuple[int, set[str], bool]] = []
+    if ranks is not None:
+        ranks.on_main(lambda: claim.append(_acquire(out, kind)))
+    else:
+        claim.append(_acquire(out, kind))
+    fd, had, created = claim[0]
+    _HELD[key] = kind
+    try:
+        yield out
+    finally:
+        _HELD.pop(key, None)
+        if is_empty(out):  # the run stopped before writing anything: undo the claim's own files
+            _forget(out, BOOKKEEPING - had, created=created)
+        os.close(fd)
+
+
+def _acquire(out: Path, kind: str) -> tuple[int, set[str], bool]:
+    """Lock ``out`` and check and record its kind: (lock fd, bookkeeping files there before, folder created)."""
     created = not out.exists()
     if not created and not out.is_dir():
         raise RunFolderError(f"{out}: exists and is not a folder; choose another --out")
@@ -101,21 +131,26 @@ def claim_run_folder(out: str | Path, kind: str) -> Iterator[Path]:
         raise RunFolderError(f"{out}: cannot create the folder ({err.strerror}); choose another --out") from None
     had = {name for name in BOOKKEEPING if (out / name).exists()}
     fd = _lock(out)
-    key = os.path.realpath(out)
     try:
-        try:
-            check_kind(out, kind)
-        except RunFolderError:
-            _forget(out, BOOKKEEPING - had, created=False)
-            raise
-        record_kind(out, kind)
-        _HELD[key] = kind
-        yield out
-    finally:
-        _HELD.pop(key, None)
-        if is_empty(out):  # the run stopped before writing anything: undo the claim's own files
+        check_kind(out, kind)
+    except RunFolderError:
+        _forget(out, BOOKKEEPING - had, created=False)
+        if is_empty(out):
             _forget(out, BOOKKEEPING - had, created=created)
         os.close(fd)
+        raise
+    record_kind(out, kind)
+    return fd, had, created
+
+
+def _ranks():  # noqa: ANN202 (a module, or None)
+    """:mod:`autonav.utils.distributed` when this process is one of several torchrun ranks, else None (and no
+    torch import: a single process's refusals stay instant)."""
+    if not os.environ.get("WORLD_SIZE", "1").isdigit() or int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+        return None
+    from autonav.utils import distributed
+
+    return distributed if distributed.context().distributed else None
 
 
 def _read_kind(record: Path) -> str:

@@ -25,7 +25,11 @@ and the mechanism owns the rest, the same for every kind:
 * all refusals happen before the folder is touched, as one-line :class:`ConfigError` messages;
 * each stage starts from the same threads and global RNG (``stage_threads()`` + ``torch.manual_seed``),
   so a stage's result does not depend on what ran before it in the process;
-* the summary JSON, written atomically after each stage and at the end.
+* the summary JSON, written atomically after each stage and at the end;
+* under torchrun (:mod:`autonav.utils.distributed`) rank 0 alone claims the folder, checks it and writes
+  the records and the summary, and hands its decisions (or its refusal) to the other ranks; every rank then
+  runs every stage, whose training is data-parallel and whose files only rank 0 writes, and the ranks meet
+  at a barrier after each stage.
 
 ``--stages`` text is parsed by :func:`parse_stage_names`. No import from the layers above ``utils``: what
 differs between kinds (the config comparison, the JSON encoding of results) comes in as functions.
@@ -265,15 +269,22 @@ class StagedRun:
         if unknown:
             raise ConfigError(f"--stages: unknown stage {unknown[0]!r} (known: {','.join(self.names)})")
         order = self.names if requested is None else [s for s in self.names if s in requested]
+        from autonav.utils import distributed
+
         with claim_run_folder(self.out, self.kind.name):
             # Decide everything before touching the folder, so a refused call leaves it as it was.
-            new_folder = self.check_folder(resume)
-            statuses = self.statuses()
-            self.check_stages(order, resume, statuses)
-            if new_folder or self.kind.rewrite_config:
-                self._write_records(new_folder)
-            if new_folder and on_new is not None:
-                on_new()
+            def decide() -> tuple[bool, dict[str, StageStatus]]:
+                new_folder = self.check_folder(resume)
+                statuses = self.statuses()
+                self.check_stages(order, resume, statuses)
+                if new_folder or self.kind.rewrite_config:
+                    self._write_records(new_folder)
+                if new_folder and on_new is not None:
+                    on_new()
+                return new_folder, statuses
+
+            new_folder, statuses = distributed.on_main(decide)  # rank 0 decides, every rank follows
+            main = distributed.is_main()
             summary: dict[str, Any] = {}
             if self.kind.stage_entries and self.summary_path.is_file():
                 summary = json.loads(self.summary_path.read_text())
@@ -289,16 +300,20 @@ class StagedRun:
                     result.skipped.append(name)
                     continue
                 result.results[name] = self._run_stage(self.stages[name])
+                distributed.barrier()  # every rank sees the stage's files before the next one starts
                 result.ran.append(name)
                 if self.kind.stage_entries:
                     summary[name] = result.results[name]
-                    atomic_write_json(self.summary_path, self.encode(summary))
+                    if main:
+                        atomic_write_json(self.summary_path, self.encode(summary))
             result.reached = self.reached()
             if self.kind.stage_entries:
                 summary["stage_reached"] = result.reached
             if closing is not None:
                 summary.update(closing(result))
-            atomic_write_json(self.summary_path, self.encode(summary))
+            if main:
+                atomic_write_json(self.summary_path, self.encode(summary))
+            distributed.barrier()
             return result
 
     def _run_stage(self, stage: Stage) -> Any:

@@ -93,8 +93,15 @@ def plan_threads(processes: int = 1, cores: int | None = None, threads: int | No
         if chosen < 1:
             raise ValueError(f"threads: expected >= 1, got {chosen}")
         return chosen
-    share = (cores or available_cores()) // processes
+    share = (cores or available_cores() // local_ranks()) // processes
     return share if share >= MIN_PARALLEL_THREADS else 1
+
+
+def local_ranks() -> int:
+    """Processes torchrun started on this machine (``LOCAL_WORLD_SIZE``; 1 without torchrun): they share its
+    cores, so each rank plans with its share."""
+    value = os.environ.get("LOCAL_WORLD_SIZE", "1")
+    return max(1, int(value)) if value.isdigit() else 1
 
 
 def configure_threads(processes: int = 1, threads: int | None = None) -> int:

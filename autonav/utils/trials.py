@@ -15,9 +15,11 @@ the same folder: ``fn`` must resume from what the folder holds (every autonav st
 ``resume=True``). An exception raised *by* a trial is not retried (a bad config fails the same way twice);
 it propagates as raised, after the other trials have finished, so their work is kept for a rerun.
 
-On Ray, ``fn`` may live in a script (Ray ships it by value), but whatever a trial hands to worker
-processes of its own (a ``multiprocessing`` pool's jobs) must be importable from a module: in a Ray
-worker ``__main__`` is Ray's, not the script.
+On Ray, ``fn`` may live in the script being run (Ray ships ``__main__`` by value, and puts the script's
+folder on the workers' ``sys.path``, so its sibling scripts import by name); a script or test module
+imported any other way is shipped with :func:`ship_by_value`. Whatever a trial hands to worker processes
+of its own (a ``multiprocessing`` pool's jobs) must be importable from a module: in a Ray worker
+``__main__`` is Ray's, not the script.
 
 Ray is an optional extra (``pip install autonav[ray]``) and imported only when asked for. A missing Ray
 or an unreachable address is a :class:`TrialError` with a one-line message.
@@ -31,6 +33,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from types import ModuleType
 from typing import Any, TypeVar
 
 from autonav.errors import AutonavError
@@ -75,6 +78,21 @@ def import_ray() -> Any:
     except ImportError:
         raise TrialError(f"--ray needs Ray, which is not installed: {INSTALL_HINT}") from None
     return ray
+
+
+def ship_by_value(*modules: ModuleType) -> None:
+    """Have Ray send the functions and classes of ``modules`` by value, not by name.
+
+    A trial function from a script (``benchmarks/*.py`` imported by another script or a test) or a test
+    module cannot be imported in a Ray worker, whose ``sys.path`` and ``__main__`` are Ray's; ``__main__``
+    itself is always sent by value. Call before :func:`run_trials` (needs Ray). A module that imports torch
+    and reads an attribute named like a torch submodule (``arch.ops``: ``torch.ops``) cannot be sent this
+    way (cloudpickle tries to send that submodule too); leave such a module to be imported by name.
+    """
+    ray = import_ray()
+    for module in modules:
+        if module.__name__ != "__main__":
+            ray.cloudpickle.register_pickle_by_value(module)
 
 
 def _host_port(address: str) -> tuple[str, int] | None:
@@ -176,4 +194,4 @@ def _run_on_ray(ray: Any, trials: list[Trial], fn: Callable[[Trial], R], max_ret
 
 
 __all__ = ["CONNECT_TIMEOUT_S", "LOCAL", "Trial", "TrialError", "available_cpus", "check_reachable",
-           "import_ray", "ray_session", "run_trials"]
+           "import_ray", "ray_session", "run_trials", "ship_by_value"]
