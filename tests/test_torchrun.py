@@ -135,3 +135,17 @@ def test_a_search_whose_lanes_the_world_size_does_not_split_is_refused_at_once(f
     assert done.returncode == 2 and done.stderr.strip().startswith("autonav search: error: search.lanes = 3"), \
         done.stderr[-2000:]
     assert not out.exists()  # before the frames were collected
+
+
+@pytest.mark.parametrize(("argv", "launcher", "command"), [
+    (["--nproc-per-node", "2", "retrain", "--out", "x"], ["--nproc-per-node", "2"], ["retrain", "--out", "x"]),
+    (["--standalone", "--nproc-per-node=2", "search"], ["--standalone", "--nproc-per-node=2"], ["search"]),
+    (["--rdzv-id", "search", "search", "--seed", "1"], ["--rdzv-id", "search"], ["search", "--seed", "1"]),
+])
+def test_autonav_torchrun_splits_the_launcher_options_from_the_command(argv: list[str], launcher: list[str],
+                                                                      command: list[str]) -> None:
+    from autonav.launch import split_command
+
+    assert split_command(argv) == (launcher, command)
+    with pytest.raises(SystemExit, match="no autonav command"):
+        split_command(["--nproc-per-node", "2"])
