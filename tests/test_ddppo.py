@@ -9,8 +9,6 @@ Each rank (a forked process, :func:`_spawn`) gets torchrun's environment and joi
 
 from __future__ import annotations
 
-import os
-import socket
 import time
 from pathlib import Path
 from typing import Any
@@ -28,6 +26,7 @@ from autonav.rl import CHECKPOINT_NAME, PPOConfig, RolloutCollector, make_optimi
 from autonav.utils import distributed as D
 from autonav.utils.checkpoint import load_checkpoint
 from stand_ins import TinyEncoder
+from tests.test_distributed import _free_port, _join
 
 WORLD = 2
 ENVS_PER_RANK = 2
@@ -106,20 +105,7 @@ EQUIVALENCE = dict(num_steps=6, num_epochs=2, num_minibatches=2, lr=1e-3, norm_a
 """The run compared between 2 ranks and one process: one warm-up and one PPO update (24 steps)."""
 
 
-# -- spawning ------------------------------------------------------------------------------------------
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _join(rank: int, port: int) -> D.DistContext:
-    os.environ.update({"RANK": str(rank), "WORLD_SIZE": str(WORLD), "LOCAL_RANK": str(rank),
-                       "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)})
-    torch.set_num_threads(1)
-    return D.init_distributed(backend="gloo")
-
-
+# -- spawning (ports and torchrun's environment as tests/test_distributed.py gives them) ----------------
 def _spawn(fn: Any, *args: Any) -> None:
     """Fork the ranks: they inherit this process's imports (a spawned rank re-imports torch, and its first
     Adam imports torch._dynamo: ~15 s on 2 loaded cores). Safe here: CPU only, one torch thread, and no

@@ -325,27 +325,10 @@ def _save(
     rank_states: list[Any] = [None] * ctx.world_size
     if ctx.distributed:
         torch.distributed.all_gather_object(rank_states, generator.get_state())
-    if ctx.main:
-        _write(path, agent, optimizer, critic_optimizer, generator, rng, window, config, update, global_step,
-               warmed, rank_states if ctx.distributed else None)
-    barrier()
-
-
-def _write(
-    path: Path,
-    agent: Agent,
-    optimizer: torch.optim.Optimizer,
-    critic_optimizer: torch.optim.Optimizer,
-    generator: torch.Generator,
-    rng: np.random.Generator,
-    window: deque[EpisodeRecord],
-    config: PPOConfig,
-    update: int,
-    global_step: int,
-    warmed: int,
-    rank_states: list[Any] | None,
-) -> None:
-    extra = {} if rank_states is None else {"torch_rng_ranks": rank_states}
+    if not ctx.main:
+        barrier()
+        return
+    extra = {"torch_rng_ranks": rank_states} if ctx.distributed else {}
     save_checkpoint(
         path,
         {
@@ -364,6 +347,7 @@ def _write(
             **extra,
         },
     )
+    barrier()
 
 
 def _restore(
