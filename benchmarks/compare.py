@@ -68,7 +68,15 @@ from autonav.search_space import (
     sample_architectures,
 )
 from autonav.utils.checkpoint import atomic_write_bytes, atomic_write_json
-from autonav.utils.trials import LOCAL, Trial, check_reachable, import_ray, ray_session, run_trials
+from autonav.utils.trials import (
+    LOCAL,
+    Trial,
+    add_ray_arguments,
+    check_reachable,
+    import_ray,
+    ray_session,
+    run_trials,
+)
 
 METRICS = ("spl", "success", "soft_spl")
 
@@ -288,11 +296,7 @@ def main(argv: list[str] | None = None, trial_fn: Callable[[Trial], None] = run_
     parser.add_argument("--no-blind", action="store_true", help="leave out the blind agent")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument("--out", type=Path, default=Path("runs/compare"))
-    parser.add_argument("--ray", nargs="?", const=LOCAL, default=None, metavar="ADDRESS",
-                        help="run the (agent, seed) trials on Ray: a local one sized to this machine, or the "
-                             "cluster at ADDRESS (needs pip install autonav[ray])")
-    parser.add_argument("--max-retries", type=int, default=2, help="with --ray: reruns of a trial whose worker dies")
-    parser.add_argument("--trial-cpus", type=float, default=1, help="with --ray: CPUs each trial reserves")
+    add_ray_arguments(parser, "the (agent, seed) trials")
     args = parser.parse_args(argv)
     args.out = args.out.resolve()  # Ray workers may start elsewhere
     torch.set_num_threads(1)

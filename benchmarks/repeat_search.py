@@ -45,6 +45,7 @@ from autonav.utils.run_folder import claim_run_folder  # noqa: E402
 from autonav.utils.staged_run import plain  # noqa: E402
 from autonav.utils.trials import (  # noqa: E402
     LOCAL,
+    add_ray_arguments,
     Trial,
     check_reachable,
     import_ray,
@@ -160,11 +161,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--out", type=Path, default=Path("runs/repeat"), help="seed folders go to OUT/seed<N>")
     parser.add_argument("--random", type=int, default=20, help="random architectures per seed (default 20)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
-    parser.add_argument("--ray", nargs="?", const=LOCAL, default=None, metavar="ADDRESS",
-                        help="run the seeds as trials on Ray: a local one sized to this machine, or the cluster "
-                             "at ADDRESS (needs pip install autonav[ray])")
-    parser.add_argument("--max-retries", type=int, default=2, help="with --ray: reruns of a trial whose worker dies")
-    parser.add_argument("--trial-cpus", type=float, default=1, help="with --ray: CPUs each trial reserves")
+    add_ray_arguments(parser, "the seeds")
     args = parser.parse_args(argv)
     args.out = args.out.resolve()  # Ray workers may start elsewhere
     args.seeds = list(dict.fromkeys(args.seeds))

@@ -80,6 +80,16 @@ def import_ray() -> Any:
     return ray
 
 
+def add_ray_arguments(parser: Any, what: str) -> None:
+    """``--ray [ADDRESS]``, ``--max-retries`` and ``--trial-cpus`` on an ``argparse`` parser whose trials are
+    ``what`` (``"the seeds"``), the same three flags in every multi-trial script."""
+    parser.add_argument("--ray", nargs="?", const=LOCAL, default=None, metavar="ADDRESS",
+                        help=f"run {what} as trials on Ray: a local one sized to this machine, or the cluster at "
+                             "ADDRESS (needs pip install autonav[ray])")
+    parser.add_argument("--max-retries", type=int, default=2, help="with --ray: reruns of a trial whose worker dies")
+    parser.add_argument("--trial-cpus", type=float, default=1, help="with --ray: CPUs each trial reserves")
+
+
 def ship_by_value(*modules: ModuleType) -> None:
     """Have Ray send the functions and classes of ``modules`` by value, not by name.
 
@@ -193,5 +203,5 @@ def _run_on_ray(ray: Any, trials: list[Trial], fn: Callable[[Trial], R], max_ret
     return results
 
 
-__all__ = ["CONNECT_TIMEOUT_S", "LOCAL", "Trial", "TrialError", "available_cpus", "check_reachable",
-           "import_ray", "ray_session", "run_trials", "ship_by_value"]
+__all__ = ["CONNECT_TIMEOUT_S", "LOCAL", "Trial", "TrialError", "add_ray_arguments", "available_cpus",
+           "check_reachable", "import_ray", "ray_session", "run_trials", "ship_by_value"]
