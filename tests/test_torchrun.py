@@ -149,3 +149,44 @@ def test_autonav_torchrun_splits_the_launcher_options_from_the_command(argv: lis
     assert split_command(argv) == (launcher, command)
     with pytest.raises(SystemExit, match="no autonav command"):
         split_command(["--nproc-per-node", "2"])
+
+
+def test_a_preempted_torchrun_resumes_to_the_weights_of_an_uninterrupted_one(files: dict[str, Path]) -> None:
+    """Stop a 2-rank run in the middle of BC as a scheduler preempting the job does (SIGTERM to torchrun, which
+    ends both ranks), resume it with --resume under torchrun: the BC agent is bitwise the one an
+    uninterrupted 2-rank run trains."""
+    import signal
+    import time
+
+    import torch
+
+    from autonav.utils.checkpoint import load_checkpoint
+
+    long_bc = {**CONFIG, "retrain": {**CONFIG["retrain"], "validation": {**CONFIG["retrain"]["validation"], "every": 1000},
+                                     "bc": {**CONFIG["retrain"]["bc"], "iterations": 400, "checkpoint_every": 25}}}
+    config = files["root"] / "long_bc.yaml"
+    config.write_text(yaml.safe_dump(long_bc))
+    data, killed, straight = (files["root"] / name for name in ("long_bc_data", "long_bc_killed", "long_bc_straight"))
+
+    def args(out: Path, *extra: str) -> list[str]:
+        return ["retrain", "--arch", str(files["arch"]), "--config", str(config), "--out", str(out),
+                "--data-dir", str(data), "--stages", "aux,bc", "--no-progress", *extra]
+
+    done = torchrun(*args(straight))
+    assert done.returncode == 0, done.stderr[-3000:]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "AUTONAV_THREADS": "1", "PYTHONPATH": str(ROOT)}
+    run = subprocess.Popen([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node=2",
+                            "-m", "autonav.cli", *args(killed)], cwd=ROOT, env=env, start_new_session=True,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    checkpoint = killed / "bc" / "checkpoint.pt"
+    deadline = time.monotonic() + 300
+    while not checkpoint.is_file() and run.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    run.send_signal(signal.SIGTERM)  # torchrun passes it to both ranks and waits for them
+    run.wait(timeout=120)
+    assert checkpoint.is_file() and not (killed / "bc" / "agent.pt").is_file(), "not killed in the middle of BC"
+    resumed = torchrun(*args(killed, "--resume"))
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "skipped, complete: aux" in resumed.stdout
+    want, got = (load_checkpoint(out / "bc" / "agent.pt")["policy"] for out in (straight, killed))
+    assert want.keys() == got.keys() and all(torch.equal(want[k], got[k]) for k in want)
