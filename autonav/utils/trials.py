@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import os
 import socket
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -193,6 +194,9 @@ def _run_on_ray(ray: Any, trials: list[Trial], fn: Callable[[Trial], R], max_ret
             results[i] = ray.get(ref)
         except ray.exceptions.RayTaskError as err:  # raised by fn: the trial's own exception
             cause = getattr(err, "cause", None)
+            if not isinstance(cause, AutonavError):  # a bug, not a user error: say where it happened
+                print(f"trial {trial.name} failed in its Ray worker:\n{getattr(err, 'traceback_str', err)}",
+                      file=sys.stderr)
             failure = failure or (cause if isinstance(cause, BaseException) else err)
         except ray.exceptions.RayError as err:  # worker or node died on every try
             failure = failure or TrialError(
