@@ -161,3 +161,25 @@ def test_table1_figure_needs_same_padding_and_bias() -> None:
     enc.projection = nn.Linear(128 * 6 * 6, 1)
     unpadded, _ = enc.complexity()
     assert round(unpadded.macs_with_bias / 1e6, 2) == 173.86
+
+
+def test_a_conv_whose_padding_exceeds_its_input_runs_in_fp32_under_autocast() -> None:
+    """oneDNN's bf16 weight gradient of a 128-channel 7x7 conv on a 2x2 map read unwritten memory on this
+    project's CPU (differing on 29 of 30 identical calls, sometimes NaN). SameConv2d runs such convs in fp32:
+    identical, finite gradients every call; larger maps keep bf16."""
+    from autonav.search_space.blocks import SameConv2d
+
+    torch.manual_seed(0)
+    conv = SameConv2d(128, 128, 7, padding=3)
+    small = torch.randn(8, 128, 2, 2)
+    grads = []
+    for _ in range(10):
+        conv.zero_grad()
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            out = conv(small)
+        assert out.dtype == torch.float32
+        out.square().mean().backward()
+        grads.append(conv.weight.grad.clone())
+    assert all(torch.isfinite(g).all() and torch.equal(g, grads[0]) for g in grads)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert conv(torch.randn(2, 128, 4, 4)).dtype == torch.bfloat16  # padding 3 < 4: bf16 as before

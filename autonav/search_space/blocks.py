@@ -12,6 +12,21 @@ from torch import Tensor, nn
 from autonav.search_space.layer_spec import GN_GROUPS, LayerSpec, make_divisible
 
 
+class SameConv2d(nn.Conv2d):
+    """``nn.Conv2d`` that runs in fp32 under CPU autocast when its padding exceeds the input (a 7x7 conv on a
+    2x2 map). There, on this project's AMD EPYC CPU with torch 2.13, oneDNN's bf16 backward for the weights
+    read memory it had not written: the weight gradient of a 128-channel 7x7 conv on a 2x2 input differed on
+    29 of 30 identical calls and was sometimes NaN (also 5x5 and 7x7 on 1x1), which broke same-seed searches
+    at 32x32 and once left NaNs in the supernet (tests/test_search_space.py pins the fix). Such maps are
+    tiny, so fp32 costs nothing."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        if x.device.type == "cpu" and torch.is_autocast_enabled("cpu") and min(x.shape[-2:]) < max(self.padding):
+            with torch.autocast("cpu", enabled=False):
+                return super().forward(x.float())
+        return super().forward(x)
+
+
 class ConvNormAct(nn.Sequential):
     """k×k conv ("same" padding) -> GroupNorm(8) -> optional ELU: the skeleton's basic layer."""
 
@@ -19,7 +34,7 @@ class ConvNormAct(nn.Sequential):
         self, cin: int, cout: int, kernel: int, stride: int = 1, *, groups: int = 1, bias: bool = True, act: bool = True
     ) -> None:
         layers: list[nn.Module] = [
-            nn.Conv2d(cin, cout, kernel, stride, padding=kernel // 2, groups=groups, bias=bias),
+            SameConv2d(cin, cout, kernel, stride, padding=kernel // 2, groups=groups, bias=bias),
             nn.GroupNorm(GN_GROUPS, cout),
         ]
         if act:
