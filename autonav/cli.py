@@ -74,7 +74,8 @@ def _join_ranks() -> bool:
     """Join torchrun's process group when this process is one of its ranks; True on rank 0 (or alone)."""
     import os
 
-    if int(os.environ.get("WORLD_SIZE", "1") or 1) <= 1:
+    world = os.environ.get("WORLD_SIZE", "1")
+    if not world.isdigit() or int(world) <= 1:  # no torchrun: no torch.distributed import either
         return True
     from autonav.utils.distributed import init_distributed
 

@@ -162,8 +162,9 @@ def test_a_preempted_torchrun_resumes_to_the_weights_of_an_uninterrupted_one(fil
 
     from autonav.utils.checkpoint import load_checkpoint
 
-    long_bc = {**CONFIG, "retrain": {**CONFIG["retrain"], "validation": {**CONFIG["retrain"]["validation"], "every": 1000},
-                                     "bc": {**CONFIG["retrain"]["bc"], "iterations": 400, "checkpoint_every": 25}}}
+    retrain = CONFIG["retrain"]
+    long_bc = {**CONFIG, "retrain": {**retrain, "validation": {**retrain["validation"], "every": 1000},
+                                     "bc": {**retrain["bc"], "iterations": 400, "checkpoint_every": 25}}}
     config = files["root"] / "long_bc.yaml"
     config.write_text(yaml.safe_dump(long_bc))
     data, killed, straight = (files["root"] / name for name in ("long_bc_data", "long_bc_killed", "long_bc_straight"))

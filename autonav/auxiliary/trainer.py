@@ -29,8 +29,8 @@ step, Wijmans et al. 2020), is the gradient of the full-batch loss: W ranks at B
 process at B, up to float rounding (fp32; bf16 autocast rounds a share differently from the whole batch),
 BatchNorm layers (the decoders') normalising over the global batch
 (:func:`~autonav.utils.distributed.global_batch_norm`; ``global_batch_norm: false`` keeps per-rank
-statistics, which is faster where collectives are slow and no longer exact). The one exception is ``center_prediction``, whose
-centring mean is taken over the rank's share. Plain all-reduce rather than ``DistributedDataParallel``: SPOS
+statistics, which is faster where collectives are slow and no longer exact). The one exception is
+``center_prediction``, whose centring mean is taken over the rank's share. Plain all-reduce rather than ``DistributedDataParallel``: SPOS
 leaves every op off the sampled path without a gradient, which DDP's bucketed hooks must be told about
 (``find_unused_parameters``, a graph walk per step), and whether such an op then keeps ``grad = None`` (so
 Adam skips it) would rest on DDP's handling of unused parameters; the flat all-reduce keeps ``grad = None``

@@ -315,10 +315,10 @@ class Retrain:
         from autonav.policy.demos import collect_demonstrations
 
         d = self.config.demos
-        return main_first(lambda: collect_demonstrations(self.layout.data / "demos", num_episodes=d.episodes, num_scenes=d.scenes,
-                                      sim=self.config.sim, seed=self.seed, bands=d.bands,
-                                      action_noise=d.action_noise, max_steps=d.max_steps, workers=d.workers,
-                                      progress=self.progress))
+        return main_first(lambda: collect_demonstrations(
+            self.layout.data / "demos", num_episodes=d.episodes, num_scenes=d.scenes, sim=self.config.sim,
+            seed=self.seed, bands=d.bands, action_noise=d.action_noise, max_steps=d.max_steps, workers=d.workers,
+            progress=self.progress))
 
     def collect_data(self) -> Path:
         """Collect the stage data into the data folder (the frames unless blind or inheriting, and the

@@ -15,10 +15,11 @@ from autonav.search_space.layer_spec import GN_GROUPS, LayerSpec, make_divisible
 class SameConv2d(nn.Conv2d):
     """``nn.Conv2d`` that runs in fp32 under CPU autocast when its padding exceeds the input (a 7x7 conv on a
     2x2 map). There, on this project's AMD EPYC CPU with torch 2.13, oneDNN's bf16 backward for the weights
-    read memory it had not written: the weight gradient of a 128-channel 7x7 conv on a 2x2 input differed on
-    29 of 30 identical calls and was sometimes NaN (also 5x5 and 7x7 on 1x1), which broke same-seed searches
-    at 32x32 and once left NaNs in the supernet (tests/test_search_space.py pins the fix). Such maps are
-    tiny, so fp32 costs nothing."""
+    is not deterministic: the weight gradient of a 128-channel 5x5 conv on 1x1, or 7x7 on 1x1 and 2x2, differed
+    on every one of 29 repeated identical calls (``benchmarks/bf16_conv_determinism.py``). That broke same-seed
+    searches at 32x32 and twice made one fail on a NaN, once traced to a supernet weight
+    (``benchmarks/repeat_search.py`` runs, issue 14's note); tests/test_search_space.py pins the fix. Such
+    maps are tiny, so fp32 costs nothing."""
 
     def forward(self, x: Tensor) -> Tensor:
         if x.device.type == "cpu" and torch.is_autocast_enabled("cpu") and min(x.shape[-2:]) < max(self.padding):

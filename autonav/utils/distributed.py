@@ -361,5 +361,5 @@ def destroy() -> None:
 
 
 __all__ = ["DistContext", "SINGLE", "TIMEOUT_ENV", "all_reduce_gradients", "all_reduce_sum", "barrier",
-           "broadcast_buffers", "broadcast_module", "broadcast_object", "check_divisible", "context", "destroy", "global_batch_norm",
-           "init_distributed", "is_main", "main_first", "on_main", "shard_indices"]
+           "broadcast_buffers", "broadcast_module", "broadcast_object", "check_divisible", "context", "destroy",
+           "global_batch_norm", "init_distributed", "is_main", "main_first", "on_main", "shard_indices"]
