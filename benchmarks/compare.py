@@ -69,11 +69,9 @@ from autonav.search_space import (
 )
 from autonav.utils.checkpoint import atomic_write_bytes, atomic_write_json
 from autonav.utils.trials import (
-    LOCAL,
     Trial,
     add_ray_arguments,
-    check_reachable,
-    import_ray,
+    check_ray,
     ray_session,
     run_trials,
 )
@@ -309,10 +307,7 @@ def main(argv: list[str] | None = None, trial_fn: Callable[[Trial], None] = run_
 
 def _run(args: argparse.Namespace, trial_fn: Callable[[Trial], None]) -> int:
     started = time.perf_counter()
-    if args.ray is not None:  # a missing Ray or an unreachable address stops the run before any work
-        import_ray()
-        if args.ray != LOCAL:
-            check_reachable(args.ray)
+    check_ray(args.ray)  # a missing Ray or an unreachable address stops the run before any work
     config = load_experiment_config(args.config)
     size = (config.sim.height, config.sim.width)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))

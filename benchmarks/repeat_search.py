@@ -44,11 +44,9 @@ from autonav.utils.files import atomic_write_bytes, atomic_write_json  # noqa: E
 from autonav.utils.run_folder import claim_run_folder  # noqa: E402
 from autonav.utils.staged_run import plain  # noqa: E402
 from autonav.utils.trials import (  # noqa: E402
-    LOCAL,
-    add_ray_arguments,
     Trial,
-    check_reachable,
-    import_ray,
+    add_ray_arguments,
+    check_ray,
     ray_session,
     run_trials,
     ship_by_value,
@@ -180,10 +178,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
-    if args.ray is not None:  # a missing Ray or an unreachable address stops the run before any work
-        import_ray()
-        if args.ray != LOCAL:
-            check_reachable(args.ray)
+    check_ray(args.ray)  # a missing Ray or an unreachable address stops the run before any work
     config = load_experiment_config(args.config)
     trials = [Trial(f"seed{seed}", args.out / f"seed{seed}",
                     SearchJob(config, seed, args.random, progress=not args.no_progress)) for seed in args.seeds]

@@ -151,6 +151,16 @@ def run_trials(trials: Sequence[Trial], fn: Callable[[Trial], R], ray_address: s
         return _run_on_ray(ray, trials, fn, max_retries, cpus_per_trial)
 
 
+def check_ray(ray_address: str | None) -> None:
+    """Before any work: a one-line :class:`TrialError` when ``--ray`` is asked for and Ray is missing or the
+    address does not answer; nothing without ``--ray`` (None)."""
+    if ray_address is None:
+        return
+    import_ray()
+    if ray_address != LOCAL:
+        check_reachable(ray_address)
+
+
 @contextmanager
 def ray_session(ray_address: str | None, num_cpus: int | None = None) -> Iterator[Any]:
     """Ray connected for the block (``ray`` module yielded; None and nothing done when ``ray_address`` is None).
@@ -208,4 +218,4 @@ def _run_on_ray(ray: Any, trials: list[Trial], fn: Callable[[Trial], R], max_ret
 
 
 __all__ = ["CONNECT_TIMEOUT_S", "LOCAL", "Trial", "TrialError", "add_ray_arguments", "available_cpus",
-           "check_reachable", "import_ray", "ray_session", "run_trials", "ship_by_value"]
+           "check_ray", "check_reachable", "import_ray", "ray_session", "run_trials", "ship_by_value"]
