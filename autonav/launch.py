@@ -15,16 +15,23 @@ import logging
 import sys
 from collections.abc import Sequence
 
-COMMANDS = frozenset({"search", "retrain", "eval", "export", "demo", "episodes"})
+def command_names() -> frozenset[str]:
+    """The autonav sub-commands: the modules of :mod:`autonav.commands`, as ``autonav.cli`` discovers them."""
+    import pkgutil
+
+    import autonav.commands
+
+    return frozenset(info.name for info in pkgutil.iter_modules(autonav.commands.__path__))
 
 
 def split_command(argv: Sequence[str]) -> tuple[list[str], list[str]]:
     """(torchrun's options, the autonav command and its arguments), split at the first command name."""
+    commands = command_names()
     for i, token in enumerate(argv):
-        if token in COMMANDS and (i == 0 or not argv[i - 1].startswith("--") or "=" in argv[i - 1]
+        if token in commands and (i == 0 or not argv[i - 1].startswith("--") or "=" in argv[i - 1]
                                   or argv[i - 1] in ("--standalone", "--no-python", "--run-path")):
             return list(argv[:i]), list(argv[i:])
-    raise SystemExit(f"autonav-torchrun: error: no autonav command (one of {', '.join(sorted(COMMANDS))}) in the "
+    raise SystemExit(f"autonav-torchrun: error: no autonav command (one of {', '.join(sorted(commands))}) in the "
                      "arguments")
 
 
