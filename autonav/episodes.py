@@ -1,16 +1,25 @@
 """Episode datasets in Habitat's PointNav format (JSON.gz), their validation and their generation.
 
-A file is ``{"episodes": [...]}``; each episode has Habitat's field names in autonav's frame (metres,
-z up, see docs/interfaces.md)::
+A file is ``{"episodes": [...]}``; each episode has exactly the fields of habitat-lab's
+``NavigationEpisode`` (so ``PointNavDatasetV1.from_json`` builds it unchanged), by default in autonav's
+frame (metres, z up, yaw about +z, see docs/interfaces.md)::
 
     {"episode_id": "0", "scene_id": "procgen/00042",
      "start_position": [x, y, 0.0], "start_rotation": [0, 0, sin(yaw/2), cos(yaw/2)],
      "goals": [{"position": [x, y, 0.0]}],
-     "info": {"geodesic_distance": 3.1, "euclidean_distance": 2.4, "difficulty": "medium"},
-     "goal_image_pose": {"position": [x, y, 0.0], "rotation": [0, 0, qz, qw]}}
+     "info": {"geodesic_distance": 3.1, "euclidean_distance": 2.4, "difficulty": "medium",
+              "goal_image_pose": {"position": [x, y, 0.0], "rotation": [0, 0, qz, qw]}}}
 
 ``goal_image_pose`` is where ImageNav renders the goal picture (the goal position with its own yaw);
-PointNav ignores it, so one file serves both tasks.
+PointNav ignores it, so one file serves both tasks. It lives under ``info`` because habitat-lab's
+attrs classes refuse unknown keyword arguments; files written before that, with it at the top level,
+still load here.
+
+``save_episodes(..., frame=HABITAT_FRAME)`` (``autonav episodes --habitat-frame``) writes the poses in
+Habitat's frame instead (y up, agent forward -z, quaternions ``[x, y, z, w]`` about +y) and marks the file
+with ``"frame": "habitat-y-up"`` at the top level and in every episode's ``info`` (the top-level key does
+not survive habitat-lab's ``to_json``, the per-episode one does). Reading converts back, so the rest of
+autonav only ever sees its own frame. docs/interop.md says what loads where.
 
 Generation follows Habitat's PointNav generator: difficulty bands by geodesic distance, goals are only
 drawn where they are reachable from the start (the start is chosen on the goal's distance field), and
@@ -19,7 +28,7 @@ near-straight episodes (geodesic / Euclidean < 1.1) are rejected except for a co
 
 from __future__ import annotations
 
-import dataclasses
+import copy
 import gzip
 import json
 import math
@@ -43,6 +52,18 @@ BANDS: dict[str, tuple[float, float]] = {"easy": (1.5, 3.0), "medium": (3.0, 5.0
 MIN_GEODESIC_RATIO = 1.1
 #: Fraction of near-straight episodes kept anyway (Habitat's ``_ratio_sample_rate``).
 STRAIGHT_KEEP_FRACTION = 0.2
+#: Start and goal closer than this (metres) are refused: the episode is over before it starts and SoftSPL's
+#: ``d_0`` is 0 (undefined in Habitat; see :func:`autonav.metrics.soft_spl`).
+MIN_START_GOAL_DISTANCE = 0.01
+#: ``info`` may nest at most this deep; deeper JSON is refused before anything recurses into it.
+MAX_INFO_DEPTH = 32
+
+#: Pose frames of an episode file (the ``frame`` key); a file without one is in :data:`AUTONAV_FRAME`.
+AUTONAV_FRAME = "autonav-z-up"
+HABITAT_FRAME = "habitat-y-up"
+FRAMES: tuple[str, ...] = (AUTONAV_FRAME, HABITAT_FRAME)
+FRAME_KEY = "frame"
+_SQRT_HALF = math.sqrt(0.5)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -57,6 +78,33 @@ def yaw_to_quaternion(yaw: float) -> list[float]:
 def quaternion_to_yaw(q: Sequence[float]) -> float:
     """Yaw (radians, in ``(-pi, pi]``) of a rotation about +z given as ``[qx, qy, qz, qw]``."""
     return math.atan2(2.0 * q[2] * q[3], q[3] * q[3] - q[2] * q[2])
+
+
+def to_habitat_position(p: Sequence[float]) -> list[float]:
+    """autonav ``[x, y, z]`` (z up) -> Habitat ``[x, z, -y]`` (y up); the rotation taking +z to +y."""
+    return [float(p[0]), float(p[2]), -float(p[1])]
+
+
+def from_habitat_position(p: Sequence[float]) -> list[float]:
+    """Inverse of :func:`to_habitat_position`."""
+    return [float(p[0]), -float(p[2]), float(p[1])]
+
+
+def to_habitat_rotation(q: Sequence[float]) -> list[float]:
+    """Yaw quaternion about +z (heading ``yaw`` from +x) -> Habitat's ``[x, y, z, w]`` about +y.
+
+    A Habitat agent with the identity rotation looks along -z, which is autonav's +y (yaw pi/2), so the
+    Habitat angle is ``yaw - pi/2``: the half-angle rotated by -pi/4. Done on the components, not through
+    the angle, so the sign of the quaternion and the round trip survive (exact up to rounding).
+    """
+    qz, qw = float(q[2]), float(q[3])
+    return [0.0, _SQRT_HALF * (qz - qw), 0.0, _SQRT_HALF * (qw + qz)]
+
+
+def from_habitat_rotation(q: Sequence[float]) -> list[float]:
+    """Inverse of :func:`to_habitat_rotation`: Habitat ``[0, qy, 0, qw]`` -> autonav ``[0, 0, qz, qw]``."""
+    hy, hw = float(q[1]), float(q[3])
+    return [0.0, 0.0, _SQRT_HALF * (hy + hw), _SQRT_HALF * (hw - hy)]
 
 
 @dataclass
@@ -74,7 +122,8 @@ class Episode:
     info: dict[str, Any] = field(default_factory=dict)
     """``geodesic_distance``, ``euclidean_distance`` (metres) and ``difficulty`` (band name)."""
     goal_image_pose: dict[str, list[float]] | None = None
-    """ImageNav only: ``{"position", "rotation"}`` of the camera that takes the goal picture."""
+    """ImageNav only: ``{"position", "rotation"}`` of the camera that takes the goal picture (a file keeps it
+    under ``info``, where habitat-lab's reader accepts it)."""
 
     @property
     def start_xy(self) -> tuple[float, float]:
@@ -96,27 +145,51 @@ class Episode:
             return self.start_yaw
         return quaternion_to_yaw(self.goal_image_pose["rotation"])
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON record; ``goal_image_pose`` is left out when absent (plain Habitat PointNav)."""
-        record = dataclasses.asdict(self)
-        if record["goal_image_pose"] is None:
-            del record["goal_image_pose"]
-        return record
+    def to_dict(self, frame: str = AUTONAV_FRAME) -> dict[str, Any]:
+        """JSON record with only ``NavigationEpisode``'s fields: ``goal_image_pose`` (when present) goes into
+        ``info``, and with ``frame=HABITAT_FRAME`` the poses are Habitat's and ``info.frame`` says so."""
+        if frame not in FRAMES:
+            raise ValueError(f"frame: expected one of {', '.join(FRAMES)}, got {frame!r}")
+        habitat = frame == HABITAT_FRAME
+        position = to_habitat_position if habitat else (lambda p: [float(v) for v in p])
+        rotation = to_habitat_rotation if habitat else (lambda q: [float(v) for v in q])
+        info = {k: v for k, v in self.info.items() if k not in ("goal_image_pose", FRAME_KEY)}
+        if self.goal_image_pose is not None:
+            info["goal_image_pose"] = {"position": position(self.goal_image_pose["position"]),
+                                       "rotation": rotation(self.goal_image_pose["rotation"])}
+        if habitat:
+            info[FRAME_KEY] = HABITAT_FRAME
+        return {
+            "episode_id": self.episode_id,
+            "scene_id": self.scene_id,
+            "start_position": position(self.start_position),
+            "start_rotation": rotation(self.start_rotation),
+            "goals": [{"position": position(goal["position"])} for goal in self.goals],
+            "info": copy.deepcopy(info),
+        }
 
 
 # --------------------------------------------------------------------------------------------------------
 # Files
 
 
-def save_episodes(path: str | Path, episodes: Sequence[Episode], generator: dict[str, Any] | None = None) -> None:
+def save_episodes(
+    path: str | Path,
+    episodes: Sequence[Episode],
+    generator: dict[str, Any] | None = None,
+    frame: str = AUTONAV_FRAME,
+) -> None:
     """Write ``{"episodes": [...]}`` as gzip-compressed JSON, atomically (a crash leaves no torn file).
 
     A generated set passes ``generator`` (split, seed, scene offset, ...): the file then also records it and
     ``scenes``, the scene ids it uses in order, so that a held-out set can be checked against the scenes
-    an agent was trained or validated on. Readers of Habitat's format ignore both keys.
+    an agent was trained or validated on. ``frame=HABITAT_FRAME`` writes Habitat's y-up poses and a
+    top-level ``frame`` key. Readers of Habitat's format ignore these top-level keys.
     """
     path = Path(path)
-    document: dict[str, Any] = {"episodes": [ep.to_dict() for ep in episodes]}
+    document: dict[str, Any] = {"episodes": [ep.to_dict(frame) for ep in episodes]}
+    if frame != AUTONAV_FRAME:
+        document[FRAME_KEY] = frame
     if generator is not None:
         document.update(scenes=scene_ids_of(episodes), generator=generator)
     atomic_write_bytes(path, gzip.compress(json.dumps(document).encode(), mtime=0))
@@ -130,12 +203,13 @@ def scene_ids_of(episodes: Iterable[Episode]) -> list[str]:
 def load_episodes(
     path: str | Path, sim_config: SimConfig | None = None, check_poses: bool = True
 ) -> list[Episode]:
-    """Read and validate an episode file.
+    """Read and validate an episode file, in autonav's frame whatever frame the file is in.
 
     Every problem raises :class:`EpisodeError` with one line naming the file and the episode id: an
-    unreadable or malformed file, a missing or mistyped field, an unknown scene id, and (with
-    ``check_poses``) a start or goal inside an obstacle of the scene's occupancy grid (built with
-    ``sim_config``'s resolution and agent radius, the simulator defaults if omitted).
+    unreadable, malformed or too deeply nested file, a missing or mistyped field, an unknown scene id or
+    difficulty band, a start on the goal, and (with ``check_poses``) a start or goal inside an obstacle of
+    the scene's occupancy grid (built with ``sim_config``'s resolution and agent radius, the simulator
+    defaults if omitted).
     """
     path = Path(path)
     if not path.is_file():
@@ -145,24 +219,33 @@ def load_episodes(
             data = json.load(handle)
     except (OSError, EOFError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise EpisodeError(f"{path}: not a gzip-compressed JSON episode file ({type(err).__name__})") from None
+    except RecursionError:  # json's parser recurses once per nesting level
+        raise EpisodeError(f"{path}: JSON nested too deeply to be an episode file") from None
     if not isinstance(data, dict) or not isinstance(data.get("episodes"), list):
         raise EpisodeError(f'{path}: expected {{"episodes": [...]}} at the top level')
     if not data["episodes"]:
         raise EpisodeError(f"{path}: holds no episodes (the episode list is empty)")
     try:
-        episodes = [episode_from_dict(record, where=f"episode #{i}") for i, record in enumerate(data["episodes"])]
+        frame = _frame_of(data.get(FRAME_KEY, AUTONAV_FRAME), f"'{FRAME_KEY}'")
+        episodes = [episode_from_dict(record, where=f"episode #{i}", frame=frame)
+                    for i, record in enumerate(data["episodes"])]
         validate_episodes(episodes, sim_config=sim_config, check_poses=check_poses)
     except EpisodeError as err:
         raise EpisodeError(f"{path}: {err}") from None
     return episodes
 
 
-def episode_from_dict(record: Any, where: str = "episode") -> Episode:
-    """Build an :class:`Episode` from one JSON record, checking field presence, types and lengths."""
+def episode_from_dict(record: Any, where: str = "episode", frame: str = AUTONAV_FRAME) -> Episode:
+    """Build an :class:`Episode` (autonav's frame) from one JSON record, checking fields, types and lengths.
+
+    ``frame`` is the file's; an ``info.frame`` in the record overrides it (it survives habitat-lab's
+    ``to_json``, which drops top-level keys). ``goal_image_pose`` is read from ``info`` or, in files
+    written before it moved there, from the top level.
+    """
     if not isinstance(record, dict):
         raise EpisodeError(f"{where}: expected a mapping, got {type(record).__name__}")
     eid = record.get("episode_id")
-    if eid is not None:
+    if isinstance(eid, (str, int)) and not isinstance(eid, bool):
         where = f"episode {eid}"
     for key in ("episode_id", "scene_id", "start_position", "start_rotation", "goals"):
         if key not in record:
@@ -171,9 +254,17 @@ def episode_from_dict(record: Any, where: str = "episode") -> Episode:
         raise EpisodeError(f"{where}: 'episode_id' must be a string")
     if not isinstance(record["scene_id"], str):
         raise EpisodeError(f"{where}: 'scene_id' must be a string")
-    start = _vector(record["start_position"], 3, f"{where}: 'start_position'")
-    rotation = _vector(record["start_rotation"], 4, f"{where}: 'start_rotation'")
-    _check_yaw_quaternion(rotation, f"{where}: 'start_rotation'")
+    info = record.get("info")
+    if info is None:  # habitat-lab writes "info": null for an episode without one
+        info = {}
+    if not isinstance(info, dict):
+        raise EpisodeError(f"{where}: 'info' must be a mapping")
+    _check_depth(info, MAX_INFO_DEPTH, f"{where}: 'info'")
+    if FRAME_KEY in info:
+        frame = _frame_of(info[FRAME_KEY], f"{where}: info.{FRAME_KEY}")
+    pose_of = _PoseReader(frame, where)
+    start = pose_of.position(record["start_position"], "'start_position'")
+    rotation = pose_of.rotation(record["start_rotation"], "'start_rotation'")
     goals = record["goals"]
     if not isinstance(goals, list) or not goals:
         raise EpisodeError(f"{where}: 'goals' must be a non-empty list of {{\"position\": [x, y, z]}}")
@@ -181,29 +272,77 @@ def episode_from_dict(record: Any, where: str = "episode") -> Episode:
     for k, goal in enumerate(goals):
         if not isinstance(goal, dict) or "position" not in goal:
             raise EpisodeError(f"{where}: goals[{k}] must have a 'position'")
-        parsed_goals.append({"position": _vector(goal["position"], 3, f"{where}: goals[{k}].position")})
-    info = record.get("info", {})
-    if not isinstance(info, dict):
-        raise EpisodeError(f"{where}: 'info' must be a mapping")
-    pose = record.get("goal_image_pose")
+        parsed_goals.append({"position": pose_of.position(goal["position"], f"goals[{k}].position")})
+    if math.dist(start[:2], parsed_goals[0]["position"][:2]) < MIN_START_GOAL_DISTANCE:
+        raise EpisodeError(f"{where}: the start is on the goal (closer than {MIN_START_GOAL_DISTANCE} m); "
+                           "an episode needs a start away from its goal")
+    _check_info(info, where)
+    pose = info.get("goal_image_pose", record.get("goal_image_pose"))
+    label = "info.goal_image_pose" if "goal_image_pose" in info else "'goal_image_pose'"
     parsed_pose = None
     if pose is not None:
         if not isinstance(pose, dict) or "position" not in pose or "rotation" not in pose:
-            raise EpisodeError(f"{where}: 'goal_image_pose' must have 'position' and 'rotation'")
+            raise EpisodeError(f"{where}: {label} must have 'position' and 'rotation'")
         parsed_pose = {
-            "position": _vector(pose["position"], 3, f"{where}: goal_image_pose.position"),
-            "rotation": _vector(pose["rotation"], 4, f"{where}: goal_image_pose.rotation"),
+            "position": pose_of.position(pose["position"], f"{label}.position"),
+            "rotation": pose_of.rotation(pose["rotation"], f"{label}.rotation"),
         }
-        _check_yaw_quaternion(parsed_pose["rotation"], f"{where}: goal_image_pose.rotation")
     return Episode(
         episode_id=str(record["episode_id"]),
         scene_id=record["scene_id"],
         start_position=start,
         start_rotation=rotation,
         goals=parsed_goals,
-        info=dict(info),
+        info={k: v for k, v in info.items() if k not in ("goal_image_pose", FRAME_KEY)},
         goal_image_pose=parsed_pose,
     )
+
+
+class _PoseReader:
+    """Positions and yaw quaternions of one record, checked in ``frame`` and returned in autonav's."""
+
+    def __init__(self, frame: str, where: str) -> None:
+        self.habitat = frame == HABITAT_FRAME
+        self.where = where
+
+    def position(self, value: Any, field_name: str) -> list[float]:
+        p = _vector(value, 3, f"{self.where}: {field_name}")
+        return from_habitat_position(p) if self.habitat else p
+
+    def rotation(self, value: Any, field_name: str) -> list[float]:
+        q = _vector(value, 4, f"{self.where}: {field_name}")
+        _check_yaw_quaternion(q, f"{self.where}: {field_name}", axis=1 if self.habitat else 2)
+        return from_habitat_rotation(q) if self.habitat else q
+
+
+def _frame_of(value: Any, where: str) -> str:
+    if value not in FRAMES:
+        raise EpisodeError(f"{where}: unknown frame {value!r} (known: {', '.join(FRAMES)})")
+    return str(value)
+
+
+def _check_info(info: dict[str, Any], where: str) -> None:
+    """The ``info`` keys autonav reads: a known band, non-negative finite distances."""
+    if "difficulty" in info and info["difficulty"] not in BANDS:
+        raise EpisodeError(f"{where}: info.difficulty {info['difficulty']!r} is not a band "
+                           f"(known: {', '.join(BANDS)})")
+    for key in ("geodesic_distance", "euclidean_distance"):
+        value = info.get(key)
+        if value is not None and not (
+            isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value >= 0
+        ):
+            raise EpisodeError(f"{where}: info.{key} must be a non-negative finite number, got {value!r}")
+
+
+def _check_depth(value: Any, limit: int, where: str) -> None:
+    """Refuse JSON nested deeper than ``limit`` (iteratively, so the check itself cannot overflow the stack)."""
+    stack: list[tuple[Any, int]] = [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        if depth > limit:
+            raise EpisodeError(f"{where}: nested deeper than {limit} levels")
+        children = item.values() if isinstance(item, dict) else item if isinstance(item, list) else ()
+        stack.extend((child, depth + 1) for child in children if isinstance(child, (dict, list)))
 
 
 def validate_episodes(
@@ -246,10 +385,19 @@ def _vector(value: Any, length: int, where: str) -> list[float]:
     return [float(v) for v in value]
 
 
-def _check_yaw_quaternion(q: Sequence[float], where: str) -> None:
+def _check_yaw_quaternion(q: Sequence[float], where: str, axis: int = 2) -> None:
+    """A unit quaternion about the vertical axis: +z (``axis=2``, autonav) or +y (``axis=1``, Habitat)."""
     norm = math.sqrt(sum(v * v for v in q))
-    if abs(norm - 1.0) > 1e-3 or abs(q[0]) > 1e-3 or abs(q[1]) > 1e-3:
-        raise EpisodeError(f"{where}: expected a unit quaternion about +z [0, 0, qz, qw], got {list(q)}")
+    others = [i for i in range(3) if i != axis]
+    if abs(norm - 1.0) <= 1e-3 and all(abs(q[i]) <= 1e-3 for i in others):
+        return
+    if axis == 2:
+        hint = ""
+        if abs(norm - 1.0) <= 1e-3 and abs(q[0]) <= 1e-3 and abs(q[2]) <= 1e-3:
+            hint = f" (this one is about +y: a Habitat y-up file needs \"{FRAME_KEY}\": \"{HABITAT_FRAME}\")"
+        raise EpisodeError(f"{where}: expected a unit quaternion about +z [0, 0, qz, qw], got {list(q)}{hint}")
+    raise EpisodeError(f"{where}: expected a unit quaternion about +y [0, qy, 0, qw] (Habitat's y-up frame), "
+                       f"got {list(q)}")
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -9,8 +9,25 @@ Definitions follow the papers the numbers are compared against:
   clipped at 0, where ``d_T`` is the final geodesic distance to the goal and ``d_0 = l``. It rewards
   progress even when the episode fails.
 
+Against habitat-lab 0.3.x's own measures (``habitat/tasks/nav/nav.py``: ``Success``, ``SPL``, ``SoftSPL``)
+SPL and SoftSPL agree to 1e-16 on replayed trajectories. The edge cases, decided here:
+
+* **Success with STOP** (``use_stop=True``, ImageNav's default): Habitat's definition exactly, 1 iff STOP is
+  called with the geodesic distance to the goal ``d_T < r`` (strict), else 0; reaching the goal and
+  never calling STOP is a failure.
+* **Success without STOP** (``use_stop=False``, the paper's PointNav setting) has no Habitat counterpart:
+  the episode ends in success on the first step with ``d < r``. It equals Habitat's Success for an agent
+  whose STOP an oracle calls on that step, so these numbers are higher than (and must not be compared
+  with) Habitat PointNav numbers, which need the agent's own STOP.
+* **d_0 = 0** (start on the goal): Habitat divides by ``d_0`` and raises in SoftSPL (SPL gives 0 for any
+  movement and 0/0 without). Here both SPL and SoftSPL are the episode's success (1 or 0): with nothing
+  to walk every successful path is optimal, and there is no progress to give soft credit for. Episode
+  files refuse a start on the goal (:data:`autonav.episodes.MIN_START_GOAL_DISTANCE`), so this only
+  concerns episodes built in code.
+
 :class:`MetricTracker` keeps the running values during an episode (the environments put them in
-``info``); :func:`aggregate` turns per-episode records into means with 95% confidence intervals.
+``info``); :func:`aggregate` turns per-episode records into means with 95% confidence intervals: Wilson's
+score interval for the proportion ``success`` (always inside [0, 1]), Student's t for the others.
 """
 
 from __future__ import annotations
@@ -23,6 +40,8 @@ from typing import Any
 
 import numpy as np
 
+#: Metrics that are proportions of episodes: :func:`aggregate` gives them Wilson's interval.
+PROPORTION_METRICS: frozenset[str] = frozenset({"success"})
 #: Metrics that :func:`aggregate` summarises (in this order).
 AGGREGATED_METRICS: tuple[str, ...] = (
     "success",
@@ -45,10 +64,13 @@ def spl(success: bool, shortest_path: float, path_length: float) -> float:
     return float(shortest_path / max(path_length, shortest_path))
 
 
-def soft_spl(final_distance: float, start_distance: float, path_length: float) -> float:
-    """Habitat's SoftSPL, ``max(0, 1 - d_T / d_0) * d_0 / max(p, d_0)``; credit for partial progress."""
+def soft_spl(final_distance: float, start_distance: float, path_length: float, *, success: bool = False) -> float:
+    """Habitat's SoftSPL, ``max(0, 1 - d_T / d_0) * d_0 / max(p, d_0)``; credit for partial progress.
+
+    At ``d_0 = 0``, where Habitat's formula divides by zero, it is ``success`` (1.0 or 0.0), as SPL is.
+    """
     if start_distance <= 0.0:
-        return 1.0
+        return float(bool(success))
     soft_success = max(0.0, 1.0 - final_distance / start_distance)
     return float(soft_success * start_distance / max(path_length, start_distance))
 
@@ -137,7 +159,7 @@ class MetricTracker:
             scene_id=self.scene_id,
             success=self.success,
             spl=spl(self.success, self.start_distance, self.path_length),
-            soft_spl=soft_spl(self.distance, self.start_distance, self.path_length),
+            soft_spl=soft_spl(self.distance, self.start_distance, self.path_length, success=self.success),
             distance_to_goal=self.distance,
             path_length=self.path_length,
             geodesic_distance=self.start_distance,
@@ -168,6 +190,28 @@ def mean_ci95(values: Iterable[float]) -> dict[str, float]:
     return {"mean": mean, "ci95": half, "low": mean - half, "high": mean + half, "std": std, "n": n}
 
 
+def proportion_ci95(values: Iterable[float]) -> dict[str, float]:
+    """Proportion of 0/1 ``values`` with Wilson's 95% score interval; the keys of :func:`mean_ci95`.
+
+    The t interval of a proportion leaves [0, 1] for small or lopsided samples (-0.55 for 1 success in 3);
+    Wilson's stays inside, is defined from n = 1, and is not degenerate at 0 or n successes. It is not
+    symmetric about the mean: ``low`` and ``high`` are its ends and ``ci95`` half its width.
+    """
+    arr = np.asarray(list(values), dtype=np.float64)
+    n = int(arr.size)
+    if n == 0:
+        return {"mean": math.nan, "ci95": math.nan, "low": math.nan, "high": math.nan, "std": math.nan, "n": 0}
+    if not np.isin(arr, (0.0, 1.0)).all():
+        raise ValueError("proportion_ci95: expected values of 0 or 1")
+    from scipy.stats import binomtest  # scipy's Wilson interval; metrics stays importable without it until here
+
+    p = float(arr.mean())
+    interval = binomtest(int(arr.sum()), n).proportion_ci(confidence_level=0.95, method="wilson")
+    low, high = max(0.0, float(interval.low)), min(1.0, float(interval.high))
+    std = float(arr.std(ddof=1)) if n > 1 else math.nan
+    return {"mean": p, "ci95": (high - low) / 2, "low": low, "high": high, "std": std, "n": n}
+
+
 def aggregate(records: Sequence[EpisodeMetrics | Mapping[str, Any]]) -> dict[str, dict[str, float]]:
     """Summarise per-episode records: ``{metric: {"mean", "ci95", "low", "high", "std", "n"}}``.
 
@@ -178,7 +222,7 @@ def aggregate(records: Sequence[EpisodeMetrics | Mapping[str, Any]]) -> dict[str
     for name in AGGREGATED_METRICS:
         values = [float(row[name]) for row in rows if name in row]
         if values or not rows:
-            summary[name] = mean_ci95(values)
+            summary[name] = proportion_ci95(values) if name in PROPORTION_METRICS else mean_ci95(values)
     return summary
 
 

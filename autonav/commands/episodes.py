@@ -2,10 +2,13 @@
 
     autonav episodes --split val --num 500 --out episodes/val.json.gz [--seed 0] [--bands easy,medium,hard]
     autonav episodes --split test --num 100 --scene-offset 500 --out episodes/fresh_test.json.gz
+    autonav episodes --split val --num 500 --habitat-frame --out episodes/val_habitat.json.gz
     autonav episodes --check episodes/val.json.gz
 
 The file records the scenes it uses (``scenes``) and how it was generated (``generator``), so that a
 held-out set can be checked against another; ``--scene-offset`` starts past the scenes another set used.
+Every file loads unchanged in habitat-lab's ``PointNavDatasetV1`` (docs/interop.md); ``--habitat-frame``
+writes its poses in Habitat's y-up frame, and ``--check`` (like every reader here) converts them back.
 """
 
 from __future__ import annotations
@@ -17,7 +20,9 @@ from pathlib import Path
 from tqdm import tqdm
 
 from autonav.episodes import (
+    AUTONAV_FRAME,
     BANDS,
+    HABITAT_FRAME,
     MIN_GEODESIC_RATIO,
     STRAIGHT_KEEP_FRACTION,
     Episode,
@@ -53,11 +58,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"fraction of episodes allowed to be near-straight, geodesic/Euclidean < {MIN_GEODESIC_RATIO} "
         f"(default: {STRAIGHT_KEEP_FRACTION})",
     )
+    p.add_argument("--habitat-frame", action="store_true",
+                   help="write poses in Habitat's frame (y up, yaw about +y, quaternions [x, y, z, w]) instead of "
+                   "autonav's z-up frame; the file says so and every autonav reader converts it back")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.check is not None:
+        if args.habitat_frame:
+            raise EpisodeError("--habitat-frame: only with --out (--check reads the frame from the file)")
         episodes = load_episodes(args.check)
         print(f"{args.check}: {len(episodes)} valid episodes; {_describe(episodes)}")
         return 0
@@ -78,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
         )
     generator = {"split": args.split, "seed": args.seed, "bands": bands, "episodes_per_scene": args.episodes_per_scene,
                  "scene_offset": args.scene_offset, "straight_fraction": args.straight_fraction}
-    save_episodes(args.out, episodes, generator=generator)
+    frame = HABITAT_FRAME if args.habitat_frame else AUTONAV_FRAME
+    save_episodes(args.out, episodes, generator=generator, frame=frame)
     print(f"wrote {args.out}: {len(episodes)} episodes; {_describe(episodes)}")
     return 0
 
@@ -87,7 +98,8 @@ def _describe(episodes: list[Episode]) -> str:
     bands = Counter(str(ep.info.get("difficulty", "?")) for ep in episodes)
     straight = sum(
         1 for ep in episodes
-        if ep.info.get("euclidean_distance") and ep.info["geodesic_distance"] / ep.info["euclidean_distance"] < MIN_GEODESIC_RATIO
+        if ep.info.get("euclidean_distance") and ep.info.get("geodesic_distance") is not None
+        and ep.info["geodesic_distance"] / ep.info["euclidean_distance"] < MIN_GEODESIC_RATIO
     )
     band_text = ", ".join(f"{k} {v}" for k, v in sorted(bands.items()))
     ids = scene_ids_of(episodes)

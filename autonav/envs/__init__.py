@@ -12,6 +12,9 @@ first. Importing this package is cheap: it registers the ids by their entry-poin
 environment classes (PyBullet, the simulator) only when one is built or named, so :func:`register_envs`
 may run from anywhere (``import autonav``) without slowing it down.
 
+``SB3ImageObservations`` (``autonav/PointNav-SB3-v0``, ``autonav/ImageNav-SB3-v0``) is the variant for
+stable-baselines3: every image key uint8 ``H x W x C``, as SB3's checker and image policies expect.
+
 The environments enforce their own step limit (``max_steps`` in the config), so they are registered
 without gymnasium's ``TimeLimit`` wrapper.
 """
@@ -27,11 +30,16 @@ if TYPE_CHECKING:
     from autonav.envs.config import ImageNavConfig, NavTaskConfig, PointNavConfig, RewardConfig, SensorConfig
     from autonav.envs.imagenav import IMAGEGOAL_KEY, ImageNavEnv
     from autonav.envs.pointnav import POINTGOAL_KEY, PointNavEnv
+    from autonav.envs.sb3_ready import SB3ImageObservations
 
 ENV_IDS: dict[str, str] = {
     "autonav/PointNav-v0": "autonav.envs.pointnav:PointNavEnv",
     "autonav/ImageNav-v0": "autonav.envs.imagenav:ImageNavEnv",
+    "autonav/PointNav-SB3-v0": "autonav.envs.sb3_ready:make_pointnav",
+    "autonav/ImageNav-SB3-v0": "autonav.envs.sb3_ready:make_imagenav",
 }
+"""The ``-SB3`` ids are the same tasks with uint8 image observations (:class:`SB3ImageObservations`), on
+which SB3's ``check_env`` is silent; the plain ids keep float depth for autonav's own encoders."""
 
 
 def register_envs() -> None:
@@ -55,6 +63,7 @@ _EXPORTS: dict[str, str] = {
     "PointNavConfig": "autonav.envs.config",
     "PointNavEnv": "autonav.envs.pointnav",
     "RewardConfig": "autonav.envs.config",
+    "SB3ImageObservations": "autonav.envs.sb3_ready",
     "SensorConfig": "autonav.envs.config",
     "polar_goal": "autonav.envs.base",
 }
