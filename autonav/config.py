@@ -15,9 +15,12 @@ stay code there and raise :class:`ConfigValueError`, which :func:`from_dict` re-
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import math
 import types
 import typing
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
 
@@ -29,6 +32,15 @@ T = TypeVar("T")
 
 BOUNDS = "autonav.bounds"
 """The ``dataclasses.field`` metadata key under which :func:`bounded` stores a field's :class:`Bounds`."""
+
+MAX_MAGNITUDE = 1e9
+"""The largest value a bounded field without an upper bound admits. Why a cap at all: no count, rate or
+weight of this framework is near a billion, so ``iterations: 1e30`` or ``weight_decay: 1e308`` is a typo
+that would otherwise run until killed or train to NaN."""
+
+SEED_MAX = 2**32 - 1
+"""Seeds lie in ``[0, SEED_MAX]``: numpy's ``SeedSequence`` refuses negative seeds and torch refuses seeds
+past 64 bits (a seed is also combined with offsets), so the range is checked where a seed is given."""
 
 
 class ConfigValueError(ConfigError, ValueError):
@@ -48,7 +60,8 @@ class Bounds:
     """The interval a numeric config field must lie in (at most one lower and one upper bound).
 
     ``integer`` also requires an ``int`` that is not a bool (for fields that checked their type by hand).
-    NaN lies in no interval, so a bounded field refuses it.
+    NaN lies in no interval, and a bounded field refuses +-inf and values past :data:`MAX_MAGNITUDE` when it
+    has no upper bound of its own (see :meth:`problem`).
     """
 
     ge: float | None = None
@@ -62,6 +75,19 @@ class Bounds:
             raise ValueError(f"{self}: give at most one of ge/gt and one of le/lt")
 
     def admits(self, value: Any) -> bool:
+        return self.problem(value) is None and self._inside(value)
+
+    def problem(self, value: Any) -> str | None:
+        """Why a number is refused whatever the interval says: not finite, or absurdly large; else None."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return None
+        if isinstance(value, float) and not math.isfinite(value):
+            return "a finite number"
+        if self.le is None and self.lt is None and abs(value) > MAX_MAGNITUDE:
+            return f"at most {int(MAX_MAGNITUDE):,} (a larger value is surely a typo)"
+        return None
+
+    def _inside(self, value: Any) -> bool:
         if self.integer and (isinstance(value, bool) or not isinstance(value, int)):
             return False
         try:
@@ -94,6 +120,32 @@ def bounded(default: T, *, ge: float | None = None, gt: float | None = None, le:
     return dataclasses.field(default=default, metadata={BOUNDS: Bounds(ge, gt, le, lt, integer)})
 
 
+def check_bands(bands: Sequence[str], known: Sequence[str]) -> None:
+    """Refuse an empty band list or an unknown band under its own index (``bands[1]``), which
+    :func:`from_dict` and :func:`load_config` prefix with the section and the file: ``c.yaml: demos.bands[1]``."""
+    if not bands:
+        raise ConfigValueError("bands", f"expected a non-empty subset of {list(known)}, got []")
+    for i, band in enumerate(bands):
+        if band not in known:
+            raise ConfigValueError(f"bands[{i}]", f"unknown difficulty band {band!r} (known: {', '.join(known)})")
+
+
+def seed_field(default: int = 0) -> int:
+    """A seed field: an int in ``[0, SEED_MAX]`` (why the range: :data:`SEED_MAX`)."""
+    return bounded(default, ge=0, le=SEED_MAX, integer=True)
+
+
+def seed_argument(text: str) -> int:
+    """argparse ``type`` of a ``--seed`` flag: an int in ``[0, SEED_MAX]``, else one line with the range."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(f"expected an integer seed in [0, {SEED_MAX}], got {text!r}")
+    return value
+
+
 def check_bounds(obj: Any) -> None:
     """Raise :class:`ConfigValueError` for the first field of dataclass ``obj`` outside its :func:`bounded` range.
 
@@ -113,6 +165,8 @@ def _bound_problem(field: dataclasses.Field, value: Any) -> str | None:
     if value is None and nullable:
         return None
     got = repr(value) if isinstance(value, str) else str(value)
+    if bounds.problem(value) is not None:
+        return f"expected {bounds.problem(value)}, got {got}"
     return f"expected {bounds.describe()}{' or null' if nullable else ''}, got {got}"
 
 
@@ -193,7 +247,7 @@ def from_dict(cls: type[T], data: Any, prefix: str = "") -> T:
         raise ConfigError(f"{prefix or '<root>'}: expected a mapping, got {_describe(data)}")
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - set(fields))
+    unknown = sorted(set(data) - set(fields), key=str)  # keys may mix ints and strings ({7: 1, zzz: 1})
     if unknown:
         key = _join(prefix, str(unknown[0]))
         raise ConfigError(f"{key}: unknown key (known: {', '.join(sorted(fields))})")
@@ -327,7 +381,10 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{key}: expected float, got {_describe(value)}")
-        return float(value)
+        try:
+            return float(value)
+        except OverflowError:  # an int past float range, e.g. 10**400
+            raise ConfigError(f"{key}: expected a finite number, got an integer of {len(str(value))} digits") from None
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"{key}: expected str, got {_describe(value)}")

@@ -30,3 +30,11 @@ class CheckpointError(AutonavError):
 
 class RunFolderError(AutonavError):
     """An output folder is in use by another run, or holds something other than the run asked for."""
+
+
+class OutputError(AutonavError):
+    """An output path cannot or must not be written: a read-only folder, a device, a symlink, a full disk."""
+
+
+class TrainingError(AutonavError):
+    """Training cannot go on: its loss became NaN or infinite (the stage is left unfinished, to resume or redo)."""

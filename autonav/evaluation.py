@@ -16,6 +16,10 @@ environment settings must then be picklable. Records come back in the order of t
 the policy makes one batched forward for all of them per step (a :class:`BatchPolicy`). Episodes go to
 the envs as they free up (:class:`~autonav.envs.episode_queue.EpisodeQueueEnv`), so one long episode does
 not hold up a whole chunk.
+
+:class:`EvalRun` and :class:`Evaluation` are the contract between `autonav eval` and an agent kind
+(:mod:`autonav.agents`): the settings every kind shares, and what a kind's evaluator returns. They live here,
+below the kinds' packages, so that a kind's evaluator implements them without importing the registry.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal, Protocol
 
 import numpy as np
@@ -69,6 +74,40 @@ class EvalResult:
     records: list[EpisodeMetrics]
     summary: dict[str, dict[str, float]]
     trajectories: dict[str, list[tuple[float, float, float]]] | None = None
+
+
+@dataclass(frozen=True)
+class EvalRun:
+    """The `autonav eval` settings every agent kind shares."""
+
+    checkpoint: str
+    split: str = "test"
+    deterministic: bool | None = None
+    """``--deterministic`` (True), ``--sampled`` (False) or neither (None: the kind's default rule)."""
+    seed: int = 0
+    workers: int = 2
+    maps: int = 4
+
+
+class Evaluation(Protocol):
+    """One agent set up for `autonav eval` (options checked); the command supplies episodes and writes the report."""
+
+    label: str
+    """Legend of the SPL-vs-distance plot."""
+    mode: str
+    """``deterministic`` or ``sampled``."""
+
+    def run(self, episodes: Sequence[Any], progress: Callable[[int], None] | None) -> EvalResult:
+        """Score the agent on ``episodes``."""
+
+    def pictures(self, episodes: Sequence[Any], result: EvalResult, out: Path) -> dict[str, list[str]]:
+        """Draw the kind's pictures next to ``out`` (results.json); ``{"maps": [...]}`` or ``{"graphs": [...]}``."""
+
+    def fields(self, result: EvalResult) -> dict[str, Any]:
+        """The kind's own results.json fields (architecture, stage, mode, ...)."""
+
+    def console(self, result: EvalResult, num_episodes: int, seconds: float, load: Any) -> tuple[str, list[str]]:
+        """The console's first line and the lines after the table."""
 
 
 def make_env(task: Task = "pointnav", config: NavTaskConfig | None = None, split: str = "val", **kwargs: Any) -> NavEnv:
@@ -399,7 +438,7 @@ class ExpertPolicy:
 class RandomActions:
     """Uniformly random motion actions, seeded per episode: the untrained floor of Table 1.
 
-    Here rather than in benchmarks/compare.py so evaluation workers can unpickle it from any parent
+    Here rather than in benchmarks/evidence/compare.py so evaluation workers can unpickle it from any parent
     (a Ray worker's ``__main__`` is not the script).
     """
 

@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from autonav.auxiliary.config import AuxiliaryConfig, FramesConfig
-from autonav.config import from_dict, load_config, load_yaml
+from autonav.config import from_dict, load_config, load_yaml, seed_field
 from autonav.errors import ConfigError
 from autonav.policy.config import DemoConfig
 from autonav.retrain.config import RetrainConfig
@@ -45,7 +45,7 @@ from autonav.topological.config import TopologicalConfig
 class ExperimentConfig:
     """A whole experiment: data collection, Stage 1 (auxiliary), Stage 2 (BC search) and the retrains."""
 
-    seed: int = 0
+    seed: int = seed_field()
     """Fixes every random choice of every stage (copied into the stages' own seeds)."""
     sim: SimConfig = field(default_factory=SimConfig)
     """Camera and agent (image size, FOV, step sizes) for every stage."""
@@ -71,12 +71,13 @@ def config_difference(saved: object, config: ExperimentConfig) -> tuple[str, Any
     schema refuses is compared as it is, so the answer still names a key.
     """
     from autonav.config import first_difference, to_dict
+    from autonav.utils.json_data import json_plain
 
-    current = _plain(to_dict(config))
+    current = json_plain(to_dict(config), default=str)
     try:
-        before = _plain(to_dict(from_dict(ExperimentConfig, saved)))
+        before = json_plain(to_dict(from_dict(ExperimentConfig, saved)), default=str)
     except (ConfigError, TypeError, ValueError):
-        before = _plain(saved) if isinstance(saved, dict) else saved
+        before = json_plain(saved, default=str) if isinstance(saved, dict) else saved
     if not isinstance(before, dict):
         return ("<root>", before, current)
     return first_difference(before, current)
@@ -85,13 +86,6 @@ def config_difference(saved: object, config: ExperimentConfig) -> tuple[str, Any
 def same_config(saved: object, config: ExperimentConfig) -> bool:
     """Whether a run folder's saved ``config.yaml`` (plain data) describes ``config``."""
     return config_difference(saved, config) is None
-
-
-def _plain(obj: Any) -> Any:
-    """JSON round trip: tuples become lists, as YAML reads them back."""
-    import json
-
-    return json.loads(json.dumps(obj, default=str))
 
 
 def load_experiment_config(path: str | Path, overrides: Sequence[str] = ()) -> ExperimentConfig:

@@ -1,4 +1,4 @@
-# The budget of benchmarks/navigation_quality.py and benchmarks/compare.py (the seed's Table 1 on our world):
+# The budget of benchmarks/evidence/compare.py (the seed's Table 1 on our world, and the retrain protocol's measurement):
 # one agent's whole retrain (aux -> BC -> DAgger -> PPO) in at most 30 minutes on a quiet 2-core CPU, with
 # 500-step episodes as in the seed. Stage 1 and the demonstrations follow the calibration run that first
 # reached test SPL 0.62 with BC alone (8,192 frames, 700 steps; 1,200 demonstrations over 120 scenes);

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import torch
+import yaml
 from torch import nn
 
 
@@ -27,15 +28,10 @@ class TinyEncoder(nn.Module):
         return FakeOutput(fmap, fmap.mean(dim=(2, 3)))
 
 
-TINY_SEARCH: dict = {
-    "seed": 3,
-    "sim": {"width": 32, "height": 32},
-    "encoder": {"space": "S", "feature_dim": 32},
-    "frames": {"train_scenes": 1, "train_frames": 96, "val_scenes": 1, "val_frames": 32, "workers": 1},
-    "auxiliary": {"iterations": 6, "batch_size": 4, "checkpoint_every": 3, "log_every": 3, "eval_frames": 16,
-                  "decoder_width": 8, "head_hidden": 16, "progress": False},
-    "demos": {"episodes": 6, "scenes": 2, "workers": 1, "max_steps": 60, "bands": ["easy"]},
-}
+TINY_CONFIG = Path(__file__).resolve().parent / "data" / "tiny.yaml"
+"""The tiny experiment as a file: its search sections and a ``retrain:`` section (``tests/test_retrain.py``'s
+``TINY``); ``benchmarks/tools/ray_fault.py`` reads the same file."""
+TINY_SEARCH: dict = {k: v for k, v in yaml.safe_load(TINY_CONFIG.read_text()).items() if k != "retrain"}
 """An experiment config small enough for a test: 32x32 images, a handful of frames, episodes and steps."""
 
 

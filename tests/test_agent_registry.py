@@ -11,10 +11,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from autonav.agents import TaskSpec, agent_kinds, get_agent_kind, kind_of_checkpoint, option, register_agent
+from autonav.agents import agent_kinds, get_agent_kind, kind_of_checkpoint, option, register_agent
 from autonav.agents.registry import UnknownAgentError
 from autonav.cli import main
 from autonav.config import from_dict, to_dict
+from autonav.envs.task import TaskSpec
 from autonav.errors import CheckpointError
 from autonav.experiment import ExperimentConfig
 from autonav.search_space import baseline_architecture
@@ -199,6 +200,7 @@ def _no_experiment_config(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(ExperimentConfig, "__init__", refuse)
 
 
+@pytest.mark.slow
 def test_eval_of_a_gru_agent_never_builds_an_experiment_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     path = save_tiny_agent(tmp_path / "agent.pt", max_steps=8)  # format 2
     tree = json.loads(json.dumps(to_dict(ExperimentConfig(sim=SimConfig(width=32, height=32)))))

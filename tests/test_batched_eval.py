@@ -16,6 +16,8 @@ from autonav.retrain.evaluate import evaluate_agent, make_episodes, task_config
 from autonav.sim.simulator import SimConfig
 from test_eval import tiny_agent, tiny_config
 
+pytestmark = pytest.mark.slow  # many evaluations in worker processes: skipped by scripts/test.sh --fast
+
 
 def test_queue_env_plays_the_assigned_episode_then_idles() -> None:
     config = PointNavConfig(sim=SimConfig(width=32, height=32), max_steps=5)

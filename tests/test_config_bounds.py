@@ -84,8 +84,11 @@ def test_null_integer_and_nan() -> None:
     for bad in (2.5, True):
         with pytest.raises(ConfigValueError, match=r"^layers: expected an int >= 1, got"):
             Toy(layers=bad)  # type: ignore[arg-type]
-    with pytest.raises(ConfigValueError, match="rate: expected > 0, got nan"):
-        Toy(rate=math.nan)
+    for bad in (math.nan, math.inf):  # gt=0 admitted inf before issue 28
+        with pytest.raises(ConfigValueError, match=f"rate: expected a finite number, got {bad}"):
+            Toy(rate=bad)
+    with pytest.raises(ConfigValueError, match="rate: expected at most 1,000,000,000"):
+        Toy(rate=1e308)
     with pytest.raises(ConfigValueError, match="rate: expected > 0, got 'fast'"):
         Toy(rate="fast")  # type: ignore[arg-type]
 

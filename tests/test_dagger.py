@@ -24,6 +24,8 @@ from autonav.sim.splits import parse_scene_id
 from autonav.utils.checkpoint import load_checkpoint
 from stand_ins import TINY_SEARCH
 
+pytestmark = pytest.mark.slow  # a whole aux -> BC -> DAgger retrain: skipped by scripts/test.sh --fast
+
 ROUNDS, EPISODES = 2, 3
 DAGGER_STEPS = 12  # below the retrain's 30-step limit: rollouts stop here
 TINY = {
@@ -185,7 +187,7 @@ def test_dagger_without_bc_is_refused(run: dict[str, Path], capsys) -> None:
     ({"beta_decay": -0.1}, "beta_decay: expected a value in [0, 1]"),
     ({"workers": -1}, "retrain.dagger.workers: expected >= 0, got -1"),
     ({"envs": -2}, "retrain.dagger.envs: expected >= 0, got -2"),
-    ({"bands": ["far"]}, "bands: expected a non-empty subset"),
+    ({"bands": ["far"]}, "retrain.dagger.bands[0]: unknown difficulty band 'far'"),
     ({"lr": 0}, "lr: expected > 0"),
     ({"keep": "first"}, "retrain.dagger.keep"),
 ])
@@ -263,3 +265,33 @@ def test_batched_collection_gives_the_per_shard_collectors_data(run: dict[str, P
         np.testing.assert_allclose(serial["feature"], batched["feature"], atol=1e-5)
         np.testing.assert_array_equal(serial_outcomes, batched_outcomes)
         assert 0.0 < batched_outcomes[:, 4].mean() < 1.0  # both the expert and the learner acted
+
+
+def test_deleted_or_torn_round_data_are_collected_again_on_resume(run: dict[str, Path]) -> None:
+    """Issue 28, item 5.4: a finished round whose data/ was deleted, or whose shard was truncated, re-collects
+    it on --resume (same collector, same spec: the same data) instead of a FileNotFoundError/BadZipFile."""
+    out = run["root"] / "torn"
+    shutil.copytree(run["out"], out)
+    shutil.rmtree(out / "dagger" / "round_01" / "data")
+    shard = out / "dagger" / "round_02" / "data" / "shard_00000.npz"
+    shard.write_bytes(shard.read_bytes()[: shard.stat().st_size // 2])
+    for name in ("agent.pt", "dagger/agent.pt"):
+        (out / name).unlink()
+    assert retrain(run["config"], run["arch"], out, "--stages", "dagger", "--resume") == 0
+    for r in ("round_01", "round_02"):
+        again, before = shard_arrays(out / "dagger" / r), shard_arrays(run["out"] / "dagger" / r)
+        assert all(np.array_equal(again[k], before[k]) for k in before)
+    reference = load_checkpoint(run["out"] / "dagger" / "agent.pt")["policy"]
+    resumed = load_checkpoint(out / "dagger" / "agent.pt")["policy"]
+    assert all(torch.equal(reference[k], resumed[k]) for k in reference)
+
+
+def test_a_round_without_data_or_collector_names_the_folder_to_delete(run: dict[str, Path], capsys) -> None:
+    out = run["root"] / "no-collector"
+    shutil.copytree(run["out"], out)
+    shutil.rmtree(out / "dagger" / "round_01" / "data")
+    (out / "dagger" / "round_01" / "collector.pt").unlink()
+    (out / "dagger" / "agent.pt").unlink()
+    assert retrain(run["config"], run["arch"], out, "--stages", "dagger", "--resume") == 2
+    err = one_line_error(capsys)
+    assert f"delete {out / 'dagger' / 'round_01'} and run again with --resume" in err

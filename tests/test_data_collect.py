@@ -135,6 +135,7 @@ def test_other_provenance_is_a_one_line_error_naming_the_key(reference: FrameSha
     assert FrameShards(reference.root).provenance == PROVENANCE  # nothing was overwritten
 
 
+@pytest.mark.slow
 def test_one_and_two_workers_give_the_same_files(reference: FrameShards, tmp_path: Path) -> None:
     two = collect_shards(tmp_path / "two", jobs(), PROVENANCE, make, summarise=summarise, image_size=(2, 2),
                          workers=2)
@@ -215,6 +216,7 @@ def test_refusals_name_the_folder_or_file(reference: FrameShards, tmp_path: Path
                        make, resume=True)
 
 
+@pytest.mark.slow
 def test_pool_workers_run_one_thread_and_leave_ctrl_c_to_the_parent(tmp_path: Path) -> None:
     store = collect_shards(tmp_path, [ShardJob(j, (shard_file(j),)) for j in range(3)], PROVENANCE, make_threads,
                            workers=2)

@@ -322,6 +322,7 @@ def test_ranks_stay_identical_rank0_writes_and_both_resume(tmp_path: Path) -> No
     assert load_checkpoint(tmp_path / "b" / CHECKPOINT_NAME)["update"] == 3
 
 
+@pytest.mark.slow
 def test_preemption_cuts_the_straggler_short(tmp_path: Path) -> None:
     _spawn(_preempt_worker, str(tmp_path))
     fast, slow = (torch.load(tmp_path / f"preempt{r}.pt", weights_only=False) for r in range(WORLD))

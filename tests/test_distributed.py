@@ -20,6 +20,8 @@ from autonav.utils import distributed as D
 WORLD = 2
 ENV = ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")
 
+pytestmark = pytest.mark.slow  # torchrun-style process groups: skipped by scripts/test.sh --fast
+
 
 def _free_port() -> int:
     with socket.socket() as s:

@@ -21,6 +21,8 @@ from autonav.utils import distributed as D
 CONFIG = dict(iterations=8, chunk_len=4, lanes=4, checkpoint_every=3, log_every=1, prev_action_dropout=0.2,
               inflection_weighting=True, blocked_weight=2.0)
 
+pytestmark = pytest.mark.slow  # two ranks train: skipped by scripts/test.sh --fast
+
 
 def _demos() -> DemoSet:
     rng = np.random.default_rng(0)

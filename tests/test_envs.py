@@ -222,6 +222,7 @@ def test_sampled_episodes_are_seeded_and_scenes_cached() -> None:
     env.close()
 
 
+@pytest.mark.slow
 def test_subproc_vec_env_same_step_autoreset(episodes: list[Episode]) -> None:
     from functools import partial
 

@@ -17,7 +17,6 @@ from autonav.metrics import EpisodeMetrics
 from autonav.retrain.agent import TrainedAgent, load_agent, new_policy, save_agent
 from autonav.retrain.evaluate import (
     evaluate_agent,
-    json_safe,
     make_episodes,
     summarize,
     task_config,
@@ -27,6 +26,7 @@ from autonav.experiment import ExperimentConfig
 from autonav.search_space import Architecture, baseline_architecture, build_encoder
 from autonav.sim.simulator import SimConfig
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
+from autonav.utils.json_data import json_safe
 
 
 def record(i: int, band: str, success: bool, spl: float, geodesic: float, collisions: int = 0) -> EpisodeMetrics:
@@ -84,6 +84,7 @@ def tiny_agent(tmp_path: Path, arch: Architecture | None = None) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_eval_command_end_to_end_parallel_equals_serial(tmp_path: Path, capsys) -> None:
     path = tiny_agent(tmp_path)
     out = tmp_path / "res" / "results.json"

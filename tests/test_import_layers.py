@@ -1,31 +1,40 @@
-"""The import-layer rule (redesign issue 13): no module of ``autonav`` imports from a higher stage layer.
+"""The import-layer rule (redesign issues 13 and 26): no module of ``autonav`` imports from a higher layer,
+and no module imports itself back through others (no import circle).
 
 Layers, lowest first (same-layer imports are allowed, downward imports are the point)::
 
-    base                         autonav (the root's __version__), autonav.utils, autonav.errors, autonav.config
-    sim                          autonav.sim
-    envs                         autonav.envs, autonav.episodes, autonav.metrics, autonav.viz, autonav.evaluation
-    data/search_space            autonav.data, autonav.search_space
-    auxiliary                    autonav.auxiliary
-    policy                       autonav.policy
-    rl                           autonav.rl
-    search/retrain/topological   autonav.search, autonav.retrain, autonav.topological, autonav.agents,
-                                 autonav.experiment
-    commands                     autonav.commands, autonav.cli, autonav.launch
+    base               autonav (the root's __version__), autonav.utils, autonav.errors, autonav.config
+    sim                autonav.sim
+    envs               autonav.envs, autonav.episodes, autonav.metrics, autonav.viz, autonav.evaluation
+    data/search_space  autonav.data, autonav.search_space
+    auxiliary          autonav.auxiliary
+    policy             autonav.policy
+    rl                 autonav.rl
+    experiment         autonav.experiment (the root config of every run)
+    search             autonav.search (Stage 2)
+    retrain            autonav.retrain (Stage 3, the GRU agent)
+    topological        autonav.topological (the topological agent; borrows the GRU retrain's pieces)
+    agents             autonav.agents (the registry and the kinds that adapt retrain / topological to it)
+    studies            autonav.studies (the ranking study: searches and retrains composed)
+    bench              autonav.bench (the runners the benchmarks/ scripts share; nothing imports them)
+    commands           autonav.commands, autonav.cli, autonav.launch
 
 The top-level modules sit where their imports put them: ``episodes`` (episode sets over sim scenes),
 ``metrics`` (SPL and friends, imports nothing), ``viz`` (maps of scenes and episodes) and ``evaluation``
-(drives any policy object through the envs; imports envs, sim and the three above, nothing higher) are
-all imported by ``autonav.envs`` or by stages above it, so they share the envs layer; ``cli`` dispatches
-to ``autonav.commands``. ``experiment`` (:class:`~autonav.experiment.ExperimentConfig`, the root config of
-every run) composes the sections of the stage packages and is what their run drivers take, so it shares
-their layer: above them the drivers could not name it, below them it could not import their sections.
+(drives any policy object through the envs, and the contract an agent kind's evaluator keeps; imports envs,
+sim and the three above, nothing higher) are all imported by ``autonav.envs`` or by stages above it, so they
+share the envs layer; ``cli`` dispatches to ``autonav.commands``. ``experiment``
+(:class:`~autonav.experiment.ExperimentConfig`) is what the run drivers of search, retrain and topological
+take, so it sits below them; it composes their config sections, which is the one upward edge the table
+allows (:data:`ALLOWED`): each section module imports nothing of its package's drivers, and
+:func:`import_cycles` proves that no such edge closes a circle.
 
 The checker reads every ``autonav/**/*.py`` with :mod:`ast`: ``import autonav.x``, ``from autonav.x import
 y`` (``y`` resolved to ``autonav.x.y`` when that is a module), relative imports, imports inside functions
 and under ``TYPE_CHECKING``, ``importlib.import_module("autonav....")`` with a literal name, and the
 lazy re-exports of a package ``__init__`` (the string values of its ``_EXPORTS`` dict, see
-:mod:`autonav.utils.lazy`).
+:mod:`autonav.utils.lazy`). Every function takes the repository root, so the same checks run on another
+checkout (e.g. ``git worktree add /tmp/old HEAD`` to show that they fail on an old tree).
 """
 
 from __future__ import annotations
@@ -44,16 +53,25 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("auxiliary", ("autonav.auxiliary",)),
     ("policy", ("autonav.policy",)),
     ("rl", ("autonav.rl",)),
-    ("search/retrain/topological", ("autonav.search", "autonav.retrain", "autonav.topological", "autonav.agents",
-                                    "autonav.experiment")),
+    ("experiment", ("autonav.experiment",)),
+    ("search", ("autonav.search",)),
+    ("retrain", ("autonav.retrain",)),
+    ("topological", ("autonav.topological",)),
+    ("agents", ("autonav.agents",)),
+    ("studies", ("autonav.studies",)),
+    ("bench", ("autonav.bench",)),
     ("commands", ("autonav.commands", "autonav.cli", "autonav.launch")),
 )
 
-# (importing file, imported module) pairs that may cross the rule, each with its reason. Kept to the one
-# structural case: the package root registers the gymnasium ids on ``import autonav`` (gymnasium 1.x has no
-# plugin entry points), and every ``import autonav.x`` runs the root first whatever the table says.
+# (importing file, imported module prefix) pairs that may cross the rule, each with its reason. Two structural
+# cases: the package root registers the gymnasium ids on ``import autonav`` (gymnasium 1.x has no plugin entry
+# points), and the root config composes the stage packages' sections (their config modules import nothing of
+# the drivers above the experiment, which ``test_no_import_circle`` checks).
 ALLOWED: Mapping[tuple[str, str], str] = {
     ("autonav/__init__.py", "autonav.envs"): "the root registers the env ids (autonav.envs.register_envs)",
+    ("autonav/experiment.py", "autonav.search.config"): "the root config composes the search: section",
+    ("autonav/experiment.py", "autonav.retrain.config"): "the root config composes the retrain: section",
+    ("autonav/experiment.py", "autonav.topological.config"): "the root config composes the topological: section",
 }
 
 
@@ -130,13 +148,87 @@ def violations(root: Path, layers: Sequence[tuple[str, Sequence[str]]] = LAYERS,
                 continue
             if target[0] <= own[0]:
                 continue
-            key = next(((rel, p) for p in layers[target[0]][1] if (rel, p) in allowed
-                        and (module == p or module.startswith(p + "."))), None)
+            key = next(((r, p) for r, p in allowed if r == rel and (module == p or module.startswith(p + "."))),
+                       None)
             if key is not None:
                 used.add(key)
                 continue
             found.append(f"{rel} imports {module} (layer {target[1]} above {own[1]})")
     return found, used
+
+
+def import_graph(root: Path) -> dict[str, set[str]]:
+    """``{module: modules it imports}`` over ``root/autonav``, every kind of import counted (module docstring).
+
+    A ``from autonav.x import y`` of a name (not a module) is an edge to ``autonav.x``; importing a submodule
+    also runs its parent packages' ``__init__``, but that edge is Python's, not the code's, so it is left out.
+    """
+    files = sorted((root / "autonav").rglob("*.py"))
+    known = {module_name(path, root) for path in files}
+    return {module_name(path, root): {m for _, m in imported_modules(path, root) if m in known} - {module_name(path, root)}
+            for path in files}
+
+
+def import_cycles(root: Path) -> list[list[str]]:
+    """The import circles under ``root/autonav``: each strongly connected component of :func:`import_graph`
+    with more than one module, sorted (Tarjan's algorithm, iterative)."""
+    graph = import_graph(root)
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+    for start in sorted(graph):
+        if start in index:
+            continue
+        work = [(start, iter(sorted(graph[start])))]
+        index[start] = low[start] = len(index)
+        stack.append(start)
+        on_stack.add(start)
+        while work:
+            node, children = work[-1]
+            child = next(children, None)
+            if child is not None:
+                if child not in index:
+                    index[child] = low[child] = len(index)
+                    stack.append(child)
+                    on_stack.add(child)
+                    work.append((child, iter(sorted(graph[child]))))
+                elif child in on_stack:
+                    low[node] = min(low[node], index[child])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[node])
+            if low[node] == index[node]:
+                component = []
+                while True:
+                    member = stack.pop()
+                    on_stack.discard(member)
+                    component.append(member)
+                    if member == node:
+                        break
+                if len(component) > 1:
+                    found.append(sorted(component))
+    return sorted(found)
+
+
+def test_no_import_circle() -> None:
+    """Issue 26's target: no module reaches itself through its imports, lazy and function-level ones included."""
+    cycles = import_cycles(REPO)
+    assert not cycles, "import circles:\n" + "\n".join(" <-> ".join(c) for c in cycles)
+
+
+def test_cycle_checker_finds_a_synthetic_circle(tmp_path: Path) -> None:
+    """A circle closed by a function-level import and a lazy ``_EXPORTS`` entry is found; a chain is not."""
+    pkg = tmp_path / "autonav" / "kinds"
+    pkg.mkdir(parents=True)
+    (tmp_path / "autonav" / "__init__.py").write_text("")
+    (pkg / "__init__.py").write_text('_EXPORTS = {"build": "autonav.kinds.registry"}\n')
+    (pkg / "registry.py").write_text("def load():\n    import autonav.kinds.member\n")
+    (pkg / "member.py").write_text("from autonav.kinds import build\n")
+    (pkg / "leaf.py").write_text("from autonav.kinds.registry import load\n")
+    assert import_cycles(tmp_path) == [["autonav.kinds", "autonav.kinds.member", "autonav.kinds.registry"]]
 
 
 def test_no_module_imports_from_a_higher_layer() -> None:

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from autonav.envs.base import polar_goal
@@ -18,6 +19,8 @@ from autonav.sim.agent import AgentState
 from autonav.sim.expert import ShortestPathExpert
 from autonav.sim.layouts import single_room
 from autonav.sim.simulator import SimConfig, Simulator
+
+pytestmark = pytest.mark.slow  # a BC training in closed loop: skipped by scripts/test.sh --fast
 
 FEATURE_DIM = 8  # a blind agent's feature is a constant; zeros stand in for it
 GOAL_RADIUS = 0.2

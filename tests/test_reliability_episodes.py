@@ -111,6 +111,7 @@ def test_a_scene_offset_holds_out_fresh_scenes(tmp_path, capsys) -> None:
         "procgen/99990", "procgen/99991", "procgen/99992"}
 
 
+@pytest.mark.slow
 def test_eval_defaults_to_five_per_scene_and_records_scenes(tmp_path) -> None:
     agent = save_tiny_agent(tmp_path / "agent.pt")
     out = tmp_path / "r.json"

@@ -84,6 +84,7 @@ def _sleep(seconds: float) -> float:
     return seconds
 
 
+@pytest.mark.slow
 def test_pool_workers_ignore_sigint() -> None:
     with mp.get_context("spawn").Pool(1, initializer=ignore_sigint) as pool:
         pending = pool.apply_async(_sleep, (1.0,))
@@ -162,6 +163,7 @@ def test_every_collector_starts_its_pool_with_workers_that_ignore_sigint(tmp_pat
     assert asked["initializer"] is ignore_sigint
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="finds the pool workers through /proc")
 def test_ctrl_c_during_parallel_collection_prints_one_line(tmp_path) -> None:
     """Ctrl-C reaches the whole process group; only the parent may speak, in one line."""
@@ -188,6 +190,7 @@ def test_ctrl_c_during_parallel_collection_prints_one_line(tmp_path) -> None:
 # -- item 15 ------------------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_plain_pytest_collects_the_files_that_import_tests_stand_ins() -> None:
     """The console script puts no working directory on sys.path (``python -m pytest`` does)."""
     script = Path(sys.executable).with_name("pytest")

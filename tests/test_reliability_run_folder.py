@@ -69,6 +69,7 @@ def hold(folder: Path, kind: str) -> subprocess.Popen[str]:
     return proc
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["search", "retrain"])
 def test_a_second_run_on_a_held_folder_exits_at_once_naming_folder_and_pid(tmp_path, tiny, command) -> None:
     out = tmp_path / "run"

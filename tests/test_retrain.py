@@ -25,20 +25,12 @@ from autonav.search_space import (
     save_architecture,
 )
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
-from stand_ins import TINY_SEARCH
+from stand_ins import TINY_CONFIG, TINY_SEARCH
 
-TINY = {
-    **TINY_SEARCH,
-    "retrain": {
-        "hidden_size": 16,
-        "max_steps": 40,
-        "bc": {"iterations": 8, "chunk_len": 8, "lanes": 2, "checkpoint_every": 4, "log_every": 2},
-        "dagger": {"rounds": 2, "episodes": 3, "episodes_per_scene": 3, "iterations": 4, "workers": 0,
-                   "bands": ["easy"]},
-        "ppo": {"total_steps": 64, "num_envs": 2, "num_steps": 16, "num_epochs": 2, "scenes": 2},
-        "validation": {"episodes": 2, "every": 4, "ppo_every": 1, "bands": ["easy"]},
-    },
-}
+pytestmark = pytest.mark.slow  # whole retrains: skipped by scripts/test.sh --fast
+
+TINY = {**TINY_SEARCH, "retrain": yaml.safe_load(TINY_CONFIG.read_text())["retrain"]}
+"""TINY_SEARCH plus the tiny retrain budget of ``tests/data/tiny.yaml`` (which ray_fault.py also reads)."""
 
 
 def retrain(config: Path, arch: Path, out: Path, *extra: str) -> int:
@@ -321,7 +313,7 @@ def test_blocked_weight_reweights_blocked_steps_and_nothing_else(tmp_path: Path)
         ({"retrain": {"bc": {"iterationz": 3}}}, "retrain.bc.iterationz: unknown key"),
         ({"retrain": {"ppo": {"num_envs": 0}}}, "num_envs: expected >= 1"),
         ({"retrain": {"ppo": {"clip_coef": "wide"}}}, "retrain.ppo.clip_coef: expected float"),
-        ({"retrain": {"validation": {"bands": ["extreme"]}}}, "bands: expected a non-empty subset"),
+        ({"retrain": {"validation": {"bands": ["extreme"]}}}, "validation.bands[0]: unknown difficulty band 'extreme'"),
         ({"retrain": {"temperature": -0.5}}, "retrain.temperature: expected a value in [0, 10], got -0.5"),
         ({"retrain": {"bc": {"blocked_weight": 0.5}}}, "blocked_weight: expected a value in [1, 1000]"),
         ({"retrain": {"bc": {"lr_decay": "cosine"}}}, "lr_decay: expected one of ['linear', 'constant']"),

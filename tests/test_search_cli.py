@@ -77,6 +77,7 @@ def _search_cmd(config: Path, out: Path, *extra: str) -> list[str]:
             "--no-progress", *extra]
 
 
+@pytest.mark.slow
 def test_search_end_to_end_then_kill_and_resume(tmp_path) -> None:
     config = write_config(tmp_path / "tiny.yaml", TINY)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}

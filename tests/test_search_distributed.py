@@ -17,6 +17,8 @@ from autonav.errors import ConfigError
 from autonav.utils import distributed as D
 from tests.test_distributed import WORLD, _free_port, _join, _spawn
 
+pytestmark = pytest.mark.slow  # two-rank searches: skipped by scripts/test.sh --fast
+
 LANES = 4  # the global batch: 2 lanes per rank
 RUN = dict(iterations=6, warmup_iterations=2, lanes=LANES, checkpoint_every=3, log_every=2)
 """6 policy steps and 4 β steps (after a warm-up of 2), checkpoints at 3 and 6."""

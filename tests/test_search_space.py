@@ -165,7 +165,7 @@ def test_table1_figure_needs_same_padding_and_bias() -> None:
 
 def test_a_conv_whose_padding_exceeds_its_input_runs_in_fp32_under_autocast() -> None:
     """oneDNN's bf16 weight gradient of a 128-channel 7x7 conv on a 2x2 map was not deterministic on this
-    project's CPU (benchmarks/bf16_conv_determinism.py). SameConv2d runs such convs in fp32: identical, finite
+    project's CPU (benchmarks/tools/bf16_conv_determinism.py). SameConv2d runs such convs in fp32: identical, finite
     gradients every call; larger maps keep bf16."""
     from autonav.search_space.blocks import SameConv2d
 

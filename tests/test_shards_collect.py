@@ -11,6 +11,7 @@ from autonav.auxiliary.collect import CollectionSettings, collect_frames
 from autonav.data.shards import FrameShards
 from autonav.errors import ConfigError
 
+pytestmark = pytest.mark.slow  # frame collection: skipped by scripts/test.sh --fast
 SETTINGS = CollectionSettings(shard_frames=16, expert_fraction=0.5, random_walk_steps=(4, 10), expert_max_steps=12)
 
 

@@ -13,8 +13,9 @@ import torch
 
 from autonav.config import first_difference, to_dict
 from autonav.errors import ConfigError, RunFolderError
+from autonav.utils.json_data import json_plain as plain
 from autonav.utils.run_folder import KIND_NAME, LOCK_NAME, claim_run_folder
-from autonav.utils.staged_run import Need, RunKind, Stage, StagedRun, parse_stage_names, plain
+from autonav.utils.staged_run import Need, RunKind, Stage, StagedRun, parse_stage_names
 
 
 @dataclass

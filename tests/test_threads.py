@@ -64,6 +64,7 @@ def test_configure_sets_torch_and_child_env(monkeypatch):
     assert torch.get_num_threads() == 1
 
 
+@pytest.mark.slow
 def test_cli_threads_flag_reaches_torch_and_children():
     code = ("import os, sys, torch; from autonav.cli import main; "
             "sys.argv = ['autonav']; rc = main(['--threads', '1', 'export', '--baseline']); "

@@ -22,6 +22,8 @@ from autonav.topological.stages import parse_topological_stages, run_topological
 from autonav.utils.checkpoint import load_checkpoint
 from tests.stand_ins import TINY_SEARCH
 
+pytestmark = pytest.mark.slow  # whole topological retrains: skipped by scripts/test.sh --fast
+
 SIZE = 32
 TINY_TOPOLOGICAL: dict = {
     **copy.deepcopy(TINY_SEARCH),

@@ -25,6 +25,8 @@ from autonav.topological.stages import run_topological_retrain
 from autonav.utils.checkpoint import load_checkpoint
 from tests.test_topological_agent import SIZE, TINY_TOPOLOGICAL, tiny_config
 
+pytestmark = pytest.mark.slow  # DAgger rounds: skipped by scripts/test.sh --fast
+
 
 def _agent(memory: bool = True):
     """An untrained agent that never chooses STOP itself (so its rollouts wander instead of ending at once)."""

@@ -21,6 +21,8 @@ from autonav.retrain import load_agent
 from autonav.search_space import baseline_architecture, save_architecture
 from tests.test_retrain import TINY
 
+pytestmark = pytest.mark.slow  # torchrun: skipped by scripts/test.sh --fast
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = {**TINY, "retrain": {**TINY["retrain"],
                               "ppo": {**TINY["retrain"]["ppo"], "num_minibatches": 1, "env_workers": 1}}}

@@ -1,8 +1,7 @@
-"""Independent trials, sequentially and on Ray (autonav.utils.trials; benchmarks/compare.py --ray)."""
+"""Independent trials, sequentially and on Ray (autonav.utils.trials; benchmarks/evidence/compare.py --ray)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import socket
@@ -14,7 +13,7 @@ import pytest
 from autonav.errors import AutonavError
 from autonav.utils.trials import LOCAL, Trial, TrialError, check_reachable, run_trials
 
-REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow  # Ray trials: skipped by scripts/test.sh --fast
 
 
 def square(trial: Trial) -> dict:
@@ -70,11 +69,10 @@ def test_ray_missing_is_a_one_line_error(tmp_path: Path, monkeypatch: pytest.Mon
 
 
 def _compare_module(monkeypatch: pytest.MonkeyPatch):
-    spec = importlib.util.spec_from_file_location("compare_bench", REPO / "benchmarks" / "compare.py")
-    module = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "compare_bench", module)  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
+    """The runner behind benchmarks/evidence/compare.py (the tests import no benchmark script)."""
+    from autonav.bench import compare
+
+    return compare
 
 
 def test_compare_ray_without_ray(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,

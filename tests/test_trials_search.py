@@ -1,10 +1,10 @@
-"""Trials beyond one compare: repeated searches (benchmarks/repeat_search.py), compare's random-architecture
-rows as trials, and a Ray worker killed mid-trial resuming from its checkpoints (benchmarks/ray_fault.py)."""
+"""Trials beyond one compare: repeated searches (benchmarks/evidence/repeat_search.py), compare's random-architecture
+rows as trials, and a Ray worker killed mid-trial resuming from its checkpoints (benchmarks/tools/ray_fault.py)."""
 
 from __future__ import annotations
 
 import functools
-import importlib.util
+import importlib
 import json
 import os
 import signal
@@ -21,7 +21,8 @@ from autonav.errors import AutonavError
 from autonav.utils.trials import LOCAL, Trial, run_trials
 from stand_ins import TINY_SEARCH
 
-REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow  # Ray trials of whole searches: skipped by scripts/test.sh --fast
+
 RAY_SKIP = "Ray not installed (pip install autonav[ray]); Ray tests skipped"
 
 OPS = {0: ["c3", "c5", "c3", "c1"], 1: ["c3", "c5", "c7", "c1"], 2: ["c3", "p3", "c7", "c1"],
@@ -30,12 +31,8 @@ OPS = {0: ["c3", "c5", "c3", "c1"], 1: ["c3", "c5", "c7", "c1"], 2: ["c3", "p3",
 
 
 def _load(name: str, monkeypatch: pytest.MonkeyPatch) -> ModuleType:
-    """A benchmarks/ script as a module (registered, so its dataclasses find their module)."""
-    spec = importlib.util.spec_from_file_location(f"{name}_bench", REPO / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, spec.name, module)
-    spec.loader.exec_module(module)
-    return module
+    """The :mod:`autonav.bench` module behind a benchmark script (the tests import no benchmark script)."""
+    return importlib.import_module(f"autonav.bench.{name}")
 
 
 def _config(tmp_path: Path) -> Path:
@@ -213,8 +210,8 @@ def test_ray_worker_killing_itself_after_a_checkpoint_resumes(tmp_path: Path, ra
 
 
 def test_ray_worker_killed_from_outside_resumes(tmp_path: Path, ray_local, monkeypatch: pytest.MonkeyPatch) -> None:
-    """benchmarks/ray_fault.py's watcher on a stand-in trial: SIGKILL mid-trial, Ray retries, the trial resumes."""
-    fault = _load("ray_fault", monkeypatch)
+    """benchmarks/tools/ray_fault.py's watcher (autonav.bench.faults) on a stand-in trial: SIGKILL mid-trial, Ray retries, the trial resumes."""
+    fault = _load("faults", monkeypatch)
     ray_local.cloudpickle.register_pickle_by_value(fault)
     attempts, trial = tmp_path / "attempts", Trial("t0", tmp_path / "t0", {"steps": 8, "sleep": 0.25})
     killer = fault.Killer([fault.Target("t0", trial.out, fault.pid_file(attempts, "t0"))], trigger="step1",

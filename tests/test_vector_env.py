@@ -17,6 +17,8 @@ from autonav.envs import PointNavConfig, PointNavEnv
 from autonav.envs.vector import SharedMemoryVecEnv, VecEnvWorkerError, default_workers, make_vec_env, split_envs
 from autonav.sim.simulator import SimConfig
 
+pytestmark = pytest.mark.slow  # worker processes per test: skipped by scripts/test.sh --fast
+
 START = "spawn"  # what the library default (forkserver) also does: pickle the env fns into fresh processes
 
 

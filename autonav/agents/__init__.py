@@ -1,60 +1,45 @@
-"""Agent kinds behind `autonav retrain --agent NAME` and `autonav eval`: a registry, and the task spec
-every ``agent.pt`` carries.
+"""Agent kinds behind `autonav retrain --agent NAME` and `autonav eval`: a registry, and the kinds in it.
 
 Public API:
 
 * :func:`register_agent`, :func:`get_agent_kind`, :func:`agent_kinds`, :func:`kind_of_checkpoint`,
-  :class:`AgentKind` -- the registry (:mod:`autonav.agents.registry`);
+  :class:`AgentKind`, :class:`RetrainRun` -- the registry (:mod:`autonav.agents.registry`);
 * :func:`option`, :func:`add_option_flags`, :func:`options_from_args` -- a kind's own flags;
-* :class:`TaskSpec` -- what `autonav eval` needs to rebuild an agent's env and episodes
-  (:mod:`autonav.agents.task`);
-* the built-in kinds: ``gru`` (:mod:`autonav.agents.gru`, PointNav) and ``topological``
-  (:mod:`autonav.agents.topological`, ImageNav).
+* :class:`EvalRun`, :class:`Evaluation` -- the evaluation contract, re-exported from :mod:`autonav.evaluation`
+  (imported on first use: it loads the envs);
+* the built-in kinds, which register themselves when this package imports them: ``gru``
+  (:mod:`autonav.agents.gru`, PointNav) and ``topological`` (:mod:`autonav.agents.topological`, ImageNav).
+  A new kind is one more module here that calls :func:`register_agent`, and one more import below.
 
-Names are imported on first use: :mod:`autonav.retrain.agent` and :mod:`autonav.topological.checkpoint`
-import the task spec without loading the kinds (which import them).
+The task spec every ``agent.pt`` carries is :class:`autonav.envs.task.TaskSpec`. Importing this package is
+cheap (no torch): a kind imports its heavy modules when one of its functions runs.
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from autonav.agents.registry import (
+    AgentKind,
+    RetrainRun,
+    UnknownAgentError,
+    add_option_flags,
+    agent_kinds,
+    get_agent_kind,
+    kind_of_checkpoint,
+    option,
+    options_from_args,
+    register_agent,
+)
+from autonav.agents import gru, topological  # noqa: F401  (each registers its kind; gru first)
 from autonav.utils.lazy import lazy_getattr
 
-_EXPORTS = {
-    "AgentKind": "autonav.agents.registry",
-    "EvalRun": "autonav.agents.registry",
-    "Evaluation": "autonav.agents.registry",
-    "RetrainRun": "autonav.agents.registry",
-    "UnknownAgentError": "autonav.agents.registry",
-    "add_option_flags": "autonav.agents.registry",
-    "agent_kinds": "autonav.agents.registry",
-    "get_agent_kind": "autonav.agents.registry",
-    "kind_of_checkpoint": "autonav.agents.registry",
-    "option": "autonav.agents.registry",
-    "options_from_args": "autonav.agents.registry",
-    "register_agent": "autonav.agents.registry",
-    "TaskSpec": "autonav.agents.task",
-}
-
-__all__ = sorted(_EXPORTS)
-
 if TYPE_CHECKING:
-    from autonav.agents.registry import (
-        AgentKind,
-        EvalRun,
-        Evaluation,
-        RetrainRun,
-        UnknownAgentError,
-        add_option_flags,
-        agent_kinds,
-        get_agent_kind,
-        kind_of_checkpoint,
-        option,
-        options_from_args,
-        register_agent,
-    )
-    from autonav.agents.task import TaskSpec
+    from autonav.evaluation import EvalRun, Evaluation
 
+_EXPORTS = {"EvalRun": "autonav.evaluation", "Evaluation": "autonav.evaluation"}
+
+__all__ = sorted(["AgentKind", "RetrainRun", "UnknownAgentError", "add_option_flags", "agent_kinds", "get_agent_kind",
+                  "kind_of_checkpoint", "option", "options_from_args", "register_agent", *_EXPORTS])
 
 __getattr__ = lazy_getattr(__name__, _EXPORTS)

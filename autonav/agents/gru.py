@@ -13,12 +13,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from autonav.agents.registry import EvalRun, RetrainRun, option, register_agent
+from autonav.agents.registry import RetrainRun, option, register_agent
 from autonav.errors import ConfigError
 from autonav.utils.threads import EVAL_ENVS
 
 if TYPE_CHECKING:
-    from autonav.agents.task import TaskSpec
+    from autonav.envs.task import TaskSpec
+    from autonav.evaluation import EvalRun
     from autonav.experiment import ExperimentConfig
     from autonav.retrain.agent import TrainedAgent
     from autonav.retrain.evaluate import GruEvaluation
@@ -55,22 +56,17 @@ class GruEvalOptions:
 
 
 def build(arch: Architecture, config: ExperimentConfig, options: GruRetrainOptions | None = None) -> TrainedAgent:
-    """A fresh, untrained agent as a retrain of ``config`` starts it: new encoder and policy (seeded by
-    ``config.seed``), stage ``"init"``, the retrain's task spec and temperature."""
-    from autonav.config import to_dict
-    from autonav.retrain.agent import RGBD, TrainedAgent, new_policy, view_dim
+    """A fresh, untrained agent as a retrain of ``config`` starts it: the retrain's own constructors (new
+    encoder and policy seeded by ``config.seed``), stage ``"init"``, the retrain's task spec and temperature."""
     from autonav.retrain.evaluate import task_spec
-    from autonav.search_space import build_encoder
+    from autonav.retrain.stages import fresh_encoder, fresh_policy, make_agent
 
     options = options or GruRetrainOptions()
-    retrain = config.retrain
-    encoder = build_encoder(arch, config.encoder.feature_dim)
-    policy = new_policy(view_dim(encoder, retrain.feature_source), retrain.hidden_size, config.seed,
-                        action_embed_dim=32 if retrain.prev_action else 0)  # the retrain's ACTION_EMBED_DIM
-    return TrainedAgent(arch=arch, feature_dim=config.encoder.feature_dim, encoder=encoder, policy=policy,
-                        channels=RGBD, blind=options.blind, stage="init", config=to_dict(config),
-                        provenance={"seed": config.seed}, feature_source=retrain.feature_source,
-                        task=task_spec(config.sim, retrain), temperature=retrain.temperature)
+    encoder = fresh_encoder(arch, config.encoder.feature_dim, config.seed)
+    agent = make_agent(arch, config, encoder, fresh_policy(encoder, config.retrain, config.seed), blind=options.blind,
+                       stage="init", provenance={})
+    agent.task, agent.temperature = task_spec(config.sim, config.retrain), config.retrain.temperature
+    return agent
 
 
 def save(path: str | Path, agent: TrainedAgent) -> None:

@@ -6,17 +6,20 @@ Each kind provides
 
     build(arch, config, options)            a fresh, untrained agent in memory (what ``save`` writes)
     save(path, agent) / load(path, state)   its ``agent.pt`` (``state``: the already-read checkpoint or None)
-    task_spec(agent, where)                 the :class:`~autonav.agents.task.TaskSpec` it was trained for
+    task_spec(agent, where)                 the :class:`~autonav.envs.task.TaskSpec` it was trained for
     retrain(arch, config, run, options)     `autonav retrain --agent NAME` (``run``: :class:`RetrainRun`)
-    evaluator(agent, task, options, run)    an :class:`Evaluation` for `autonav eval` (``run``: :class:`EvalRun`)
+    evaluator(agent, task, options, run)    an :class:`~autonav.evaluation.Evaluation` for `autonav eval`
+                                            (``run``: :class:`~autonav.evaluation.EvalRun`)
 
 and its own option dataclasses, ``retrain_options`` and ``eval_options``, whose fields are declared with
 :func:`option`: each is one command-line flag that only this kind takes. The commands add every kind's
 flags (:func:`add_option_flags`) and :func:`options_from_args` builds the chosen kind's options, refusing in
 one line a flag that belongs to another kind.
 
-The built-in kinds (:mod:`autonav.agents.gru`, :mod:`autonav.agents.topological`) are imported on the first
-look-up; importing this module stays cheap (no torch).
+The registry never names its members (timm's ``_registry.py`` does not either): each kind's module calls
+:func:`register_agent` when it is imported, and :mod:`autonav.agents` imports the built-in ones
+(:mod:`autonav.agents.gru`, :mod:`autonav.agents.topological`). The evaluation contract the kinds implement
+lives below them, in :mod:`autonav.evaluation`. Importing this module stays cheap (no torch).
 """
 
 from __future__ import annotations
@@ -26,9 +29,12 @@ import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 from autonav.errors import CheckpointError, ConfigError
+
+if TYPE_CHECKING:
+    from autonav.evaluation import Evaluation
 
 OPTION = "autonav.agent_option"
 """The ``dataclasses.field`` metadata key under which :func:`option` stores a field's flag."""
@@ -50,40 +56,6 @@ class RetrainRun:
     data_dir: str | None = None
     resume: bool = False
     progress: bool = True
-
-
-@dataclass(frozen=True)
-class EvalRun:
-    """The `autonav eval` settings every kind shares."""
-
-    checkpoint: str
-    split: str = "test"
-    deterministic: bool | None = None
-    """``--deterministic`` (True), ``--sampled`` (False) or neither (None: the kind's default rule)."""
-    seed: int = 0
-    workers: int = 2
-    maps: int = 4
-
-
-class Evaluation(Protocol):
-    """One agent set up for `autonav eval` (options checked); the command supplies episodes and writes the report."""
-
-    label: str
-    """Legend of the SPL-vs-distance plot."""
-    mode: str
-    """``deterministic`` or ``sampled``."""
-
-    def run(self, episodes: Sequence[Any], progress: Callable[[int], None] | None) -> Any:
-        """Score the agent on ``episodes``; an :class:`~autonav.evaluation.EvalResult`."""
-
-    def pictures(self, episodes: Sequence[Any], result: Any, out: Path) -> dict[str, list[str]]:
-        """Draw the kind's pictures next to ``out`` (results.json); ``{"maps": [...]}`` or ``{"graphs": [...]}``."""
-
-    def fields(self, result: Any) -> dict[str, Any]:
-        """The kind's own results.json fields (architecture, stage, mode, ...)."""
-
-    def console(self, result: Any, num_episodes: int, seconds: float, load: Any) -> tuple[str, list[str]]:
-        """The console's first line and the lines after the table."""
 
 
 @dataclass(frozen=True)
@@ -112,7 +84,6 @@ class AgentKind:
 
 
 _KINDS: dict[str, AgentKind] = {}
-_BUILTINS_LOADED = False
 
 
 def register_agent(name: str, *, summary: str, formats: Sequence[str], retrain_options: type, eval_options: type,
@@ -139,23 +110,13 @@ def register_agent(name: str, *, summary: str, formats: Sequence[str], retrain_o
     return kind
 
 
-def _load_builtins() -> None:
-    global _BUILTINS_LOADED
-    if not _BUILTINS_LOADED:
-        _BUILTINS_LOADED = True
-        import autonav.agents.gru  # noqa: F401  (registers "gru")
-        import autonav.agents.topological  # noqa: F401  (registers "topological")
-
-
 def agent_kinds() -> tuple[str, ...]:
     """Names of the registered kinds, in registration order (``gru`` first)."""
-    _load_builtins()
     return tuple(_KINDS)
 
 
 def get_agent_kind(name: str) -> AgentKind:
     """The kind registered as ``name``; an unknown name is one line listing the known ones."""
-    _load_builtins()
     kind = _KINDS.get(name)
     if kind is None:
         raise UnknownAgentError(f"unknown agent kind {name!r} (known: {', '.join(_KINDS)})")
@@ -164,7 +125,6 @@ def get_agent_kind(name: str) -> AgentKind:
 
 def kind_of_checkpoint(state: Mapping[str, Any], where: str) -> AgentKind:
     """The kind that reads the checkpoint ``state`` (by its ``format``); anything else is one CheckpointError."""
-    _load_builtins()
     fmt = state.get("format") if isinstance(state, Mapping) else None
     for kind in _KINDS.values():
         if fmt in kind.formats:
@@ -249,6 +209,6 @@ def options_from_args(kind: AgentKind, command: str, args: argparse.Namespace, c
         raise ConfigError(str(err)) from None
 
 
-__all__ = ["AgentKind", "COMMANDS", "EvalRun", "Evaluation", "OPTION", "RetrainRun", "UnknownAgentError",
+__all__ = ["AgentKind", "COMMANDS", "OPTION", "RetrainRun", "UnknownAgentError",
            "add_option_flags", "agent_kinds", "get_agent_kind", "kind_of_checkpoint", "option", "option_flags",
            "options_from_args", "register_agent"]

@@ -14,11 +14,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from autonav.agents.registry import EvalRun, RetrainRun, option, register_agent
+from autonav.agents.registry import RetrainRun, option, register_agent
 from autonav.errors import ArchitectureError, ConfigError
 
 if TYPE_CHECKING:
-    from autonav.agents.task import TaskSpec
+    from autonav.envs.task import TaskSpec
+    from autonav.evaluation import EvalRun
     from autonav.retrain.stages import RetrainOutcome
     from autonav.experiment import ExperimentConfig
     from autonav.search_space import Architecture
@@ -28,8 +29,6 @@ if TYPE_CHECKING:
     from autonav.topological.config import TopologicalConfig
 
 FORMAT = "autonav-topological-agent"
-NUM_ACTIONS = 4  # ImageNav with STOP
-LOC_HIDDEN = 256  # F_Loc's hidden width (LocalizationNet's default, what the retrain builds)
 
 
 @dataclass
@@ -78,34 +77,21 @@ def _loc_architecture(options: TopologicalRetrainOptions, sim: SimConfig) -> Arc
 
 def build(arch: Architecture, config: ExperimentConfig,
           options: TopologicalRetrainOptions | None = None) -> TopologicalCheckpoint:
-    """A fresh, untrained agent as a retrain of ``config`` builds it (stage ``"init"``), with its task spec."""
-    import dataclasses
-
-    import torch
-
-    from autonav.config import to_dict
-    from autonav.search_space import baseline_architecture
-    from autonav.topological.checkpoint import TopologicalCheckpoint, build_agent
+    """A fresh, untrained agent as a retrain of ``config`` builds it (the retrain's own constructors, stage
+    ``"init"``), with its task spec."""
+    from autonav.topological.stages import checkpoint_of, fresh_agent, loc_architecture
 
     options = options or TopologicalRetrainOptions()
-    topo, memory = config.topological, not options.no_memory
-    size = (config.sim.height, config.sim.width)
-    loc_arch = (_loc_architecture(options, config.sim) or baseline_architecture(4, size)) if memory else None
-    navigation = dataclasses.replace(topo.navigation, use_memory=memory,
-                                     max_time=max(topo.navigation.max_time, topo.task.max_steps + 1))
-    with torch.random.fork_rng():
-        torch.manual_seed(config.seed)
-        agent = build_agent(arch, loc_arch, config.encoder.feature_dim, topo.localization.embed_dim,
-                            LOC_HIDDEN if memory else 0, topo.capacity(), NUM_ACTIONS, topo.memory.threshold,
-                            navigation)
-    return TopologicalCheckpoint(agent=agent, vis_arch=arch, loc_arch=loc_arch, feature_dim=config.encoder.feature_dim,
-                                 stage="init", config=to_dict(config), provenance={"seed": config.seed},
-                                 task=task_spec_of(topo, config.sim))
+    memory = not options.no_memory
+    loc_arch = loc_architecture(_loc_architecture(options, config.sim), config.sim, memory)
+    ckpt = checkpoint_of(fresh_agent(arch, loc_arch, config, memory), arch, loc_arch, config, "init", {})
+    ckpt.task = task_spec_of(config.topological, config.sim)
+    return ckpt
 
 
 def task_spec_of(topological: TopologicalConfig, sim: SimConfig) -> TaskSpec:
     """The ImageNav task spec of an experiment's ``topological`` section, rendered with ``sim``."""
-    from autonav.agents.task import TaskSpec
+    from autonav.envs.task import TaskSpec
 
     return TaskSpec.from_env_config(topological.task.env_config(sim))
 

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from autonav.config import ConfigValueError, bounded, check_bounds
-from autonav.data.collect import ShardJob, collect_shards, json_plain, shard_file
+from autonav.data.collect import ShardJob, collect_shards, shard_file
 from autonav.errors import ConfigError
 from autonav.sim.agent import Action, AgentState
 from autonav.sim.expert import ShortestPathExpert
@@ -44,6 +44,7 @@ from autonav.sim.normals import normals_from_depth
 from autonav.sim.simulator import SimConfig, Simulator
 from autonav.sim.worker_cache import close_worker_simulator, worker_simulator
 from autonav.sim.splits import SPLITS, scene_seeds
+from autonav.utils.json_data import json_plain
 
 COLLECTION_VERSION = 1
 RANDOM_WALK_PROBS = (0.5, 0.25, 0.25)

@@ -4,8 +4,9 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
-from autonav.config import ConfigValueError, bounded, check_bounds
+from autonav.config import ConfigValueError, bounded, check_bounds, seed_field
 from autonav.utils.precision import check_precision
 
 TASKS = ("depth", "normals", "reconstruction", "egomotion", "prediction")
@@ -52,7 +53,7 @@ class AuxiliaryConfig:
     on NCCL a collective costs far less. Ignored in one process."""
     buffer_shards: int = bounded(4, ge=1)
     """Shards held in memory at once by the stream; frames are shuffled within this buffer."""
-    seed: int = 0
+    seed: int = seed_field()
     """Seeds the data order, path sampling, augmentation and weight initialisation of the heads."""
     checkpoint_every: int = bounded(500, ge=1)
     """Write ``checkpoint.pt`` every this many steps (and at the end)."""
@@ -68,6 +69,11 @@ class AuxiliaryConfig:
     """Training batches used to re-estimate BatchNorm statistics of a supernet path before evaluating it."""
     grid_frames: int = bounded(6, ge=0)
     """Rows in the PNG prediction grid."""
+    sampling: Literal["uniform", "fair"] = "uniform"
+    """How a supernet's path is drawn each step. ``uniform``: one path, a_i ~ U (SPOS, AN-Eq. 10). ``fair``:
+    FairNAS's strict fairness, the m paths of one permutation per layer (every candidate once), their
+    gradients summed before one step; a step then costs m forward/backward passes. A standalone encoder has
+    one path either way."""
     precision: str = "auto"
     """Arithmetic of the forward/backward: ``bf16`` autocast, ``fp32``, or ``auto`` (bf16 where native).
 

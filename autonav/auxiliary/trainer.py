@@ -10,7 +10,7 @@ Each iteration:
    and Adam skips such parameters entirely, so momentum and weight decay do not drift them (SPOS).
 
 Everything random is either seeded from ``config.seed`` (data order, path sampling, augmentation, head
-initialisation) or saved in the checkpoint (torch / numpy / python global RNG states, the training
+initialisation) or saved in the checkpoint (torch's global RNG state, the training
 generator, the stream position), so ``resume=True`` after an interruption ends at exactly the weights of an
 uninterrupted run with the same seed. The loop is :class:`autonav.utils.training.TrainingLoop` (checkpoint
 kind ``supernet`` or ``encoder``; evaluation is its validation, every ``eval_every`` steps and at the end).
@@ -43,14 +43,12 @@ batch from the stream: sharding the reads is left for later.
 from __future__ import annotations
 
 import math
-import random
 from collections.abc import Sequence
 from contextlib import nullcontext
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 from torch.utils.tensorboard import SummaryWriter
@@ -69,7 +67,7 @@ from autonav.auxiliary.losses import total_loss
 from autonav.config import to_dict
 from autonav.data.shards import FrameShards
 from autonav.errors import ArchitectureError, CheckpointError, ConfigError
-from autonav.search_space.strategies import UniformPath
+from autonav.search_space.strategies import UniformPath, fair_paths
 from autonav.utils.checkpoint import atomic_write_json, save_checkpoint
 from autonav.utils.distributed import (
     all_reduce_gradients,
@@ -172,23 +170,17 @@ def build_heads(model: nn.Module, config: AuxiliaryConfig, image_size: Sequence[
 
 
 def _rng_state(generator: torch.Generator) -> dict[str, Any]:
-    name, keys, pos, has_gauss, cached = np.random.get_state()
-    return {
-        "torch": torch.get_rng_state(),
-        "numpy": {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
-                  "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
-        "python": random.getstate(),
-        "generator": generator.get_state(),
-    }
+    """The RNG streams Stage 1 draws from: torch's global one and its own batch generator.
+
+    Why not numpy's or Python's global state: nothing in Stage 1 draws from them, and they are not seeded, so
+    storing them made two identical runs differ in ``aux/checkpoint.pt`` (compare_run_folders said DIFFERENT).
+    """
+    return {"torch": torch.get_rng_state(), "generator": generator.get_state()}
 
 
 def _set_rng_state(state: dict[str, Any], generator: torch.Generator) -> None:
+    """Restore :func:`_rng_state`; the numpy/Python states of older checkpoints are ignored (never drawn from)."""
     torch.set_rng_state(state["torch"])
-    n = state["numpy"]
-    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
-                         n["cached_gaussian"]))
-    version, internal, gauss = state["python"]
-    random.setstate((version, tuple(internal), gauss))
     generator.set_state(state["generator"])
 
 
@@ -253,6 +245,8 @@ def train_auxiliary(
     eval_shards = None if eval_data is None else (eval_data if isinstance(eval_data, FrameShards) else FrameShards(eval_data))
     dist = context()  # world size 1 without torchrun: every distributed branch below is skipped
     check_divisible("auxiliary.batch_size", config.batch_size, dist.world_size)
+    if dist.distributed and config.sampling == "fair":
+        raise ConfigError("auxiliary.sampling: fair runs in one process; use uniform under torchrun")
     out_dir = Path(out_dir)
     if dist.main:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -306,6 +300,8 @@ def train_auxiliary(
         np_batch = stream.next_batch()
         batch = pairs_from_numpy(np_batch, far, config.mask_collisions)
         batch = augment(batch, generator, flip=config.hflip, jitter=config.color_jitter)
+        if supernet and config.sampling == "fair":  # FairNAS: every candidate once, one optimiser step
+            return fair_step(np_batch, batch)
         arch = sample_path(model, generator) if supernet else None  # a_i ~ U (AN-Eq. 10), the same on every rank
         scales: dict[str, float] = {}
         if dist.distributed:
@@ -333,6 +329,25 @@ def train_auxiliary(
         means = all_reduce_sum(torch.stack([losses[k].detach().float() for k in names])) / dist.world_size
         logged = dict(zip(names, means))
         return {k: float(v) for k, v in logged.items()} | {"total": float(total_loss(logged, config.weights))}
+
+    def fair_step(np_batch: Any, batch: Any) -> dict[str, float]:
+        """One FairNAS step (auxiliary.sampling: fair): the gradients of the ``m`` strictly fair paths on this
+        batch summed (each loss divided by ``m``, so the step is their mean), then one Adam step. One process
+        only (refused under torchrun by the config check)."""
+        paths = fair_paths(model.num_choices, generator)
+        optimizer.zero_grad(set_to_none=True)
+        logged: dict[str, float] = {}
+        for arch in paths:
+            with autocast_context(precision, device), fp32_modules(model, heads):
+                out = encode(model, batch.encoder_input(), arch)
+                losses = heads.losses(out.feature_map, out.feature, batch)
+            loss = total_loss(losses, config.weights) / len(paths)  # AN-Eq. 9, averaged over the fair paths
+            loss.backward()
+            for k, v in losses.items():
+                logged[k] = logged.get(k, 0.0) + float(v.detach()) / len(paths)
+            logged["total"] = logged.get("total", 0.0) + float(loss.detach())
+        optimizer.step()
+        return logged
 
     def evaluate(iteration: int) -> dict[str, float]:
         """Metrics and a PNG grid per evaluated path; recorded here (``evaluations``), so the loop logs nothing."""

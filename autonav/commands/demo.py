@@ -17,11 +17,13 @@ from typing import Any
 
 import numpy as np
 
+from autonav.config import seed_argument
 from autonav.envs import ImageNavConfig, NavEnv, PointNavConfig
 from autonav.episodes import generate_episodes, load_episodes, save_episodes
 from autonav.errors import EpisodeError
 from autonav.evaluation import ExpertPolicy, make_env, run_episode
 from autonav.sim.simulator import SimConfig
+from autonav.utils.outputs import check_output_folder
 from autonav.viz import MapCanvas, save_png, side_by_side, write_video
 
 
@@ -29,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("demo", help="run the shortest-path expert on one episode; write a map PNG and a video")
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder (default: runs/demo)")
     p.add_argument("--split", default="val", help="scene split of the generated episode (default: val)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the generated episode (default: 0)")
+    p.add_argument("--seed", type=seed_argument, default=0, help="seed of the generated episode (default: 0)")
     p.add_argument("--task", choices=("pointnav", "imagenav"), default="pointnav", help="task (default: pointnav)")
     p.add_argument("--band", default="medium", help="difficulty band of the generated episode (default: medium)")
     p.add_argument("--episodes", type=Path, help="take the episode from this file instead of generating one")
@@ -41,6 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
+    check_output_folder(args.out)  # before the episode runs: a file or a read-only folder in one line
     if args.episodes is not None:
         episodes = load_episodes(args.episodes)
         if args.episode_id is not None:

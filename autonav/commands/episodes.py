@@ -19,6 +19,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from autonav.config import seed_argument
+from autonav.utils.outputs import check_output_file
+
 from autonav.episodes import (
     AUTONAV_FRAME,
     BANDS,
@@ -45,7 +48,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     mode.add_argument("--check", type=Path, metavar="FILE", help="validate an existing episode file and summarise it")
     p.add_argument("--split", default="val", help="scene split: train, val or test (default: val)")
     p.add_argument("--num", type=int, default=500, help="number of episodes (default: 500)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--seed", type=seed_argument, default=0, help="random seed (default: 0)")
     p.add_argument("--bands", default=",".join(BANDS), help=f"comma-separated difficulty bands (default: {','.join(BANDS)})")
     p.add_argument("--episodes-per-scene", type=int, default=EPISODES_PER_SCENE,
                    help=f"episodes drawn per scene; few, since scene-to-scene variance dominates a score "
@@ -73,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not str(args.out).endswith(".json.gz"):
         raise EpisodeError(f"--out {args.out}: expected a .json.gz file name")
+    check_output_file(args.out)  # a device, FIFO, symlink or unwritable folder: refused before any work
     if not 0.0 <= args.straight_fraction <= 1.0:
         raise EpisodeError(f"--straight-fraction: expected a value in [0, 1], got {args.straight_fraction}")
     for flag, value, low in (("--num", args.num, 1), ("--episodes-per-scene", args.episodes_per_scene, 1),

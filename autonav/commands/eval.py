@@ -18,6 +18,8 @@ import argparse
 import time
 from pathlib import Path
 
+from autonav.config import seed_argument
+
 EPISODES_PER_SCENE = 5
 """Generated evaluation episodes per scene (the score's variance is mostly between scenes)."""
 
@@ -35,7 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--episodes", type=int, default=None,
                         help="number of episodes (default 100; with --episodes-file: the first N, default all)")
     parser.add_argument("--episodes-file", default=None, help="Habitat-format .json.gz episodes instead of generated ones")
-    parser.add_argument("--episode-seed", type=int, default=0, help="seed of the generated episodes (default 0)")
+    parser.add_argument("--episode-seed", type=seed_argument, default=0, help="seed of the generated episodes (default 0)")
     parser.add_argument("--episodes-per-scene", type=int, default=None,
                         help="generated episodes per scene; few, since scene-to-scene variance dominates a score "
                              f"(default {EPISODES_PER_SCENE}: 100 episodes over {100 // EPISODES_PER_SCENE} scenes)")
@@ -48,7 +50,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                       help="argmax actions")
     mode.add_argument("--sampled", dest="deterministic", action="store_false",
                       help="sample actions from the policy (at --temperature)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of sampled actions (default 0)")
+    parser.add_argument("--seed", type=seed_argument, default=0, help="seed of sampled actions (default 0)")
     parser.add_argument("--workers", type=int, default=2, help="worker processes (0: this process; default 2)")
     parser.add_argument("--maps", type=int, default=4,
                         help="trajectory maps (topological agent: graph pictures) to draw (default 4)")
@@ -66,11 +68,13 @@ def run(args: argparse.Namespace) -> int:
     from autonav.agents import EvalRun, kind_of_checkpoint, options_from_args
     from autonav.episodes import generate_episodes, load_episodes, parse_bands
     from autonav.errors import ConfigError, EpisodeError
-    from autonav.retrain.evaluate import check_split, format_table, json_safe, scene_record, summarize
+    from autonav.retrain.evaluate import check_split, format_table, scene_record, summarize
     from autonav.retrain.plots import plot_spl_vs_distance
     from autonav.utils.checkpoint import atomic_write_json, load_checkpoint
+    from autonav.utils.json_data import json_safe
 
     from autonav.utils.distributed import context
+    from autonav.utils.threads import available_cores
 
     if context().distributed:
         raise ConfigError("autonav eval runs in one process (--workers parallelises the episodes); start it "
@@ -81,6 +85,9 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix != ".json":
         raise ConfigError(f"--out {out}: expected a .json file name")
+    check_outputs(out)
+    args.workers = min(args.workers, available_cores())  # one process per core at most (a worker per episode
+    # on 2 cores only adds memory: `--workers 1000` started 9 processes, +2 GB, for 8 episodes)
     try:
         bands = parse_bands(args.bands) if args.bands is not None else None
     except EpisodeError as err:
@@ -167,6 +174,15 @@ def check_episode_options(args: argparse.Namespace) -> None:
         raise ConfigError(f"--episodes-per-scene: expected >= 1, got {args.episodes_per_scene}")
     if args.scene_offset < 0:
         raise ConfigError(f"--scene-offset: expected >= 0, got {args.scene_offset}")
+
+
+def check_outputs(out: Path) -> None:
+    """Refuse, before any episode is scored, an ``--out`` (or the plot and maps beside it) that cannot be written."""
+    from autonav.utils.outputs import check_output_file, check_output_folder
+
+    check_output_file(out)
+    check_output_file(out.with_name(f"{out.stem}_spl_vs_distance.png"), "--out's plot")
+    check_output_folder(out.with_name(f"{out.stem}_maps"), "--out's maps folder")
 
 
 def _load_average() -> list[float] | None:

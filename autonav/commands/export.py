@@ -23,10 +23,11 @@ from autonav.search_space import (
     Architecture,
     architecture_to_dict,
     baseline_architecture,
-    load_architecture,
     reference_architecture,
     save_architecture,
 )
+from autonav.search_space.record import check_derived_fields
+from autonav.utils.outputs import check_output_file
 
 
 def register(subparsers: Any) -> None:
@@ -109,11 +110,12 @@ def run(args: argparse.Namespace) -> int:
     if args.check:
         if args.out:
             raise ArchitectureError("--out: not used with --check")
-        arch = load_architecture(args.check)
+        arch = check_derived_fields(args.check)  # also recomputes the stated counts and layers
         _print_summary(architecture_to_dict(arch, feature_dim=args.feature_dim), f"{args.check}: ok")
         return 0
     if not args.out:
         raise ArchitectureError("--out: required to write an architecture file")
+    check_output_file(args.out)  # never replace a device, FIFO or symlink; a read-only folder in one line
     arch = _architecture(args)
     provenance = {"command": "autonav export", "source": args.arch_string or args.ops or args.reference or "baseline"}
     document = save_architecture(arch, args.out, feature_dim=args.feature_dim, provenance=provenance)

@@ -19,6 +19,8 @@ import argparse
 import math
 from typing import TYPE_CHECKING
 
+from autonav.config import seed_argument
+
 if TYPE_CHECKING:
     from autonav.experiment import ExperimentConfig
     from autonav.retrain.stages import RetrainOutcome
@@ -42,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_option_flags(parser, "retrain")
     parser.add_argument("--data-dir", default=None,
                         help="where frames and demonstrations are collected / reused (default: OUT/data)")
-    parser.add_argument("--seed", type=int, default=None, help="override the config's seed")
+    parser.add_argument("--seed", type=seed_argument, default=None, help="override the config's seed")
     parser.add_argument("--resume", action="store_true", help="skip complete stages, continue an interrupted one")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
@@ -55,17 +57,22 @@ def run(args: argparse.Namespace) -> int:
     from autonav.errors import ConfigError
     from autonav.experiment import load_experiment_config
     from autonav.search_space import load_architecture
+    from autonav.utils.outputs import check_output_folder
 
     try:
         kind = get_agent_kind(args.agent)
     except UnknownAgentError as err:
         raise ConfigError(f"--agent: {err}") from None
     options = options_from_args(kind, "retrain", args, f"this run is --agent {kind.name}")
+    check_output_folder(args.out)
+    if args.data_dir is not None:
+        check_output_folder(args.data_dir, "--data-dir")
     arch = load_architecture(args.arch)
     config = load_experiment_config(args.config)
     if args.seed is not None:
         config = dataclasses.replace(config, seed=args.seed)
     _check_architecture_file(arch, config, args.arch)
+    _check_stated_space(arch, args.config, args.arch)
     run_settings = RetrainRun(out=args.out, stages=args.stages, data_dir=args.data_dir, resume=args.resume,
                               progress=not args.no_progress)
     outcome = kind.retrain(arch, config, run_settings, options)
@@ -85,6 +92,23 @@ def _check_architecture_file(arch: Architecture, config: ExperimentConfig, path:
         check_architecture(arch, config.sim)
     except ArchitectureError as err:
         raise ArchitectureError(f"{path}: {err}") from None
+
+
+def _check_stated_space(arch: Architecture, config_path: str, arch_path: str) -> None:
+    """Refuse a config whose ``encoder.space`` names another space than the architecture retrained.
+
+    Why the raw file: the schema's default is S, so only a space the user wrote down can contradict; a
+    retrain of an S architecture with ``encoder.space: L`` used to ignore the setting without a word.
+    """
+    from autonav.config import load_yaml
+    from autonav.errors import ConfigError
+
+    section = load_yaml(config_path).get("encoder")
+    stated = section.get("space") if isinstance(section, dict) else None
+    if stated is not None and stated != arch.space:
+        raise ConfigError(f"{config_path}: encoder.space: {stated!r} contradicts {arch_path}, an architecture of "
+                          f"space {arch.space} ({arch.to_string()}); remove encoder.space or set it to "
+                          f"{arch.space!r}")
 
 
 def format_summary(outcome: RetrainOutcome) -> str:

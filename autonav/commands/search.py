@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import statistics
 
+from autonav.config import seed_argument
 from autonav.experiment import load_experiment_config
 
 
@@ -14,7 +15,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--config", required=True, help="search YAML, e.g. searches/quick.yaml")
     parser.add_argument("--out", required=True, help="output folder, e.g. runs/quick")
     parser.add_argument("--resume", action="store_true", help="continue an interrupted search in --out")
-    parser.add_argument("--seed", type=int, default=None, help="override the config's seed")
+    parser.add_argument("--seed", type=seed_argument, default=None, help="override the config's seed")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
 
@@ -22,8 +23,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from autonav.utils.outputs import check_output_folder
     from autonav.utils.run_folder import claim_run_folder
 
+    check_output_folder(args.out)
     config = load_experiment_config(args.config)
     if args.seed is not None:
         config = dataclasses.replace(config, seed=args.seed)
@@ -42,7 +45,7 @@ def format_summary(outcome) -> str:  # noqa: ANN001 - SearchOutcome, imported la
     """The console summary: α* in one line, its cost, the final β table, where the files are."""
     lines = [
         "",
-        f"derived architecture  {outcome.arch_string}",
+        f"derived architecture  {outcome.arch_string}   ({_derive_note(outcome.derive)})",
         f"params {outcome.params / 1e6:.3f}M   MACs {outcome.macs / 1e6:.2f}M   FLOPs {2 * outcome.macs / 1e6:.2f}M",
     ]
     cmp = outcome.comparison
@@ -61,3 +64,10 @@ def format_summary(outcome) -> str:  # noqa: ANN001 - SearchOutcome, imported la
         f"tensorboard   tensorboard --logdir {out}",
     ]
     return "\n".join(lines)
+
+
+def _derive_note(derive: dict) -> str:
+    """How α* was chosen, in a few words (``search.derive``)."""
+    if derive.get("rule", "beta") == "beta":
+        return "argmax of β, AN-Eq. 14"
+    return f"lowest D_V loss of {derive['scored']} paths scored, search.derive: {derive['rule']}"

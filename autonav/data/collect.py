@@ -56,7 +56,6 @@ once) but refuse other provenance with the same comparison, :func:`describe_diff
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
 import zipfile
 from collections.abc import Callable, Mapping, Sequence
@@ -70,6 +69,7 @@ from tqdm import tqdm
 from autonav.config import first_difference
 from autonav.data.shards import INDEX_NAME, FrameShards, field_specs, read_index, write_index, write_shard
 from autonav.errors import ConfigError
+from autonav.utils.json_data import json_plain
 from autonav.utils.workers import ignore_sigint
 
 Arrays = Mapping[str, np.ndarray]
@@ -99,11 +99,6 @@ class ShardJob:
 def shard_file(j: int, stem: str = "shard", suffix: str = ".npz") -> str:
     """``shard_00003.npz``: the file name of shard ``j`` (``stem`` for a shard's other files, e.g. ``goals``)."""
     return f"{stem}_{j:05d}{suffix}"
-
-
-def json_plain(record: Mapping[str, Any]) -> dict[str, Any]:
-    """``record`` as it reads back from the index (tuples as lists, keys as strings)."""
-    return json.loads(json.dumps(dict(record)))
 
 
 def _short(value: Any, limit: int = 60) -> str:
@@ -317,5 +312,5 @@ def collect_shards(
     return FrameShards(root)
 
 
-__all__ = ["ShardJob", "collect_shards", "describe_difference", "existing_store", "json_plain", "provenance_mismatch",
+__all__ = ["ShardJob", "collect_shards", "describe_difference", "existing_store", "provenance_mismatch",
            "shard_file"]

@@ -96,7 +96,9 @@ def read_index(root: str | Path) -> dict[str, Any]:
     if path.is_dir() or path.name != INDEX_NAME:
         path = path / INDEX_NAME
     if not path.is_file():
-        raise ConfigError(f"{path}: shard index not found (collect the data first)")
+        raise ConfigError(f"{path}: shard index not found (the data were deleted, or never collected): delete "
+                          f"the run folder's stages after the one that collects {path.parent.name}, or choose a "
+                          "fresh --out, and run again with --resume")
     try:
         index = json.loads(path.read_text())
     except json.JSONDecodeError as err:

@@ -1,7 +1,9 @@
 """The recurrent policy decoder, its encoder wrapper, and behavioural-cloning pieces (Stages 2-3)."""
 
 from autonav.policy.agent import (
+    IN_CHANNELS,
     POINTGOAL_KEY,
+    RGBD,
     Agent,
     num_input_channels,
     observations_to_image,
@@ -34,9 +36,11 @@ from autonav.policy.recurrent import (
 )
 
 __all__ = [
+    "IN_CHANNELS",
     "NO_ACTION",
     "POINTGOAL_DIM",
     "POINTGOAL_KEY",
+    "RGBD",
     "ActResult",
     "Agent",
     "BlockedWeights",

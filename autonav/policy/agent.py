@@ -26,6 +26,8 @@ from autonav.policy.recurrent import ActResult, PolicyOutput, RecurrentPolicy, e
 
 _CHANNELS = {"rgb": 3, "depth": 1, "normals": 3}
 POINTGOAL_KEY = "pointgoal_with_gps_compass"
+RGBD: tuple[str, ...] = ("rgb", "depth")
+"""The seed's encoder input, what every frame and demonstration store holds and every agent reads."""
 
 
 def num_input_channels(channels: Sequence[str]) -> int:
@@ -36,9 +38,13 @@ def num_input_channels(channels: Sequence[str]) -> int:
     return sum(_CHANNELS[c] for c in channels)
 
 
+IN_CHANNELS: int = num_input_channels(RGBD)
+"""Encoder ``in_channels`` of :data:`RGBD` input (4)."""
+
+
 def observations_to_image(
     observations: Mapping[str, Any],
-    channels: Sequence[str] = ("rgb", "depth"),
+    channels: Sequence[str] = RGBD,
     device: torch.device | str | None = None,
 ) -> Tensor:
     """Stack image sensors into the encoder input ``[N, C, H, W]`` float32 (normalisation: module doc)."""

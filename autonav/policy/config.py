@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from autonav.config import bounded, check_bounds
+from autonav.config import bounded, check_bands, check_bounds
 
 
 @dataclass
@@ -35,3 +35,6 @@ class DemoConfig:
 
     def __post_init__(self) -> None:
         check_bounds(self)
+        from autonav.episodes import BANDS  # here, not at import: this module stays light
+
+        check_bands(self.bands, BANDS)

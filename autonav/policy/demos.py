@@ -29,10 +29,10 @@ from autonav.episodes import Episode, episode_from_dict, generate_episodes
 from autonav.config import to_dict
 from autonav.errors import EpisodeError
 from autonav.policy.bc import Demonstration
+from autonav.sim.agent import NUM_MOTION_ACTIONS
 from autonav.sim.simulator import SimConfig
-from autonav.sim.splits import parse_scene_id
+from autonav.sim.splits import parse_scene_id, split_of
 
-NUM_MOTION_ACTIONS = 3
 EPISODES_PER_SHARD = 8
 
 
@@ -56,12 +56,13 @@ def _demonstrate_shard(job: ShardJob) -> dict[str, np.ndarray]:
     ``job.work`` is ``(episode records, index of the first, SimConfig fields, action_noise, max_steps, seed)``.
     """
     records, first_index, sim_fields, noise, max_steps, seed = job.work
+    split = split_of(parse_scene_id(records[0]["scene_id"])) if records else "train"
     from autonav.envs import PointNavEnv
     from autonav.envs.config import PointNavConfig
     from autonav.sim.expert import ShortestPathExpert
 
     episodes = [episode_from_dict(r) for r in records]
-    env = PointNavEnv(PointNavConfig(sim=SimConfig(**sim_fields), max_steps=max_steps), split="train", episodes=episodes)
+    env = PointNavEnv(PointNavConfig(sim=SimConfig(**sim_fields), max_steps=max_steps), split=split, episodes=episodes)
     columns: dict[str, list[np.ndarray]] = {k: [] for k in ("rgb", "depth", "pointgoal", "action", "label", "episode", "step", "scene")}
     try:
         for k, episode in enumerate(episodes):
@@ -107,21 +108,25 @@ def collect_demonstrations(
     workers: int = 2,
     progress: bool = True,
     resume: bool = True,
+    split: str = "train",
 ) -> Path:
-    """Demonstrate ``num_episodes`` train episodes into the shard store ``out_dir`` (seeded); returns it.
+    """Demonstrate ``num_episodes`` episodes of ``split`` into the shard store ``out_dir`` (seeded); returns it.
+
+    ``split`` is ``train`` for everything that learns from the demonstrations; a ``val`` store is held out
+    (the ranking study's BC NLL on scenes no encoder or policy was trained on).
 
     The rule of :mod:`autonav.data.collect`: a complete store made with the same settings is reused, a
     partial one is resumed shard by shard (``resume=False`` refuses it instead), and a store made with
     other settings is a ConfigError naming the first differing setting.
     """
     provenance = {"kind": "demonstrations", "seed": seed, "num_episodes": num_episodes, "num_scenes": num_scenes,
-                  "split": "train", "action_noise": action_noise, "bands": list(bands), "max_steps": max_steps,
+                  "split": split, "action_noise": action_noise, "bands": list(bands), "max_steps": max_steps,
                   "sim": to_dict(sim)}
 
     def plan() -> list[ShardJob]:  # sampling the episodes costs scene builds: only when collecting
         per_scene = max(1, -(-num_episodes // num_scenes))
         episodes: list[Episode] = generate_episodes(
-            "train", num_episodes, seed=seed, bands=list(bands), episodes_per_scene=per_scene, sim_config=sim
+            split, num_episodes, seed=seed, bands=list(bands), episodes_per_scene=per_scene, sim_config=sim
         )
         sim_fields = to_dict(sim)
         starts = range(0, len(episodes), EPISODES_PER_SHARD)

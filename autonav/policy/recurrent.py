@@ -73,6 +73,7 @@ class EvaluateResult(NamedTuple):
     value: Tensor  # [T, N]
     entropy: Tensor  # [T, N]
     hidden: Tensor  # [1, N, H]
+    log_probs: Tensor | None = None  # [T, N, A], every action's (for a divergence from another policy)
 
 
 class ActorCriticMixin:
@@ -121,7 +122,7 @@ class ActorCriticMixin:
         logits, value, h = self.forward_sequence(features, goal, prev_action, hidden0, masks)  # type: ignore[attr-defined]
         log_probs = torch.log_softmax(logits, dim=-1)
         log_prob = log_probs.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
-        return EvaluateResult(log_prob, value, _entropy(log_probs), h)
+        return EvaluateResult(log_prob, value, _entropy(log_probs), h, log_probs)
 
 
 class RecurrentPolicy(ActorCriticMixin, nn.Module):

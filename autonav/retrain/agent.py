@@ -16,7 +16,7 @@ atomic ``torch.save`` of plain data and tensors, so ``torch.load(..., weights_on
     action_embed_dim            width of the policy's previous-action embedding (0: no such input;
                                 absent in older files: 32)
     stage                       the last stage the agent went through: "bc", "dagger" or "ppo"
-    config                      the agent's task spec (:class:`~autonav.agents.task.TaskSpec` as plain data:
+    config                      the agent's task spec (:class:`~autonav.envs.task.TaskSpec` as plain data:
                                 the env, step limit, reward, success distance and episode bands `autonav eval`
                                 rebuilds), not the experiment config tree
     temperature                 the action rule it was validated with (0: argmax; else sampled at that
@@ -46,12 +46,13 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from autonav.agents.task import TaskSpec, parse_section, tree_section
+from autonav.envs.task import TaskSpec, parse_section, tree_section
 from autonav.episodes import Episode
 from autonav.errors import AutonavError, CheckpointError
 from autonav.evaluation import EvalState
 from autonav.policy import (
     NO_ACTION,
+    RGBD,
     RecurrentPolicy,
     observations_to_image,
     pointgoal_from_observations,
@@ -63,14 +64,13 @@ from autonav.search_space import (
     architecture_to_dict,
     build_encoder,
 )
+from autonav.sim.agent import NUM_MOTION_ACTIONS
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
 
 AGENT_FORMAT = "autonav-agent"
 AGENT_FORMAT_VERSION = 2
 READABLE_VERSIONS: tuple[int, ...] = (1, 2)
 """Format versions :func:`load_agent` reads (1: the config tree instead of the task spec)."""
-NUM_ACTIONS = 3  # PointNav without STOP (the seed's setting)
-RGBD: tuple[str, ...] = ("rgb", "depth")
 FEATURE_SOURCES: tuple[str, ...] = ("map", "projection")
 """What the policy reads from the frozen encoder (see :func:`frozen_view`)."""
 
@@ -225,8 +225,12 @@ def save_agent(path: str | Path, agent: TrainedAgent) -> None:
     })
 
 
-def check_weights(module: nn.Module, state: Mapping[str, Any], what: str, where: str) -> None:
-    """Load ``state`` into ``module`` strictly; any mismatch is one CheckpointError naming the first tensor."""
+def check_weights(module: nn.Module, state: Mapping[str, Any], what: str, where: str, load: bool = True) -> None:
+    """Load ``state`` into ``module`` strictly; any mismatch is one CheckpointError naming the first tensor.
+
+    NaN or infinite weights are refused too (a diverged run's file made the policy's sampling fail with a
+    "probability tensor" traceback). ``load=False`` only compares: ``module`` may live on the meta device.
+    """
     if not isinstance(state, Mapping):
         raise CheckpointError(f"{where}: {what} weights are not a state dict")
     expected = module.state_dict()
@@ -243,7 +247,11 @@ def check_weights(module: nn.Module, state: Mapping[str, Any], what: str, where:
             shape = list(got.shape) if isinstance(got, Tensor) else type(got).__name__
             raise CheckpointError(f"{where}: {what} weights do not match: {key} is {shape} in the checkpoint "
                                   f"but {list(tensor.shape)} in the model")
-    module.load_state_dict(state)
+        if got.is_floating_point() and not bool(torch.isfinite(got).all()):
+            raise CheckpointError(f"{where}: {what} weights hold NaN or inf ({key}); the run that wrote this file "
+                                  "diverged: retrain it (with a lower learning rate)")
+    if load:
+        module.load_state_dict(state)
 
 
 def check_sensors(channels: Any, arch: Architecture, where: str) -> None:
@@ -266,6 +274,14 @@ def check_image_size(agent: TrainedAgent, height: int, width: int, where: str) -
     if tuple(agent.arch.image_size) != (height, width):
         raise CheckpointError(f"{where}: the agent's encoder takes {list(agent.arch.image_size)} images but its "
                               f"config renders {[height, width]} (sim.height, sim.width)")
+
+
+def _build_agent(arch: Architecture, state: Mapping[str, Any], source: str) -> tuple[nn.Module, RecurrentPolicy]:
+    """The encoder and policy an ``agent.pt`` describes (on the current default device), weights not loaded."""
+    encoder = build_encoder(arch, int(state["feature_dim"]))
+    policy = RecurrentPolicy(view_dim(encoder, source), int(state["goal_dim"]), int(state["num_actions"]),
+                             int(state["hidden_size"]), action_embed_dim=int(state.get("action_embed_dim", 32)))
+    return encoder, policy
 
 
 def load_agent(path: str | Path, state: Mapping[str, Any] | None = None) -> TrainedAgent:
@@ -302,14 +318,18 @@ def load_agent(path: str | Path, state: Mapping[str, Any] | None = None) -> Trai
         raise CheckpointError(f"{path}: feature_source: expected one of {list(FEATURE_SOURCES)}, got {source!r}")
     try:
         arch = architecture_from_dict(state["architecture"], f"{path}: architecture")
-        encoder = build_encoder(arch, int(state["feature_dim"]))
-        policy = RecurrentPolicy(view_dim(encoder, source), int(state["goal_dim"]), int(state["num_actions"]),
-                                 int(state["hidden_size"]), action_embed_dim=int(state.get("action_embed_dim", 32)))
-    except (ValueError, TypeError) as err:
-        raise CheckpointError(f"{path}: cannot rebuild the agent ({err})") from None
+        with torch.device("meta"):  # shapes first, allocating nothing: `hidden_size: 10**7` must not allocate
+            encoder, policy = _build_agent(arch, state, source)
+        check_sensors(state["channels"], arch, str(path))
+        check_weights(encoder, state["encoder"], f"encoder ({arch.to_string()})", str(path), load=False)
+        check_weights(policy, state["policy"], "policy", str(path), load=False)
+        encoder, policy = _build_agent(arch, state, source)
+    except (ValueError, TypeError, RuntimeError, OverflowError) as err:
+        raise CheckpointError(f"{path}: cannot rebuild the agent ({str(err).splitlines()[0]})") from None
+    except CheckpointError:
+        raise
     except AutonavError as err:
         raise CheckpointError(str(err)) from None
-    check_sensors(state["channels"], arch, str(path))
     check_weights(encoder, state["encoder"], f"encoder ({arch.to_string()})", str(path))
     check_weights(policy, state["policy"], "policy", str(path))
     encoder.eval()
@@ -447,7 +467,7 @@ def new_policy(feature_dim: int, hidden_size: int, seed: int, action_embed_dim: 
     """
     with torch.random.fork_rng():
         torch.manual_seed(seed)
-        return RecurrentPolicy(feature_dim, POINTGOAL_DIM, NUM_ACTIONS, hidden_size,
+        return RecurrentPolicy(feature_dim, POINTGOAL_DIM, NUM_MOTION_ACTIONS, hidden_size,
                                action_embed_dim=action_embed_dim)
 
 

@@ -19,7 +19,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal
 
-from autonav.config import ConfigValueError, bounded, check_bounds
+from autonav.config import ConfigValueError, bounded, check_bands, check_bounds, seed_field
 from autonav.envs.config import RewardConfig
 from autonav.episodes import BANDS
 from autonav.rl.config import PPOConfig
@@ -48,7 +48,7 @@ class RetrainBCConfig(TruncatedBPTTConfig):
     """``linear``: the learning rate falls linearly from ``lr`` to 0 over ``iterations`` (as CleanRL anneals
     PPO's); ``constant``: ``lr`` throughout. At a constant rate the last iterate is a noisy draw around the
     optimum, and which round or seed happened to stop well decided most of the spread between agents. At
-    ``compare.yaml`` (3 seeds, 200 test episodes each, paired; ``benchmarks/navigation_quality.py --out
+    ``compare.yaml`` (3 seeds, 200 test episodes each, paired; ``benchmarks/evidence/compare.py --out
     runs/nav7 --versus runs/nav6``) the decay moved test SPL after BC from 0.722 to 0.740 (seed 1: 0.685
     to 0.747) and after DAgger from 0.733 to 0.756 (+0.023 ± 0.025). DAgger's
     retraining inherits it, decaying over each round's ``dagger.iterations``."""
@@ -57,7 +57,7 @@ class RetrainBCConfig(TruncatedBPTTConfig):
     weight_decay: float = bounded(0.0, ge=0.0)
     """Adam's (L2) weight decay. The seed (§4.1) uses 0.001 in both stages; here that held the GRU policy
     far from its demonstrations (seed 0: final BC loss 0.56 against 0.46 without it; the soft labels' own
-    entropy is 0.19), and `benchmarks/navigation_quality.py` at ``compare.yaml`` measured test SPL after BC
+    entropy is 0.19), and `benchmarks/evidence/compare.py` at ``compare.yaml`` measured test SPL after BC
     0.631 with it and 0.722 without (3 seeds). So BC and DAgger's retraining use none."""
     feature_batch: int = bounded(256, ge=1)
     """Frames per encoder forward when the frozen features are precomputed."""
@@ -75,7 +75,7 @@ class RetrainBCConfig(TruncatedBPTTConfig):
     (:class:`autonav.policy.BlockedWeights`); 1 turns it off. Demonstrations have none, so this acts in
     DAgger's retraining, whose rollouts are the only data with them. At ``compare.yaml``, weight 10 against 1
     changed test SPL after DAgger by +0.008 ± 0.024 (3 seeds, 600 episodes paired;
-    ``benchmarks/navigation_quality.py --out runs/nav6 --versus runs/nav5``): not harmful, not shown to help."""
+    ``benchmarks/evidence/compare.py --out runs/nav6 --versus runs/nav5``): not harmful, not shown to help."""
 
     def __post_init__(self) -> None:
         check_bounds(self)
@@ -127,9 +127,7 @@ class RetrainDaggerConfig:
 
     def __post_init__(self) -> None:
         check_bounds(self)
-        unknown = [b for b in self.bands if b not in BANDS]
-        if unknown or not self.bands:
-            raise ConfigValueError("bands", f"expected a non-empty subset of {list(BANDS)}, got {self.bands}")
+        check_bands(self.bands, BANDS)
 
 
 @dataclass
@@ -168,7 +166,7 @@ class RetrainPPOConfig(PPOConfig):
     the learner's encoder forward for one group overlaps the other group's rendering
     (:class:`autonav.rl.RolloutCollector`). At most ``env_workers``; ``num_envs`` must divide by it. 1 is
     the default: at 2 workers x 2 envs (compare.yaml) two groups gained nothing (392 against 392 env
-    steps/s), at 2 x 4 about 5 % (``benchmarks/rollout_speed.py --checkpoint``)."""
+    steps/s), at 2 x 4 about 5 % (``benchmarks/speed/rollout_speed.py --checkpoint``)."""
     keep: Literal["significant", "best", "last"] = "significant"
     """Which PPO agent becomes ``ppo/agent.pt``. ``best``: the best by validation SPL (the starting policy,
     validated before the first update, included); ``significant``: that best only if its SPL gain over the
@@ -188,6 +186,11 @@ class RetrainPPOConfig(PPOConfig):
         if self.num_minibatches > self.num_envs:
             raise ConfigValueError("num_minibatches", f"minibatches hold whole envs, so at most num_envs="
                                    f"{self.num_envs}, got {self.num_minibatches}")
+        updates = -(-self.total_steps // (self.num_envs * self.num_steps))
+        if self.actor_warmup_updates > updates:
+            raise ConfigValueError("actor_warmup_updates", f"{self.actor_warmup_updates} is longer than the run's "
+                                   f"{updates} PPO updates (total_steps {self.total_steps} over {self.num_envs} "
+                                   f"envs x {self.num_steps} steps)")
 
     def ppo_config(self, seed: int) -> PPOConfig:
         """The plain :class:`PPOConfig` that :func:`autonav.rl.train_ppo` takes, with the run's seed."""
@@ -214,14 +217,12 @@ class ValidationConfig:
     """Worker processes of the validation (0: in the training process)."""
     envs: int = bounded(EVAL_ENVS, ge=0)
     """Envs played side by side, with one batched forward per step (0: one episode at a time per worker)."""
-    seed: int = 0
+    seed: int = seed_field()
     """Seed of the validation episodes (deliberately not the run's seed, so runs compare on one set)."""
 
     def __post_init__(self) -> None:
         check_bounds(self)
-        unknown = [b for b in self.bands if b not in BANDS]
-        if unknown or not self.bands:
-            raise ConfigValueError("bands", f"expected a non-empty subset of {list(BANDS)}, got {self.bands}")
+        check_bands(self.bands, BANDS)
 
 
 @dataclass

@@ -39,6 +39,7 @@ import dataclasses
 import hashlib
 import io
 import multiprocessing as mp
+import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,7 +55,7 @@ from autonav.utils.files import atomic_write_bytes
 from autonav.utils.workers import ignore_sigint
 from autonav.utils.distributed import barrier, context, on_main
 from autonav.episodes import Episode, episode_from_dict, generate_episodes
-from autonav.errors import ConfigError
+from autonav.errors import CheckpointError, ConfigError
 from autonav.policy import Demonstration, NO_ACTION, observations_to_image, pointgoal_from_observations
 from autonav.policy.demos import DemoSet
 from autonav.retrain.agent import TrainedAgent, load_agent, save_agent, state_digest
@@ -399,7 +400,7 @@ def collect_round(
     def complete() -> bool:
         index = existing_round(data_dir, spec.round_index, provenance)
         return bool(index is not None and index.get("complete")
-                    and all((data_dir / s["file"]).is_file() for s in index["shards"]))
+                    and all(_shard_readable(data_dir / s["file"]) for s in index["shards"]))
 
     if on_main(complete):  # rank 0's view, so every rank takes the same branch
         return data_dir
@@ -412,6 +413,9 @@ def collect_round(
     def start() -> list[str]:
         data_dir.mkdir(parents=True, exist_ok=True)
         write_index(data_dir, shards=[], fields={}, image_size=None, provenance=provenance, complete=False)
+        for job in jobs:  # a torn shard (truncated, or a crash outside the atomic write) is collected again
+            if Path(job.path).is_file() and not _shard_readable(Path(job.path)):
+                Path(job.path).unlink()
         return [j.path for j in jobs if not Path(j.path).is_file()]
 
     missing = set(on_main(start))  # decided before any rank writes a shard
@@ -456,13 +460,55 @@ def collect_round(
     return data_dir
 
 
+def _shard_readable(path: Path) -> bool:
+    """Whether ``path`` is a whole shard: present, and a zip whose directory reads (a truncation cuts it off)."""
+    try:
+        with np.load(path) as data:
+            return "action" in data.files and "outcomes" in data.files
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError):
+        return False
+
+
+def round_ready(data_dir: Path) -> bool:
+    """Whether a round's data are complete and every shard is whole (a finished round re-collects them if not)."""
+    try:
+        index = read_index(data_dir)
+    except ConfigError:
+        return False
+    return bool(index.get("complete")) and all(_shard_readable(data_dir / s["file"]) for s in index["shards"])
+
+
+def recollect_round(data_dir: Path, spec: RoundSpec, collector_path: Path, task: dict[str, Any], sim: Any,
+                    progress: Callable[[int, int], None] | None = None) -> Path:
+    """Collect a finished round's data again (deleted or torn since) with the round's own saved collector.
+
+    Why this works: a round's data depend only on its collector and its spec, both kept, so the new shards
+    equal the lost ones. Without ``collector.pt`` there is nothing to collect with: one line says what to delete.
+    """
+    if not collector_path.is_file():
+        raise CheckpointError(f"{data_dir}: this DAgger round's data and its collector.pt are gone; delete "
+                              f"{data_dir.parent} and run again with --resume, which redoes the round")
+    digest = on_main(lambda: agent_digest(load_agent(collector_path)))
+    return collect_round(data_dir, spec, collector_path, digest, task, sim, progress=progress)
+
+
+def _open_shard(data_dir: Path, name: str) -> Any:
+    """``np.load`` of one shard of a round; a missing or torn one is one line naming the folder to delete."""
+    path = data_dir / name
+    try:
+        return np.load(path)
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError):
+        raise CheckpointError(f"{path}: DAgger shard missing or torn; delete {data_dir.parent} and run again "
+                              "with --resume, which redoes the round") from None
+
+
 def load_round(data_dir: Path) -> DemoSet:
     """A collected round as demonstrations whose observations are the stored policy inputs."""
     index = read_index(data_dir)
     demos: list[Demonstration] = []
     scenes: list[int] = []
     for entry in index["shards"]:
-        with np.load(data_dir / entry["file"]) as data:
+        with _open_shard(data_dir, entry["file"]) as data:
             arrays = {k: data[k] for k in data.files if k != "outcomes"}
         cuts = np.flatnonzero(np.diff(arrays["episode"]) != 0) + 1
         for lo, hi in zip([0, *cuts.tolist()], [*cuts.tolist(), len(arrays["episode"])]):
@@ -476,7 +522,7 @@ def round_outcomes(data_dir: Path) -> dict[str, float]:
     """Means of the round's closed-loop outcomes (Success, SPL, steps, collisions, expert share per episode)."""
     tables = []
     for entry in read_index(data_dir)["shards"]:
-        with np.load(data_dir / entry["file"]) as data:
+        with _open_shard(data_dir, entry["file"]) as data:
             tables.append(data["outcomes"])
     table = np.concatenate(tables)
     return {key: float(table[:, k].mean()) for k, key in enumerate(OUTCOMES)}
@@ -515,6 +561,8 @@ __all__ = [
     "existing_round",
     "load_round",
     "mixing_rate",
+    "recollect_round",
+    "round_ready",
     "round_episodes",
     "round_outcomes",
     "save_collector",

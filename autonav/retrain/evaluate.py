@@ -2,7 +2,7 @@
 
 Everything goes through :func:`autonav.evaluation.evaluate` (the one evaluation loop every command uses);
 this module adds the agent as a policy (:class:`~autonav.retrain.agent.AgentPolicy`), the task settings
-the agent was trained with (its :class:`~autonav.agents.task.TaskSpec`, read from ``agent.pt`` without any
+the agent was trained with (its :class:`~autonav.envs.task.TaskSpec`, read from ``agent.pt`` without any
 experiment config: :func:`agent_task`), and the aggregation of the records: means with 95% CIs overall, per
 difficulty band and per episode (:func:`summarize`).
 """
@@ -15,8 +15,8 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from autonav.agents.task import TaskSpec
 from autonav.envs import PointNavConfig
+from autonav.envs.task import TaskSpec
 from autonav.episodes import BANDS, Episode, generate_episodes, scene_ids_of
 from autonav.errors import CheckpointError, ConfigError, EpisodeError
 from autonav.evaluation import EvalResult, evaluate, evaluate_batched
@@ -26,7 +26,7 @@ from autonav.sim.simulator import SimConfig
 from autonav.sim.splits import parse_scene_id, split_of
 
 if TYPE_CHECKING:
-    from autonav.agents.registry import EvalRun
+    from autonav.evaluation import EvalRun
     from autonav.retrain.config import RetrainConfig
 
 HEADLINE: tuple[str, ...] = ("success", "spl", "soft_spl", "distance_to_goal", "path_length", "collisions")
@@ -126,7 +126,7 @@ def acting_temperature(deterministic: bool | None, temperature: float | None, va
 
 
 class GruEvaluation:
-    """A GRU agent set up for `autonav eval` (an :class:`~autonav.agents.registry.Evaluation`): PointNav
+    """A GRU agent set up for `autonav eval` (an :class:`~autonav.evaluation.Evaluation`): PointNav
     episodes, argmax or sampled actions, trajectory maps."""
 
     def __init__(self, agent: TrainedAgent, task: TaskSpec, run: EvalRun, *, temperature: float | None = None,
@@ -178,17 +178,6 @@ def headline(summary: Mapping[str, Mapping[str, float]]) -> dict[str, float]:
     return {name: float(summary[name]["mean"]) for name in HEADLINE if name in summary}
 
 
-def json_safe(obj: Any) -> Any:
-    """``obj`` with every NaN / inf float replaced by None, so the file is strict JSON (e.g. a CI of n = 1)."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, Mapping):
-        return {k: json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    return obj
-
-
 def format_table(report: Mapping[str, Any]) -> str:
     """The console table: one row per band and one for all episodes, mean ± 95% CI of each metric."""
     head = f"{'episodes':<10}{'n':>5}" + "".join(f"{name:>22}" for name in HEADLINE)
@@ -209,5 +198,5 @@ def format_table(report: Mapping[str, Any]) -> str:
 
 
 __all__ = ["HEADLINE", "GruEvaluation", "acting_temperature", "agent_task", "check_split",
-           "evaluate_agent", "format_table", "headline", "json_safe", "make_episodes", "scene_record", "summarize",
+           "evaluate_agent", "format_table", "headline", "make_episodes", "scene_record", "summarize",
            "task_config", "task_spec"]

@@ -30,9 +30,9 @@ from typing import Any, Generic, TypeVar
 
 from autonav.experiment import config_difference
 from autonav.retrain.config import RetrainPPOConfig
-from autonav.retrain.evaluate import json_safe
 from autonav.utils.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
 from autonav.utils.distributed import barrier, is_main, on_main
+from autonav.utils.json_data import json_safe
 from autonav.utils.staged_run import RunKind, StagedRun
 
 T = TypeVar("T")

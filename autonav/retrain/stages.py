@@ -60,9 +60,9 @@ from autonav.config import to_dict
 from autonav.errors import ArchitectureError, ConfigError
 from autonav.experiment import ExperimentConfig
 from autonav.metrics import mean_ci95
+from autonav.policy import IN_CHANNELS, RGBD, RecurrentPolicy
 from autonav.policy.demos import DemoSet
 from autonav.retrain.agent import (
-    RGBD,
     TrainedAgent,
     check_weights,
     frozen_view,
@@ -73,11 +73,10 @@ from autonav.retrain.agent import (
     view_dim,
 )
 from autonav.retrain.bc import BCTrainer, encode_demonstrations
-from autonav.retrain.config import STAGES
+from autonav.retrain.config import STAGES, RetrainConfig
 from autonav.retrain.evaluate import (
     evaluate_agent,
     headline,
-    json_safe,
     make_episodes,
     task_config,
 )
@@ -102,9 +101,9 @@ from autonav.utils.checkpoint import (
     save_checkpoint,
 )
 from autonav.utils.distributed import barrier, broadcast_object, check_divisible, context, is_main, main_first, on_main
-from autonav.utils.staged_run import Need, Stage, StagedResult, StagedRun, parse_stage_names, plain
+from autonav.utils.json_data import json_plain, json_safe
+from autonav.utils.staged_run import Need, Stage, StagedResult, StagedRun, parse_stage_names
 
-IN_CHANNELS = 4  # RGB-D, the seed's input and what the frame and demonstration stores hold
 ACTION_EMBED_DIM = 32  # width of the previous-action embedding when ``retrain.prev_action`` is on
 
 
@@ -154,16 +153,82 @@ class _Layout:
         self.agent = out / "agent.pt"
 
 
-def _fresh_encoder(arch: Architecture, feature_dim: int, seed: int) -> nn.Module:
+def fresh_encoder(arch: Architecture, feature_dim: int, seed: int) -> nn.Module:
     """A standalone encoder initialised from ``seed`` alone (the global RNG is left as it was)."""
     with torch.random.fork_rng():
         torch.manual_seed(seed)
         return build_encoder(arch, feature_dim)
 
 
+def fresh_policy(encoder: nn.Module, retrain: RetrainConfig, seed: int) -> RecurrentPolicy:
+    """The GRU policy Stage 2 starts from, sized for what it reads of ``encoder`` (weights from ``seed``)."""
+    return new_policy(view_dim(encoder, retrain.feature_source), retrain.hidden_size, seed,
+                      action_embed_dim=ACTION_EMBED_DIM if retrain.prev_action else 0)
+
+
+def make_agent(arch: Architecture, config: ExperimentConfig, encoder: nn.Module, policy: RecurrentPolicy, *,
+               blind: bool, stage: str, provenance: dict[str, Any]) -> TrainedAgent:
+    """A retrain's agent at ``stage``: its encoder and policy with the config and provenance ``agent.pt`` keeps."""
+    return TrainedAgent(arch=arch, feature_dim=config.encoder.feature_dim, encoder=encoder, policy=policy,
+                        channels=RGBD, blind=blind, stage=stage, config=json_plain(to_dict(config)),
+                        provenance={"seed": config.seed, **provenance},
+                        feature_source=config.retrain.feature_source)
+
+
 def _freeze(encoder: nn.Module) -> nn.Module:
     encoder.requires_grad_(False)
     return encoder.eval()
+
+
+def stage1_frames(config: ExperimentConfig, data: Path, progress: bool) -> tuple[Path, Path]:
+    """Stage 1's ``train`` and ``val`` frame stores in ``data``: collected on rank 0 (the other ranks find
+    them complete), reused when complete."""
+
+    def collect() -> tuple[Path, Path]:
+        from autonav.auxiliary.collect import collect_frames
+
+        frames, sim = config.frames, config.sim
+        size = (sim.height, sim.width)
+        train = collect_frames(data / "frames_train", "train", frames.train_scenes, frames.train_frames, size,
+                               frames.workers, config.seed, sim_config=sim, progress=progress)
+        val = collect_frames(data / "frames_val", "val", frames.val_scenes, frames.val_frames, size, frames.workers,
+                             config.seed + 1, sim_config=sim, progress=progress)
+        return train, val
+
+    return main_first(collect)
+
+
+def train_stage1(arch: Architecture, config: ExperimentConfig, data: Path, out: Path, progress: bool) -> dict[str, Any]:
+    """Stage 1 of a retrain (either agent kind): ``train_auxiliary`` on a fresh standalone encoder of ``arch``
+    over the frames in ``data``, resumed in ``out`` (``RUN/aux``); the stage's summary."""
+    from autonav.auxiliary.trainer import train_auxiliary
+
+    train_frames, val_frames = stage1_frames(config, data, progress)
+    aux = config.auxiliary
+    iterations = config.retrain.aux_iterations or aux.iterations
+    aux = dataclasses.replace(aux, seed=config.seed, iterations=iterations, progress=aux.progress and progress)
+    encoder = fresh_encoder(arch, config.encoder.feature_dim, config.seed)
+    result = train_auxiliary(encoder, aux, train_frames, out, resume=True, eval_data=val_frames)
+    last_eval = result.evaluations[-1] if result.evaluations else {}
+    return {"iterations": result.iterations, "losses": result.losses,
+            "eval": {k: v for k, v in last_eval.items() if isinstance(v, (int, float))}}
+
+
+def stage1_encoder(arch: Architecture, feature_dim: int, aux: Path, needed_by: str, hint: str = "") -> tuple[nn.Module, str]:
+    """The frozen encoder Stage 1 left in ``aux/encoder.pt``, checked against ``arch``, and where it came from;
+    a missing file is one ConfigError naming the stage that needs it (``hint`` ends the message)."""
+    path = aux / "encoder.pt"
+    if not path.is_file():
+        raise ConfigError(f"{path}: {needed_by} needs Stage 1's encoder; run --stages aux first{hint}")
+    encoder = build_encoder(arch, feature_dim)
+    check_weights(encoder, load_checkpoint(path).get("model", {}), f"encoder ({arch.to_string()})", str(path))
+    return _freeze(encoder), f"stage 1 {path}"
+
+
+def retrain_run_info(arch: Architecture, seed: int, blind: bool = False, inherit: Path | None = None) -> dict[str, Any]:
+    """What a retrain folder's ``run.json`` records of its run (either kind adds its own keys)."""
+    return {"arch_string": arch.to_string(), "image_size": list(arch.image_size), "blind": blind,
+            "inherit_supernet": str(inherit) if inherit else None, "seed": seed}
 
 
 class Retrain:
@@ -206,8 +271,7 @@ class Retrain:
 
     @property
     def run_info(self) -> dict[str, Any]:
-        return {"arch_string": self.arch.to_string(), "image_size": list(self.arch.image_size), "blind": self.blind,
-                "inherit_supernet": str(self.inherit) if self.inherit else None, "seed": self.seed}
+        return retrain_run_info(self.arch, self.seed, self.blind, self.inherit)
 
     def staged_run(self) -> StagedRun:
         """This folder's stages, as :class:`autonav.utils.staged_run.StagedRun` declares them."""
@@ -229,51 +293,27 @@ class Retrain:
 
     # -- stage 1 ---------------------------------------------------------------------------------------
     def _frames(self) -> tuple[Path, Path]:
-        return main_first(self._collect_frames)  # rank 0 collects, the other ranks find the stores complete
-
-    def _collect_frames(self) -> tuple[Path, Path]:
-        from autonav.auxiliary.collect import collect_frames
-
-        frames, sim = self.config.frames, self.config.sim
-        size = (sim.height, sim.width)
-        train = collect_frames(self.layout.data / "frames_train", "train", frames.train_scenes, frames.train_frames,
-                               size, frames.workers, self.seed, sim_config=sim, progress=self.progress)
-        val = collect_frames(self.layout.data / "frames_val", "val", frames.val_scenes, frames.val_frames, size,
-                             frames.workers, self.seed + 1, sim_config=sim, progress=self.progress)
-        return train, val
+        return stage1_frames(self.config, self.layout.data, self.progress)
 
     def stage_aux(self) -> dict[str, Any]:
         """Stage 1 on the standalone encoder: ``train_auxiliary`` over this run's frames."""
-        from autonav.auxiliary.trainer import train_auxiliary
-
-        train_frames, val_frames = self._frames()
-        aux = self.config.auxiliary
-        iterations = self.config.retrain.aux_iterations or aux.iterations
-        aux = dataclasses.replace(aux, seed=self.seed, iterations=iterations, progress=aux.progress and self.progress)
-        encoder = _fresh_encoder(self.arch, self.feature_dim, self.seed)
-        result = train_auxiliary(encoder, aux, train_frames, self.layout.aux, resume=True, eval_data=val_frames)
-        last_eval = result.evaluations[-1] if result.evaluations else {}
-        return {"iterations": result.iterations, "losses": result.losses,
-                "eval": {k: v for k, v in last_eval.items() if isinstance(v, (int, float))}}
+        return train_stage1(self.arch, self.config, self.layout.data, self.layout.aux, self.progress)
 
     # -- the frozen encoder -----------------------------------------------------------------------------
     def frozen_encoder(self) -> tuple[nn.Module, str]:
         """The encoder Stages 2-3 look through, and where its weights came from."""
         if self.blind:
-            return _freeze(_fresh_encoder(self.arch, self.feature_dim, self.seed)), "blind (random init, zero input)"
+            return _freeze(fresh_encoder(self.arch, self.feature_dim, self.seed)), "blind (random init, zero input)"
         if self.inherit is not None:
             path = self.inherit / "stage1" / "encoder.pt"
             state = load_checkpoint(path)
-            supernet = build_supernet(self.arch.space, self.arch.in_channels, self.feature_dim, self.arch.image_size)
+            few_shot = any(k.startswith("subnets.") for k in state.get("model", {}))  # a few-shot search's supernet
+            supernet = build_supernet(self.arch.space, self.arch.in_channels, self.feature_dim, self.arch.image_size,
+                                      few_shot=few_shot)
             check_weights(supernet, state.get("model", {}), "supernet", str(path))
             return _freeze(supernet.extract(self.arch)), f"supernet {path}"
-        path = self.layout.aux / "encoder.pt"
-        if not path.is_file():
-            raise ConfigError(f"{path}: stage bc needs Stage 1's encoder; run --stages aux first "
-                              "(or pass --inherit-supernet RUN_DIR)")
-        encoder = build_encoder(self.arch, self.feature_dim)
-        check_weights(encoder, load_checkpoint(path).get("model", {}), f"encoder ({self.arch.to_string()})", str(path))
-        return _freeze(encoder), f"stage 1 {path}"
+        return stage1_encoder(self.arch, self.feature_dim, self.layout.aux, "stage bc",
+                              " (or pass --inherit-supernet RUN_DIR)")
 
     # -- validation -------------------------------------------------------------------------------------
     def validation_episodes(self) -> list:
@@ -304,10 +344,8 @@ class Retrain:
         return on_main(gain)
 
     def _agent(self, encoder: nn.Module, policy: Any, stage: str, provenance: dict[str, Any]) -> TrainedAgent:
-        return TrainedAgent(arch=self.arch, feature_dim=self.feature_dim, encoder=encoder, policy=policy,
-                            channels=RGBD, blind=self.blind, stage=stage, config=plain(to_dict(self.config)),
-                            provenance={"seed": self.seed, **provenance},
-                            feature_source=self.config.retrain.feature_source)
+        return make_agent(self.arch, self.config, encoder, policy, blind=self.blind, stage=stage,
+                          provenance=provenance)
 
     # -- stage 2 ---------------------------------------------------------------------------------------
     def _demos(self) -> Path:
@@ -324,7 +362,7 @@ class Retrain:
         """Collect the stage data into the data folder (the frames unless blind or inheriting, and the
         demonstrations) exactly as the stages would, and return the folder.
 
-        For runs sharing one ``data_dir`` in parallel (benchmarks/compare.py ``--ray``): the collections
+        For runs sharing one ``data_dir`` in parallel (benchmarks/evidence/compare.py ``--ray``): the collections
         have no lock, so one job collects first and the runs then find the data complete and reuse it.
         """
         if not self.blind and self.inherit is None:
@@ -359,8 +397,7 @@ class Retrain:
         retrain = self.config.retrain
         view = frozen_view(encoder, self.blind, retrain.feature_source)
         demos = self._features(view)
-        policy = new_policy(view_dim(encoder, retrain.feature_source), retrain.hidden_size, self.seed,
-                            action_embed_dim=ACTION_EMBED_DIM if retrain.prev_action else 0)
+        policy = fresh_policy(encoder, retrain, self.seed)
         draft = self._agent(encoder, policy, "bc", {})
 
         def validate(iteration: int) -> dict[str, float]:
@@ -405,7 +442,7 @@ class Retrain:
         if agent.arch.ops != self.arch.ops or agent.blind != self.blind:
             raise ConfigError(f"{path}: holds another architecture or blind flag than this run; use another --out")
         _freeze(agent.encoder)
-        agent.config = plain(to_dict(self.config))  # what this stage runs under (e.g. its retrain.temperature)
+        agent.config = json_plain(to_dict(self.config))  # what this stage runs under (e.g. its retrain.temperature)
         return agent
 
     # -- DAgger ----------------------------------------------------------------------------------------
@@ -433,16 +470,18 @@ class Retrain:
             for r in range(1, cfg.rounds + 1):
                 folder = self.layout.dagger / f"round_{r:02d}"
                 finished = folder / "policy.pt"
+                beta = dagger.mixing_rate(r, cfg.beta, cfg.beta_decay)
+                spec = dagger.RoundSpec(r, cfg.episodes, cfg.episodes_per_scene, tuple(cfg.bands), beta, self.seed,
+                                        cfg.workers, retrain.temperature, cfg.envs, cfg.groups)
                 if broadcast_object(finished.is_file()):  # rank 0's view: the ranks take the same branch
                     state = load_checkpoint(finished)
                     check_weights(agent.policy, state["policy"], "policy", str(finished))
+                    if not broadcast_object(dagger.round_ready(folder / "data")):  # deleted or torn since
+                        dagger.recollect_round(folder / "data", spec, folder / "collector.pt", task, self.config.sim)
                     sets.append(dagger.load_round(folder / "data"))
                     rounds.append(state["summary"])
                     continue
-                beta = dagger.mixing_rate(r, cfg.beta, cfg.beta_decay)
                 digest = on_main(lambda: dagger.save_collector(folder / "collector.pt", agent))
-                spec = dagger.RoundSpec(r, cfg.episodes, cfg.episodes_per_scene, tuple(cfg.bands), beta, self.seed,
-                                        cfg.workers, retrain.temperature, cfg.envs, cfg.groups)
                 bar = _ShardBar(f"dagger round {r}", self.progress)
                 try:
                     dagger.collect_round(folder / "data", spec, folder / "collector.pt", digest, task,
@@ -608,5 +647,6 @@ def retrain_outcome(staged: StagedRun, arch: Architecture, result: StagedResult,
                           validation=validation)
 
 
-__all__ = ["IN_CHANNELS", "Retrain", "RetrainOutcome", "check_architecture", "parse_stages", "retrain_outcome",
-           "run_retrain"]
+__all__ = ["Retrain", "RetrainOutcome", "check_architecture", "fresh_encoder", "fresh_policy", "make_agent",
+           "parse_stages", "retrain_outcome", "retrain_run_info", "run_retrain", "stage1_encoder", "stage1_frames",
+           "train_stage1"]

@@ -39,9 +39,34 @@ from autonav.utils.distributed import all_reduce_gradients, all_reduce_sum, cont
 
 
 def make_optimizer(policy: RecurrentPolicy, config: PPOConfig) -> torch.optim.Adam:
-    """Adam over the policy's parameters only (the encoder is frozen and never handed to the optimiser)."""
-    return torch.optim.Adam(policy.parameters(), lr=config.lr, eps=config.adam_eps, betas=tuple(config.adam_betas),
-                            weight_decay=config.weight_decay)
+    """Adam over the policy's parameters only (the encoder is frozen and never handed to the optimiser).
+
+    With PIRLNav's schedules (``config.split_lr``) it has two parameter groups, the actor (everything but
+    the critic head) first and the critic second, whose learning rates :func:`set_learning_rates` sets."""
+    kwargs = {"lr": config.lr, "eps": config.adam_eps, "betas": tuple(config.adam_betas),
+              "weight_decay": config.weight_decay}
+    if not config.split_lr:
+        return torch.optim.Adam(policy.parameters(), **kwargs)
+    critic = {id(p) for p in critic_parameters(policy)}
+    actor = [p for p in policy.parameters() if id(p) not in critic]
+    return torch.optim.Adam([{"params": actor}, {"params": critic_parameters(policy)}], **kwargs)
+
+
+def set_learning_rates(optimizer: torch.optim.Optimizer, config: PPOConfig, update: int, num_updates: int) -> None:
+    """The learning rates of policy update ``update``: the split schedules (:meth:`PPOConfig.learning_rates`),
+    or the one rate, annealed when ``anneal_lr``."""
+    if config.split_lr:
+        actor, critic = config.learning_rates(update, num_updates)
+        optimizer.param_groups[0]["lr"], optimizer.param_groups[1]["lr"] = actor, critic
+    elif config.anneal_lr:
+        for group in optimizer.param_groups:
+            group["lr"] = config.lr * (1.0 - update / num_updates)
+
+
+def kl_to_start(start_log_probs: Tensor, log_probs: Tensor) -> Tensor:
+    """Mean over steps of ``KL(pi_start || pi) = sum_a p_start(a) (log p_start(a) - log p(a))`` from the
+    two full log-probability tensors ``[..., A]`` (``PPOConfig.kl_to_start_coef``)."""
+    return (start_log_probs.exp() * (start_log_probs - log_probs)).sum(-1).mean()
 
 
 def critic_parameters(policy: nn.Module) -> list[nn.Parameter]:
@@ -121,21 +146,28 @@ def ppo_update(
     returns: Tensor,
     config: PPOConfig,
     rng: np.random.Generator,
+    start_log_probs: Tensor | None = None,
 ) -> dict[str, float]:
     """``num_epochs`` passes of env-minibatch PPO over one rollout; returns means of the losses and diagnostics.
+
+    ``start_log_probs [T, N, A]``: the start policy's action log-probabilities over the rollout, for the
+    ``kl_to_start_coef`` leash (:func:`kl_to_start`); needed when that weight is above 0.
 
     ``approx_kl`` is the low-variance estimator ``E[(r - 1) - log r]``; ``clip_fraction`` the share of steps
     whose ratio left ``[1 - clip, 1 + clip]``; ``explained_variance`` compares the rollout's values to the
     returns (how well the critic predicted what followed, before this update).
     """
     totals: dict[str, list[float]] = {
-        k: [] for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "grad_norm")
+        k: [] for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "grad_norm",
+                        "kl_to_start")
     }
+    if config.kl_to_start_coef > 0 and start_log_probs is None:
+        raise ValueError("ppo_update: kl_to_start_coef > 0 needs the start policy's log-probabilities")
     epochs_run = 0
     for _ in range(config.num_epochs):
         epoch_kl = []
         for env_index in env_minibatches(rollout.num_envs, config.num_minibatches, rng):
-            stats = _minibatch_step(policy, optimizer, rollout, advantages, returns, config, env_index)
+            stats = _minibatch_step(policy, optimizer, rollout, advantages, returns, config, env_index, start_log_probs)
             for key, value in stats.items():
                 totals[key].append(value)
             epoch_kl.append(stats["approx_kl"])
@@ -157,6 +189,7 @@ def _minibatch_step(
     returns: Tensor,
     config: PPOConfig,
     env_index: np.ndarray,
+    start_log_probs: Tensor | None = None,
 ) -> dict[str, float]:
     """One gradient step on the envs ``env_index`` (their whole ``[T, n]`` sequences); under torchrun on this
     rank's part of the global minibatch (module docstring)."""
@@ -189,6 +222,10 @@ def _minibatch_step(
     entropy = new.entropy.mean()
 
     loss = policy_loss - config.entropy_coef * entropy + config.value_coef * value_loss
+    leash = torch.zeros(())
+    if config.kl_to_start_coef > 0 and start_log_probs is not None:
+        leash = kl_to_start(start_log_probs[:, idx], new.log_probs)
+        loss = loss + config.kl_to_start_coef * leash
     optimizer.zero_grad(set_to_none=True)
     (loss if share is None else loss * share.weight).backward()
     all_reduce_gradients(policy.parameters())  # before the clip: it must see the global gradient
@@ -200,6 +237,7 @@ def _minibatch_step(
         "entropy": float(entropy.detach()),
         "approx_kl": float(approx_kl),
         "clip_fraction": float(clip_fraction),
+        "kl_to_start": float(leash.detach()),
     }
     if share is not None:
         stats = share.mean(stats, advantages.device)

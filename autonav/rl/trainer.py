@@ -62,7 +62,7 @@ from autonav.errors import CheckpointError
 from autonav.policy import Agent
 from autonav.rl.config import PPOConfig
 from autonav.rl.gae import compute_gae
-from autonav.rl.ppo import critic_parameters, make_optimizer, ppo_update, value_only_update
+from autonav.rl.ppo import critic_parameters, make_optimizer, ppo_update, set_learning_rates, value_only_update
 from autonav.rl.rollout import EpisodeRecord, Rollout, RolloutCollector, RolloutPreemption
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
 from autonav.utils.distributed import DistContext, all_reduce_sum, barrier, broadcast_module, broadcast_object, context
@@ -120,6 +120,13 @@ def train_ppo(
     env_seed_offset = ctx.rank * num_envs  # rank r's envs are the global envs r * n .. r * n + n - 1
 
     optimizer = make_optimizer(agent.policy, config)
+    if config.actor_warmup_updates > num_updates:
+        raise ValueError(f"actor_warmup_updates = {config.actor_warmup_updates} is longer than the run's "
+                         f"{num_updates} updates ({total_steps} steps of {batch_size})")
+    # The start policy, for the KL leash: a frozen copy of the policy PPO begins from (saved in the checkpoint,
+    # so a resumed run is leashed to the same policy), replayed over each rollout with its own GRU state.
+    start_policy = _frozen_copy(agent.policy) if config.kl_to_start_coef > 0 else None
+    start_hidden = None
     critic_optimizer = torch.optim.Adam(critic_parameters(agent.policy), lr=config.critic_warmup_lr,
                                         eps=config.adam_eps)
     generator = torch.Generator(device=device).manual_seed(config.seed + ctx.rank * RANK_SEED_STRIDE)
@@ -133,7 +140,7 @@ def train_ppo(
         raise CheckpointError(f"{ckpt_path}: a PPO checkpoint exists; pass resume=True or use another out_dir")
     if resume and exists:
         start_update, global_step, warmed = _restore(ckpt_path, agent, optimizer, critic_optimizer, generator, rng,
-                                                     window, ctx.rank)
+                                                     window, ctx.rank, start_policy)
     broadcast_module(agent.policy)  # DD-PPO: one set of weights, kept equal by identical steps
     preemption = _preemption(config, ctx)
 
@@ -152,7 +159,7 @@ def train_ppo(
     def save(update: int, more: bool) -> None:
         """Checkpoint, then restart the episodes exactly as a run resumed from this checkpoint will."""
         _save(ckpt_path, agent, optimizer, critic_optimizer, generator, rng, window, config, update, global_step,
-              warmed, ctx)
+              warmed, ctx, start_policy)
         if more:
             collector.reset(seed=config.seed + update + warmed + env_seed_offset)
 
@@ -169,9 +176,7 @@ def train_ppo(
             if warmed == config.critic_warmup_updates or warmed % config.checkpoint_interval == 0:
                 save(0, more=True)
         for update in range(start_update, num_updates):
-            if config.anneal_lr:
-                for group in optimizer.param_groups:
-                    group["lr"] = config.lr * (1.0 - update / num_updates)
+            set_learning_rates(optimizer, config, update, num_updates)
 
             rollout, episodes = collect()
             steps, episodes = _gather_rollout_counts(rollout, episodes, ctx)
@@ -183,7 +188,11 @@ def train_ppo(
                 rollout.rewards, rollout.values, rollout.masks, rollout.last_value, rollout.last_mask,
                 config.gamma, config.gae_lambda, bootstrap=rollout.bootstrap,
             )
-            stats = ppo_update(agent.policy, optimizer, rollout, gae.advantages, gae.returns, config, rng)
+            start_log_probs = None
+            if start_policy is not None:
+                start_log_probs, start_hidden = _start_log_probs(start_policy, rollout, start_hidden)
+            stats = ppo_update(agent.policy, optimizer, rollout, gae.advantages, gae.returns, config, rng,
+                               start_log_probs)
 
             episode_means = _episode_means(window)
             if writer is not None:
@@ -209,6 +218,27 @@ def train_ppo(
         **_episode_means(window),
         "stats": stats,
     }
+
+
+def _frozen_copy(policy: nn.Module) -> nn.Module:
+    import copy
+
+    frozen = copy.deepcopy(policy).eval()
+    frozen.requires_grad_(False)
+    return frozen
+
+
+@torch.no_grad()
+def _start_log_probs(start_policy: nn.Module, rollout: Rollout, hidden: torch.Tensor | None
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The start policy's action log-probabilities over ``rollout`` ``[T, N, A]`` and its GRU state after it.
+
+    Its state is carried from rollout to rollout; where the collector restarted the episodes (after each
+    checkpoint, so a resumed run too) the first step's mask is 0 and the carried state is not read."""
+    if hidden is None:
+        hidden = start_policy.initial_hidden(rollout.num_envs)
+    out = start_policy.forward_sequence(rollout.features, rollout.goals, rollout.prev_actions, hidden, rollout.masks)
+    return torch.log_softmax(out.logits, dim=-1), out.hidden
 
 
 def _check_env_shares(num_envs: int, num_minibatches: int, ctx: DistContext, device: torch.device) -> int:
@@ -320,6 +350,7 @@ def _save(
     global_step: int,
     warmed: int,
     ctx: DistContext,
+    start_policy: nn.Module | None = None,
 ) -> None:
     """Rank 0 writes the checkpoint, with every rank's sampling-generator state; the others wait for it."""
     rank_states: list[Any] = [None] * ctx.world_size
@@ -344,6 +375,7 @@ def _save(
             "episodes": [list(e) for e in window],
             "encoder_digest": _encoder_digest(agent.encoder),
             "config": to_dict(config),
+            **({"start_policy": start_policy.state_dict()} if start_policy is not None else {}),
             **extra,
         },
     )
@@ -359,6 +391,7 @@ def _restore(
     rng: np.random.Generator,
     window: deque[EpisodeRecord],
     rank: int = 0,
+    start_policy: nn.Module | None = None,
 ) -> tuple[int, int, int]:
     """Load a :func:`_save` checkpoint into the given objects; returns ``(update, global_step, warm-ups)``.
 
@@ -377,6 +410,11 @@ def _restore(
     except (RuntimeError, ValueError, KeyError) as err:
         first = str(err).strip().splitlines()[0]
         raise CheckpointError(f"{path}: does not match this policy ({first})") from None
+    if start_policy is not None:
+        if "start_policy" not in state:
+            raise CheckpointError(f"{path}: saved without the KL leash's start policy (kl_to_start_coef was 0); "
+                                  "resume with the same config or delete the folder's ppo/ to start over")
+        start_policy.load_state_dict(state["start_policy"])
     update, warmed = int(state["update"]), int(state.get("warmup_updates", 0))
     rank_states = state.get("torch_rng_ranks") or []
     if rank == 0:

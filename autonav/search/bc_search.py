@@ -154,15 +154,24 @@ def batch_images(batch: SequenceBatch) -> Tensor:
     return obs.reshape(t * n, *obs.shape[2:]).permute(0, 3, 1, 2).float().contiguous()
 
 
+def policy_input_dim(supernet: Supernet, feature_source: str) -> int:
+    """Width of what the search's policy reads: the projection f(o_t) or the flattened last feature map."""
+    return supernet.feature_dim if feature_source == "projection" else supernet.projection.in_features
+
+
 def policy_loss(
     supernet: Supernet, policy: RecurrentPolicy, strategy: SamplingStrategy, batch: SequenceBatch,
-    hidden: Tensor, grad_to_encoder: bool,
+    hidden: Tensor, grad_to_encoder: bool, feature_source: str = "projection",
 ) -> tuple[Tensor, Tensor, Tensor]:
-    """BC loss of one chunk batch through ``strategy``'s path(s); returns (loss, accuracy, last hidden)."""
+    """BC loss of one chunk batch through ``strategy``'s path(s); returns (loss, accuracy, last hidden).
+
+    ``feature_source`` ``map`` feeds the flattened feature map, so the policy's first layer is the projection
+    and is trained for the task, as the retrain protocol's BC trains it (``retrain.feature_source: map``)."""
     t, n = batch.action.shape
     context = contextlib.nullcontext() if grad_to_encoder else torch.no_grad()
     with context:
-        feature = strategy(supernet, batch_images(batch)).feature
+        out = strategy(supernet, batch_images(batch))
+        feature = out.feature if feature_source == "projection" else out.feature_map.flatten(1)
     out = policy.forward_sequence(
         feature.reshape(t, n, -1), encode_pointgoal(batch.goal.float()), batch.prev_action, hidden, batch.masks
     )
@@ -221,7 +230,8 @@ class BCSearch:
         supernet.set_arch_trainable(True)
         supernet.eval()
         torch.manual_seed(seed)
-        self.policy = RecurrentPolicy(supernet.feature_dim, POINTGOAL_DIM, NUM_ACTIONS, config.hidden_size)
+        self.policy = RecurrentPolicy(policy_input_dim(supernet, config.feature_source), POINTGOAL_DIM, NUM_ACTIONS,
+                                      config.hidden_size)
         self.policy_optimizer = torch.optim.Adam(
             self.policy.parameters(), lr=config.policy_lr, betas=config.policy_betas
         )
@@ -253,7 +263,8 @@ class BCSearch:
         batch, hidden, scale = self._share(*self.val_stream.next())
         with _frozen(self.policy):
             loss, _, last = policy_loss(
-                self.supernet, self.policy, self.two_path, batch, hidden, grad_to_encoder=True
+                self.supernet, self.policy, self.two_path, batch, hidden, grad_to_encoder=True,
+                feature_source=self.config.feature_source,
             )
             self.val_stream.hidden = self._join(last)
             self.arch_optimizer.zero_grad(set_to_none=True)
@@ -268,7 +279,8 @@ class BCSearch:
         """Step (b): update ω_π on a D_T batch through one uniformly sampled path (AN-Eq. 13)."""
         batch, hidden, scale = self._share(*self.train_stream.next())
         loss, acc, last = policy_loss(
-            self.supernet, self.policy, self.uniform, batch, hidden, grad_to_encoder=False
+            self.supernet, self.policy, self.uniform, batch, hidden, grad_to_encoder=False,
+            feature_source=self.config.feature_source,
         )
         self.train_stream.hidden = self._join(last)
         self.policy_optimizer.zero_grad(set_to_none=True)
@@ -305,7 +317,8 @@ class BCSearch:
         loss, acc = self.policy_step()
         iteration = self.iteration + 1  # the update just made
         values = {"policy_bc_loss": loss, "policy_bc_accuracy": acc}
-        if iteration > cfg.warmup_iterations and iteration % cfg.arch_every == 0:
+        # the β step only where α* is β's argmax (search.derive: beta); the other rules score paths afterwards
+        if cfg.derive == "beta" and iteration > cfg.warmup_iterations and iteration % cfg.arch_every == 0:
             values["arch_bc_loss"] = self.arch_step()
         if iteration % cfg.log_every == 0:
             self._record_history(iteration)
@@ -398,7 +411,8 @@ def _candidates(supernet: Supernet) -> list[list[str]]:
 
 @torch.no_grad()
 def bc_validation_loss(
-    supernet: Supernet, policy: RecurrentPolicy, arch: tuple[int, ...], demos: DemoSet, chunk_len: int, lanes: int
+    supernet: Supernet, policy: RecurrentPolicy, arch: tuple[int, ...], demos: DemoSet, chunk_len: int, lanes: int,
+    feature_source: str = "projection",
 ) -> tuple[float, float]:
     """Mean BC loss and accuracy of the single path ``arch`` over every step of ``demos`` (fixed order).
 
@@ -411,7 +425,8 @@ def bc_validation_loss(
     total_loss = total_acc = total_steps = 0.0
     for index in range(plan.num_batches):
         batch = gather_batch(demos.demos, plan, index)
-        loss, acc, hidden = policy_loss(supernet, policy, strategy, batch, hidden, grad_to_encoder=False)
+        loss, acc, hidden = policy_loss(supernet, policy, strategy, batch, hidden, grad_to_encoder=False,
+                                        feature_source=feature_source)
         steps = float(batch.valid.sum())
         total_loss += float(loss) * steps
         total_acc += float(acc) * steps
@@ -440,11 +455,11 @@ class RandomComparison:
 
 def compare_with_random(
     supernet: Supernet, policy: RecurrentPolicy, arch: tuple[int, ...], demos: DemoSet, num_random: int, seed: int,
-    chunk_len: int, lanes: int,
+    chunk_len: int, lanes: int, feature_source: str = "projection",
 ) -> RandomComparison:
     """The search-beats-chance check: α* and ``num_random`` distinct random architectures (never α*)."""
-    derived, _ = bc_validation_loss(supernet, policy, arch, demos, chunk_len, lanes)
+    derived, _ = bc_validation_loss(supernet, policy, arch, demos, chunk_len, lanes, feature_source)
     drawn = sample_architectures(supernet.space, num_random + 1, seed) if num_random else []
     archs = [a for a in drawn if a != tuple(arch)][:num_random]
-    losses = [bc_validation_loss(supernet, policy, a, demos, chunk_len, lanes)[0] for a in archs]
+    losses = [bc_validation_loss(supernet, policy, a, demos, chunk_len, lanes, feature_source)[0] for a in archs]
     return RandomComparison(derived, archs, losses)

@@ -8,6 +8,7 @@ where the components that share them live, and composed with this one in
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 from autonav.config import bounded, check_bounds
 from autonav.utils.training import TruncatedBPTTConfig
@@ -41,6 +42,23 @@ class BCSearchConfig(TruncatedBPTTConfig):
     """L2 on beta (as DARTS), keeps the logits from running away on a small D_V."""
     eval_random_archs: int = bounded(8, ge=0)
     """At the end, D_V loss of this many uniformly random architectures, for the summary's rank."""
+    feature_source: Literal["projection", "map"] = "projection"
+    """What the search's policy reads from a path: the supernet's projection f(o_t), trained in Stage 1 by the
+    feature-prediction loss (the seed's reading), or the flattened last feature map, so that the policy's first
+    layer is the projection and learns the task, as the retrain's BC does (``retrain.feature_source: map``)."""
+    derive: Literal["beta", "exhaustive", "evolution"] = "beta"
+    """How α* is chosen. ``beta``: Algorithm 1, β updated on D_V by two sampled paths (AN-Eq. 11-12) and its
+    argmax taken (AN-Eq. 14). ``exhaustive``: no β step; after the policy has trained on uniform paths
+    (AN-Eq. 13), every path of the space is scored by its D_V BC loss through the supernet and the lowest
+    wins. ``evolution``: the same score, searched by SPOS's evolution (``evolution_*``) where the space is too
+    large to enumerate."""
+    score_demos: int = bounded(0, ge=0)
+    """Score paths (``exhaustive``, ``evolution``, the random comparison) on the first this many D_V
+    demonstrations; 0: all of D_V."""
+    evolution_population: int = bounded(20, ge=2)
+    """``evolution``: architectures per generation."""
+    evolution_generations: int = bounded(10, ge=1)
+    """``evolution``: generations (population x generations scores at most, fewer when children repeat)."""
 
     def __post_init__(self) -> None:
         check_bounds(self)

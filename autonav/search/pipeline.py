@@ -37,9 +37,16 @@ from torch.utils.tensorboard import SummaryWriter
 from autonav.auxiliary.collect import collect_frames
 from autonav.auxiliary.trainer import train_auxiliary
 from autonav.config import to_dict
+from autonav.errors import ConfigError
 from autonav.experiment import ExperimentConfig, config_difference
 from autonav.policy.demos import collect_demonstrations, load_demonstrations, split_demonstrations
-from autonav.search.bc_search import BCSearch, RandomComparison, compare_with_random
+from autonav.search.bc_search import BCSearch, RandomComparison, SearchResult, bc_validation_loss, compare_with_random
+from autonav.search.config import BCSearchConfig
+from autonav.search.derive import PathScorer, evolve, exhaustive, first_demos
+from autonav.search.path_scores import score_every_path
+from autonav.policy.demos import DemoSet
+from autonav.search_space.supernet import Supernet
+from autonav.utils.files import file_digest
 from autonav.search.plots import plot_beta_history
 from autonav.search_space import build_supernet, save_architecture
 from autonav.utils.checkpoint import load_checkpoint
@@ -61,6 +68,8 @@ class SearchOutcome:
     probabilities: list[list[float]]
     candidates: list[list[str]]
     comparison: RandomComparison
+    derive: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """How α* was chosen (``search.derive``), as ``architecture.json``'s provenance records it."""
 
 
 def search_config_difference(saved: object, config: ExperimentConfig) -> tuple[str, object, object] | None:
@@ -115,7 +124,8 @@ class _Search:
         """Stage 1 (AN-Eq. 10): the supernet's shared weights on the auxiliary tasks, one uniform path per step."""
         config = self.config
         image_size = (config.sim.height, config.sim.width)
-        self.supernet = build_supernet(config.encoder.space, IN_CHANNELS, config.encoder.feature_dim, image_size)
+        self.supernet = build_supernet(config.encoder.space, IN_CHANNELS, config.encoder.feature_dim, image_size,
+                                       few_shot=config.encoder.few_shot)
         aux_config = dataclasses.replace(config.auxiliary, progress=config.auxiliary.progress and self.progress)
         self.stage1 = train_auxiliary(self.supernet, aux_config, self.train_frames, self.out / "stage1", resume=True,
                                       eval_data=self.val_frames)
@@ -145,15 +155,21 @@ class _Search:
         if writer is not None:
             writer.close()
 
+        # α*: β's argmax (AN-Eq. 14), or the path of lowest D_V loss (search.derive), found by rank 0.
+        cfg = config.search
+        scoring = first_demos(val_demos, cfg.score_demos)
+        derived, derivation = on_main(lambda: derive_architecture(supernet, result, scoring, cfg, seed,
+                                                                  out / "stage2" / "path_scores.json"))
         # Evidence that the search beats chance: D_V loss of α* against uniformly random architectures,
         # evaluated by rank 0, whose numbers every rank then reports.
-        cfg = config.search
-        comparison = on_main(lambda: compare_with_random(supernet, result.policy, result.arch, val_demos,
-                                                         cfg.eval_random_archs, seed + 100, cfg.chunk_len, cfg.lanes))
+        comparison = on_main(lambda: compare_with_random(supernet, result.policy, derived, scoring,
+                                                         cfg.eval_random_archs, seed + 100, cfg.chunk_len, cfg.lanes,
+                                                         cfg.feature_source))
 
         provenance: dict[str, Any] = {"config": to_dict(config), "seed": seed,
-                                      "stage1_iterations": stage1.iterations, "stage2_iterations": search.iteration}
-        arch = supernet.architecture(result.arch, provenance=provenance)
+                                      "stage1_iterations": stage1.iterations, "stage2_iterations": search.iteration,
+                                      "derive": derivation}
+        arch = supernet.architecture(derived, provenance=provenance)
         arch_path = out / "architecture.json"
         candidates = [list(supernet.space.candidates(i)) for i in range(supernet.space.num_layers)]
 
@@ -165,7 +181,8 @@ class _Search:
 
         record = on_main(export)
         summary = {
-            "architecture": str(arch_path), "arch_string": arch.to_string(), "arch": list(result.arch),
+            "architecture": str(arch_path), "arch_string": arch.to_string(), "arch": list(derived),
+            "derive": derivation,
             "probabilities": result.probabilities,
             "against_random": comparison.to_dict(),
             "stage1_losses": stage1.losses,
@@ -180,7 +197,28 @@ class _Search:
             probabilities=result.probabilities,
             candidates=candidates,
             comparison=comparison,
+            derive=derivation,
         )
+
+
+def derive_architecture(supernet: Supernet, result: SearchResult, demos: DemoSet, cfg: BCSearchConfig, seed: int,
+                        scores_path: Path) -> tuple[tuple[int, ...], dict[str, Any]]:
+    """α* by ``cfg.derive`` (:class:`~autonav.search.config.BCSearchConfig`) and how it was found."""
+    if cfg.derive == "beta":
+        return tuple(result.arch), {"rule": "beta", "note": "argmax of beta per layer (AN-Eq. 14)"}
+    key = {"policy": file_digest(scores_path.parent / "checkpoint.pt"), "demos": len(demos.demos),
+           "feature_source": cfg.feature_source}
+    scorer = PathScorer(lambda a: bc_validation_loss(supernet, result.policy, a, demos, cfg.chunk_len, cfg.lanes,
+                                                     cfg.feature_source)[0], scores_path, key,
+                        score_all=lambda skip, record: score_every_path(
+                            supernet, result.policy, demos, cfg.chunk_len, cfg.lanes, cfg.feature_source,
+                            skip=skip, on_score=record))
+    if cfg.derive == "exhaustive":
+        best, loss = exhaustive(scorer, supernet.space.name)
+    else:
+        best, loss = evolve(scorer, supernet.space.name, cfg.evolution_population, cfg.evolution_generations, seed)
+    return best, {"rule": cfg.derive, "scored": len(scorer.scores), "val_bc_loss": loss,
+                  "scoring_demos": len(demos.demos), "scores": str(scores_path)}
 
 
 def run_search(config: ExperimentConfig, out_dir: str | Path, resume: bool = False,
@@ -189,6 +227,9 @@ def run_search(config: ExperimentConfig, out_dir: str | Path, resume: bool = Fal
     world = context().world_size  # under torchrun the batches must split over the ranks: refused before any work
     check_divisible("auxiliary.batch_size", config.auxiliary.batch_size, world)
     check_divisible("search.lanes", config.search.lanes, world)
+    if config.encoder.few_shot and config.search.derive == "beta":
+        raise ConfigError("encoder.few_shot: a few-shot supernet has no two-path β update (its split layer runs one "
+                          "candidate); set search.derive: exhaustive or evolution")
     search = _Search(config, Path(out_dir), progress)
     search.staged_run().run(resume=resume, closing=lambda result: search.summary)
     return search.outcome

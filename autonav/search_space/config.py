@@ -20,6 +20,10 @@ class EncoderConfig:
     """Auto-Navigator-S (4 cells x 5 ops) or -L (7 layers x 9 ops), seed §3.3."""
     feature_dim: int = bounded(256, ge=1)
     """Size of the flat feature handed to the policy (and to the egomotion/prediction heads)."""
+    few_shot: bool = False
+    """Search with a few-shot supernet: one sub-supernet per candidate of the first layer, each trained only
+    on its own paths (Zhao et al. 2021; :class:`autonav.search_space.supernet.FewShotSupernet`). Needs ``search.derive``
+    ``exhaustive`` or ``evolution``."""
 
     def __post_init__(self) -> None:
         check_bounds(self)

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from autonav import __version__
+from autonav.config import first_difference
 from autonav.errors import ArchitectureError
 from autonav.search_space.architecture import Architecture, check_feature_dim
 from autonav.search_space.blocks import output_shape
@@ -190,6 +191,38 @@ def _layer_text(layer: tuple[Any, Any] | None) -> str:
     return "no layer" if layer is None else f"{layer[0]}={layer[1]}"
 
 
+DERIVED_FIELDS: tuple[str, ...] = ("params", "macs", "flops", "complexity", "layers")
+"""Fields an architecture file states but :func:`architecture_to_dict` derives from ``space``/``ops``/sizes."""
+
+
+def check_derived_fields(path: str | Path) -> Architecture:
+    """Load ``path`` and recompute its counts and layer table; refuse the first stated value that differs.
+
+    Why: :func:`load_architecture` trusts only ``space``/``ops``/sizes, so a file whose ``params`` were NaN,
+    whose layers claimed 999 output channels or whose ``complexity`` was a string passed ``export --check``.
+    """
+    arch = load_architecture(path)
+    data = json.loads(Path(path).read_bytes())
+    stated_complexity = data.get("complexity")
+    feature_dim = stated_complexity.get("feature_dim") if isinstance(stated_complexity, dict) else None
+    if feature_dim is not None and (isinstance(feature_dim, bool) or not isinstance(feature_dim, int)
+                                    or feature_dim < 1):
+        raise ArchitectureError(f"{path}: complexity.feature_dim: expected an int >= 1, got {feature_dim!r:.60}")
+    recomputed = architecture_to_dict(arch, feature_dim=feature_dim)
+    stated = {key: _without_prose(data[key]) for key in DERIVED_FIELDS if key in data}
+    found = first_difference(stated, {key: _without_prose(recomputed[key]) for key in stated})
+    if found is not None:  # NaN differs from every count, a string from a mapping
+        where, was, now = found
+        raise ArchitectureError(f"{path}: {where}: the file states {was!r:.60}, recomputed from space and ops: "
+                                f"{now!r:.60}; re-export the file")
+    return arch
+
+
+def _without_prose(value: Any) -> Any:
+    """``complexity`` without its ``counter`` text (a description of the counting, not a count)."""
+    return {k: v for k, v in value.items() if k != "counter"} if isinstance(value, dict) else value
+
+
 def load_architecture(path: str | Path) -> Architecture:
     """Read and validate an architecture JSON file (plain JSON; nothing is executed)."""
     path = Path(path)
@@ -209,7 +242,9 @@ def load_architecture(path: str | Path) -> Architecture:
 
 
 __all__ = [
+    "DERIVED_FIELDS",
     "DOCUMENT_FIELDS",
+    "check_derived_fields",
     "FORMAT_NAME",
     "FORMAT_VERSION",
     "architecture_from_dict",

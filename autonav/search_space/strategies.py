@@ -178,3 +178,19 @@ class ProxylessBinaryGate(SamplingStrategy):
             hard[active] = 1.0
             choices.append(PathChoice(tuple(int(i) for i in drawn), hard + (p - p.detach())))
         return choices
+
+
+def fair_paths(num_choices: Sequence[int], generator: torch.Generator) -> list[list[int]]:
+    """FairNAS's strict fairness (Chu et al. 2021): ``max(num_choices)`` single paths per step such that each
+    layer's candidates are each drawn exactly once (a layer with fewer candidates repeats a random
+    permutation's start), from one independent permutation per layer.
+
+    Trained on all of them before one optimiser step, every candidate of every layer gets one gradient per
+    step, which uniform sampling (SPOS) only gives in expectation.
+    """
+    width = max(num_choices)
+    columns = []
+    for n in num_choices:
+        perm = torch.randperm(n, generator=generator).tolist()
+        columns.append([perm[k % n] for k in range(width)])
+    return [[column[k] for column in columns] for k in range(width)]

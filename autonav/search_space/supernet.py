@@ -185,8 +185,117 @@ class Supernet(nn.Module):
         return encoder
 
 
+# -- the few-shot supernet (Zhao et al., ICML 2021) ---------------------------------------------
+# A few-shot supernet (Zhao et al., ICML 2021): one sub-supernet per candidate of the first searchable layer.
+#
+# Weight sharing couples every path through the same op weights, and that coupling is one reason a one-shot
+# supernet ranks architectures poorly. Splitting the supernet on one layer's choice removes the coupling
+# between paths that differ there: sub-supernet k holds the paths whose first layer is candidate k, and only
+# those paths ever train it. Zhao et al. found that splitting on a single layer already helped every one-shot
+# method they tried on NAS-Bench-201; the cost is K times the weights (for S, 5 supernets of a few MB each).
+#
+# :class:`FewShotSupernet` presents the :class:`~autonav.search_space.supernet.Supernet` interface the stages
+# use (single-path ``forward`` / ``forward_paths``, ``extract``, the parameter groups), routing each call to the
+# sub-supernet of its path. The decoders of Stage 1 stay shared. Paths that *mix* candidates at the split
+# layer (the two-path β update, AN-Eq. 11) have no sub-supernet, so a few-shot search derives α* by scoring
+# single paths (``search.derive: exhaustive`` or ``evolution``).
+
+SPLIT_LAYER = 0
+"""The searchable layer whose choice picks the sub-supernet (the first, as the issue asks)."""
+
+
+class FewShotSupernet(nn.Module):
+    """K sub-supernets, one per candidate of layer :data:`SPLIT_LAYER`; one β shared by all (unused in Stage 1)."""
+
+    def __init__(self, space: str, in_channels: int, feature_dim: int, image_size: int | tuple[int, int] = 64) -> None:
+        super().__init__()
+        first = Supernet(space, in_channels, feature_dim, image_size)
+        self.subnets = nn.ModuleList(
+            [first] + [Supernet(space, in_channels, feature_dim, image_size)
+                       for _ in range(first.space.num_choices[SPLIT_LAYER] - 1)])
+        self.space, self.in_channels, self.feature_dim = first.space, first.in_channels, first.feature_dim
+        self.image_size, self.feature_map_shape = first.image_size, first.feature_map_shape
+        self.arch_logits = nn.ParameterList(nn.Parameter(torch.zeros(n)) for n in self.space.num_choices)
+        for sub in self.subnets:  # one β, the wrapper's: the subnets' own logits never train and are not saved
+            del sub.arch_logits
+            sub.arch_logits = self.arch_logits  # type: ignore[assignment]
+
+    def state_dict(self, *args: Any, **kwargs: Any) -> dict[str, Any]:  # type: ignore[override]
+        out = super().state_dict(*args, **kwargs)
+        return {k: v for k, v in out.items() if not (k.startswith("subnets.") and ".arch_logits." in k)}
+
+    def load_state_dict(self, state: Mapping[str, Any], strict: bool = True, assign: bool = False) -> Any:
+        full = dict(state)
+        for k, sub in enumerate(self.subnets):
+            for i in range(len(self.arch_logits)):
+                full.setdefault(f"subnets.{k}.arch_logits.{i}", state.get(f"arch_logits.{i}", sub.arch_logits[i]))
+        return super().load_state_dict(full, strict=strict, assign=assign)
+
+    @property
+    def num_choices(self) -> list[int]:
+        return self.space.num_choices
+
+    @property
+    def projection(self) -> nn.Linear:
+        """The first sub-supernet's projection (every sub-supernet's has the same shape)."""
+        return self.subnets[0].projection
+
+    def sub_for(self, arch: Sequence[int]) -> Supernet:
+        """The sub-supernet that holds path ``arch``."""
+        return self.subnets[check_indices(self.space, arch)[SPLIT_LAYER]]
+
+    # -- parameter groups (as Supernet) -------------------------------------------------------------------
+    def arch_parameters(self) -> list[nn.Parameter]:
+        return list(self.arch_logits)
+
+    def weight_parameters(self) -> list[nn.Parameter]:
+        arch = {id(p) for p in self.arch_logits}
+        return [p for p in self.parameters() if id(p) not in arch]
+
+    def set_arch_trainable(self, trainable: bool) -> None:
+        for p in self.arch_parameters():
+            p.requires_grad_(trainable)
+
+    def set_weights_trainable(self, trainable: bool) -> None:
+        for p in self.weight_parameters():
+            p.requires_grad_(trainable)
+
+    def arch_probabilities(self) -> list[Tensor]:
+        return [torch.softmax(b.detach(), dim=0) for b in self.arch_logits]
+
+    # -- forward ------------------------------------------------------------------------------------------
+    def forward(self, x: Tensor, arch: Sequence[int]) -> EncoderOutput:
+        return self.sub_for(arch)(x, arch)
+
+    def forward_paths(self, x: Tensor, paths: Sequence[PathChoice]) -> EncoderOutput:
+        """Single path at the split layer (any choice elsewhere), routed to that path's sub-supernet."""
+        split = paths[SPLIT_LAYER]
+        if len(split.indices) != 1:
+            raise ArchitectureError("a few-shot supernet runs one candidate at its split layer; two-path β updates "
+                                    "need encoder.few_shot: false")
+        return self.subnets[split.indices[0]].forward_paths(x, paths)
+
+    def modules_for(self, arch: Sequence[int]) -> list[nn.Module]:
+        return self.sub_for(arch).modules_for(arch)
+
+    # -- the result -----------------------------------------------------------------------------------------
+    def derive(self) -> tuple[int, ...]:
+        return tuple(int(torch.argmax(b.detach()).item()) for b in self.arch_logits)
+
+    def architecture(self, arch: Sequence[int] | None = None,
+                     provenance: Mapping[str, Any] | None = None) -> Architecture:
+        indices = self.derive() if arch is None else check_indices(self.space, arch)
+        return self.subnets[indices[SPLIT_LAYER]].architecture(indices, provenance)
+
+    def extract(self, arch: Architecture) -> Encoder:
+        return self.sub_for(arch.indices).extract(arch)
+
+
 def build_supernet(
-    space: str, in_channels: int, feature_dim: int, image_size: int | tuple[int, int] = 64
+    space: str, in_channels: int, feature_dim: int, image_size: int | tuple[int, int] = 64, few_shot: bool = False
 ) -> Supernet:
-    """The supernet of ``space`` for ``in_channels``-channel images of ``image_size`` (int or (h, w))."""
+    """The supernet of ``space`` for ``in_channels``-channel images of ``image_size`` (int or (h, w)); with
+    ``few_shot`` one sub-supernet per candidate of the first layer (:class:`FewShotSupernet`)."""
+    if few_shot:
+        return FewShotSupernet(space, in_channels, feature_dim, image_size)  # type: ignore[return-value]
     return Supernet(space, in_channels, feature_dim, image_size)

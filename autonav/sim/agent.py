@@ -28,6 +28,13 @@ class Action(IntEnum):
     STOP = 3
 
 
+NUM_ACTIONS: int = len(Action)
+"""Every action, STOP included: the action space of tasks with STOP (the topological agent's ImageNav)."""
+NUM_MOTION_ACTIONS: int = int(Action.STOP)
+"""The motion actions before STOP: the ``Discrete(3)`` prefix of tasks without it (PointNav, the seed's setting),
+and what random walks and expert labels without STOP draw from."""
+
+
 @dataclass(frozen=True)
 class AgentState:
     """2-D pose: position in metres (world frame, z up) and yaw in radians (0 along +x, CCW positive)."""

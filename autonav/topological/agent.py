@@ -26,12 +26,11 @@ import torch
 from torch import Tensor, nn
 
 from autonav.envs.imagenav import IMAGEGOAL_DEPTH_KEY, IMAGEGOAL_KEY
-from autonav.policy import observations_to_image
+from autonav.policy import RGBD, observations_to_image
 from autonav.topological.localization import LocalizationNet
 from autonav.topological.memory import GraphMemory, MemorySnapshot, MemoryUpdate
 from autonav.topological.navigation import TopologicalPolicy
 
-RGBD: tuple[str, ...] = ("rgb", "depth")
 
 
 def goal_images(observations: Mapping[str, Any], device: torch.device | str | None = None) -> Tensor:
@@ -163,4 +162,4 @@ class TopologicalAgent(nn.Module):
         self._goal_feature, self._goal_embedding = None, None
 
 
-__all__ = ["RGBD", "TopologicalAgent", "goal_images"]
+__all__ = ["TopologicalAgent", "goal_images"]

@@ -12,7 +12,7 @@ One atomic ``torch.save`` of plain data and tensors (``torch.load(..., weights_o
     navigation               the NavigationConfig fields
     vis, loc, policy         state dicts
     stage                    "il", "dagger" or "ppo"
-    config                   the agent's task spec (:class:`~autonav.agents.task.TaskSpec` as plain data: the
+    config                   the agent's task spec (:class:`~autonav.envs.task.TaskSpec` as plain data: the
                              ImageNav env, step limit, reward, success distance and bands `autonav eval`
                              rebuilds), not the experiment config tree
     provenance               free-form plain data
@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from autonav.agents.task import TaskSpec, parse_section, tree_section
+from autonav.envs.task import TaskSpec, parse_section, tree_section
 from autonav.errors import AutonavError, CheckpointError
 from autonav.retrain.agent import check_weights
 from autonav.search_space import Architecture, architecture_from_dict, architecture_to_dict, build_encoder

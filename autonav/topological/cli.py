@@ -19,9 +19,8 @@ from autonav.errors import ConfigError
 from autonav.episodes import Episode
 
 if TYPE_CHECKING:
-    from autonav.agents.registry import EvalRun
-    from autonav.agents.task import TaskSpec
-    from autonav.evaluation import EvalResult
+    from autonav.envs.task import TaskSpec
+    from autonav.evaluation import EvalResult, EvalRun
     from autonav.topological.checkpoint import TopologicalCheckpoint
 
 
@@ -41,7 +40,7 @@ def parse_max_nodes(text: str | None, max_steps: int) -> int | None:
 
 
 class TopologicalEvaluation:
-    """A topological agent set up for `autonav eval` (an :class:`~autonav.agents.registry.Evaluation`):
+    """A topological agent set up for `autonav eval` (an :class:`~autonav.evaluation.Evaluation`):
     ImageNav episodes, argmax unless ``--sampled``, node statistics and graph pictures.
 
     ``max_nodes``: ``--max-nodes`` as given (None: the trained node limit).

@@ -14,7 +14,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal
 
-from autonav.config import ConfigValueError, bounded, check_bounds
+from autonav.config import ConfigValueError, bounded, check_bands, check_bounds
 from autonav.envs.config import ImageNavConfig, RewardConfig
 from autonav.episodes import BANDS
 from autonav.retrain.config import RetrainPPOConfig, ValidationConfig
@@ -54,9 +54,7 @@ class TopologicalTaskConfig:
 
     def __post_init__(self) -> None:
         check_bounds(self)
-        unknown = [b for b in self.bands if b not in BANDS]
-        if unknown or not self.bands:
-            raise ConfigValueError("bands", f"expected a non-empty subset of {list(BANDS)}, got {self.bands}")
+        check_bands(self.bands, BANDS)
 
     def env_config(self, sim: SimConfig) -> ImageNavConfig:
         """ImageNav with the goal picture in RGB-D (so one encoder reads the view and the goal)."""
@@ -121,9 +119,7 @@ class TopologicalDaggerConfig:
 
     def __post_init__(self) -> None:
         check_bounds(self)
-        unknown = [b for b in self.bands if b not in BANDS]
-        if unknown or not self.bands:
-            raise ConfigValueError("bands", f"expected a non-empty subset of {list(BANDS)}, got {self.bands}")
+        check_bands(self.bands, BANDS)
         if self.keep not in ("best", "last"):
             raise ConfigValueError("keep", f"expected 'best' or 'last', got {self.keep!r}")
 

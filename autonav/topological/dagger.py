@@ -58,6 +58,7 @@ from autonav.topological.demos import _view, sample_next_goal
 from autonav.topological.imitation import EncodedDemo
 from autonav.topological.memory import GraphMemory
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
+from autonav.utils.json_data import json_plain
 from autonav.utils.workers import ignore_sigint
 
 KIND = "topological-dagger"
@@ -271,13 +272,6 @@ def collect_round(
                        "frames": int(sum(d["actions"].shape[0] for d in demos))})
     write_index(data_dir, shards=shards, fields={}, image_size=None, provenance=provenance, complete=True)
     return data_dir
-
-
-def json_plain(record: dict[str, Any]) -> dict[str, Any]:
-    """Tuples as lists, the way the index reads them back (so a resumed round compares equal)."""
-    import json
-
-    return json.loads(json.dumps(record))
 
 
 def load_round(data_dir: Path) -> list[EncodedDemo]:

@@ -56,25 +56,24 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from autonav.config import ConfigValueError, bounded, check_bounds, to_dict
-from autonav.data.collect import ShardJob, collect_shards, json_plain, shard_file
+from autonav.config import ConfigValueError, bounded, check_bounds, seed_field, to_dict
+from autonav.data.collect import ShardJob, collect_shards, shard_file
 from autonav.data.shards import INDEX_NAME, FrameShards
 from autonav.envs.imagenav import normalise_depth, stitch_panorama
 from autonav.episodes import BANDS, MIN_GEODESIC_RATIO, STRAIGHT_KEEP_FRACTION
 from autonav.errors import ConfigError, EpisodeError
-from autonav.sim.agent import Action, AgentState
+from autonav.sim.agent import NUM_MOTION_ACTIONS, Action, AgentState
 from autonav.sim.expert import ShortestPathExpert
 from autonav.sim.geodesic import lookup
 from autonav.sim.simulator import SimConfig, Simulator
 from autonav.sim.worker_cache import close_worker_simulator, worker_simulator
 from autonav.sim.splits import SPLITS, scene_seeds
+from autonav.utils.json_data import json_plain
 
 KIND = "multigoal-demonstrations"
 VERSION = 1
 BAND_NAMES: tuple[str, ...] = tuple(BANDS)
 """Band names in the order ``goals_<j>.npz`` numbers them."""
-NUM_ACTIONS = 4
-NUM_MOTION_ACTIONS = 3
 GOAL_CANDIDATES = 16
 """Goal cells tried per band before the near-straight rule is relaxed."""
 
@@ -105,7 +104,7 @@ class MultiGoalDemoConfig:
     demos_per_shard: int = bounded(16, ge=1)
     workers: int = bounded(2, ge=0)
     """Processes (spawned); 0 or 1 collects in this process. Does not change the data."""
-    seed: int = 0
+    seed: int = seed_field()
 
     def __post_init__(self) -> None:
         check_bounds(self)

@@ -34,7 +34,7 @@ import torch
 from scipy.stats import rankdata
 from torch import Tensor
 
-from autonav.config import ConfigValueError, bounded, check_bounds, to_dict
+from autonav.config import ConfigValueError, bounded, check_bounds, seed_field, to_dict
 from autonav.data.shards import FrameShards
 from autonav.errors import ArchitectureError, CheckpointError, ConfigError
 from autonav.policy.agent import observations_to_image
@@ -85,7 +85,7 @@ class LocalizationConfig:
     """Write ``checkpoint.pt`` every this many steps (and at the end)."""
     log_every: int = bounded(20, ge=1)
     """Loss window (history entry, TensorBoard scalars) every this many steps."""
-    seed: int = 0
+    seed: int = seed_field()
     """Seeds the data order and the panorama offsets."""
 
     def __post_init__(self) -> None:

@@ -27,11 +27,14 @@ from torch import Tensor, nn
 from autonav.search_space.architecture import Architecture
 from autonav.search_space.encoder import build_encoder
 
+HIDDEN_DIM = 256
+"""F_Loc's hidden width: what the retrain trains and every topological agent's F_Loc head has."""
+
 
 class LocalizationNet(nn.Module):
     """F_CNN (encoder + linear + L2 norm) and the symmetric two-layer F_Loc head."""
 
-    def __init__(self, encoder: nn.Module, feature_dim: int, embed_dim: int = 128, hidden_dim: int = 256) -> None:
+    def __init__(self, encoder: nn.Module, feature_dim: int, embed_dim: int = 128, hidden_dim: int = HIDDEN_DIM) -> None:
         super().__init__()
         for name, value in (("feature_dim", feature_dim), ("embed_dim", embed_dim), ("hidden_dim", hidden_dim)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -68,7 +71,7 @@ class LocalizationNet(nn.Module):
 
 
 def build_localization_net(arch: Architecture, feature_dim: int, embed_dim: int = 128,
-                           hidden_dim: int = 256) -> LocalizationNet:
+                           hidden_dim: int = HIDDEN_DIM) -> LocalizationNet:
     """A fresh F_CNN + F_Loc on a standalone encoder of ``arch`` (its own weights, not F_vis's)."""
     return LocalizationNet(build_encoder(arch, feature_dim), feature_dim, embed_dim, hidden_dim)
 

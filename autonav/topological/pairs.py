@@ -45,8 +45,8 @@ from typing import Any
 
 import numpy as np
 
-from autonav.config import ConfigValueError, bounded, check_bounds
-from autonav.data.collect import ShardJob, collect_shards, json_plain, shard_file
+from autonav.config import ConfigValueError, bounded, check_bounds, seed_field
+from autonav.data.collect import ShardJob, collect_shards, shard_file
 from autonav.data.shards import FrameShards
 from autonav.errors import ConfigError
 from autonav.sim.agent import AgentState, wrap_angle
@@ -54,6 +54,7 @@ from autonav.sim.occupancy import OccupancyGrid
 from autonav.sim.simulator import SimConfig, Simulator
 from autonav.sim.worker_cache import close_worker_simulator, worker_simulator
 from autonav.sim.splits import SPLITS, scene_seeds
+from autonav.utils.json_data import json_plain
 
 TRIPLET_VERSION = 1
 ROLES = ("anchor", "positive", "negative")
@@ -82,7 +83,7 @@ class PairConfig:
     """Collection processes (one simulator each); 0 or 1 collects in this process."""
     triplets_per_shard: int = bounded(128, ge=1)
     """Largest shard; each scene's triplets are cut into shards of at most this many."""
-    seed: int = 0
+    seed: int = seed_field()
     """Seeds every draw; shard ``j`` depends only on ``(seed, j)``."""
 
     def __post_init__(self) -> None:

@@ -46,7 +46,8 @@ from autonav.config import to_dict
 from autonav.errors import ConfigError
 from autonav.experiment import ExperimentConfig
 from autonav.metrics import mean_ci95
-from autonav.retrain.evaluate import headline, json_safe
+from autonav.policy import IN_CHANNELS
+from autonav.retrain.evaluate import headline
 from autonav.retrain.shared import (
     RETRAIN_TOPOLOGICAL,
     CachedEpisodes,
@@ -55,7 +56,14 @@ from autonav.retrain.shared import (
     run_ppo_stage,
     summary_files,
 )
-from autonav.retrain.stages import Retrain, RetrainOutcome, check_architecture, retrain_outcome
+from autonav.retrain.stages import (
+    RetrainOutcome,
+    check_architecture,
+    retrain_outcome,
+    retrain_run_info,
+    stage1_encoder,
+    train_stage1,
+)
 from autonav.search_space import Architecture, architecture_to_dict, baseline_architecture, save_architecture
 from autonav.topological.agent import TopologicalAgent
 from autonav.topological.checkpoint import (
@@ -65,11 +73,14 @@ from autonav.topological.checkpoint import (
     save_topological_agent,
 )
 from autonav.topological.config import STAGES, TopologicalConfig
+from autonav.sim.agent import NUM_ACTIONS
+from autonav.sim.simulator import SimConfig
 from autonav.topological.evaluate import episodes_for, evaluate_topological
+from autonav.topological.localization import HIDDEN_DIM
 from autonav.utils.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
-from autonav.utils.staged_run import Need, Stage, StagedRun, parse_stage_names, plain
+from autonav.utils.json_data import json_plain, json_safe
+from autonav.utils.staged_run import Need, Stage, StagedRun, parse_stage_names
 
-NUM_ACTIONS = 4  # ImageNav with STOP
 
 
 def _same_architecture(path: Path, arch: Architecture, flag: str, other: str) -> None:
@@ -90,6 +101,38 @@ def parse_topological_stages(text: str | None, memory: bool = True) -> list[str]
     return parse_stage_names(text, STAGES, excluded=excluded, owner=" for the topological agent")
 
 
+def loc_architecture(loc_arch: Architecture | None, sim: SimConfig, memory: bool) -> Architecture | None:
+    """F_CNN's architecture: ``loc_arch``, else the SplitNet baseline, checked against the frames ``sim``
+    renders; None for the memory-less agent, which has no localisation network."""
+    if not memory:
+        return None
+    arch = loc_arch or baseline_architecture(IN_CHANNELS, (sim.height, sim.width))
+    check_architecture(arch, sim)
+    return arch
+
+
+def fresh_agent(arch: Architecture, loc_arch: Architecture | None, config: ExperimentConfig,
+                memory: bool) -> TopologicalAgent:
+    """An untrained agent as a retrain of ``config`` builds it: weights from ``config.seed`` alone (the global
+    RNG is left as it was), a navigation step budget that covers the task's step limit."""
+    topo = config.topological
+    navigation = dataclasses.replace(topo.navigation, use_memory=memory,
+                                     max_time=max(topo.navigation.max_time, topo.task.max_steps + 1))
+    with torch.random.fork_rng():
+        torch.manual_seed(config.seed)
+        return build_agent(arch, loc_arch, config.encoder.feature_dim, topo.localization.embed_dim,
+                           HIDDEN_DIM if memory else 0, topo.capacity(), NUM_ACTIONS, topo.memory.threshold,
+                           navigation)
+
+
+def checkpoint_of(agent: TopologicalAgent, arch: Architecture, loc_arch: Architecture | None,
+                  config: ExperimentConfig, stage: str, provenance: dict[str, Any]) -> TopologicalCheckpoint:
+    """``agent`` at ``stage`` with what ``agent.pt`` keeps beside it: both architectures, config, provenance."""
+    return TopologicalCheckpoint(agent=agent, vis_arch=arch, loc_arch=loc_arch, feature_dim=config.encoder.feature_dim,
+                                 stage=stage, config=json_plain(to_dict(config)),
+                                 provenance={"seed": config.seed, **provenance})
+
+
 class TopologicalRetrain:
     """One retrain folder of the topological agent (module docstring); :func:`run_topological_retrain` drives it."""
 
@@ -97,19 +140,16 @@ class TopologicalRetrain:
                  loc_arch: Architecture | None = None, data_dir: str | Path | None = None,
                  vis_from: str | Path | None = None, loc_from: str | Path | None = None,
                  progress: bool = True) -> None:
-        self.base = Retrain(arch, config, out_dir, data_dir=data_dir, progress=progress)
+        check_architecture(arch, config.sim)
         self.arch, self.config, self.seed = arch, config, config.seed
         self.topo: TopologicalConfig = config.topological
         if self.topo.task.panorama:
             raise ConfigError("topological.task.panorama: the retrain builds encoders for single views "
                               f"({config.sim.height}x{config.sim.width}); panorama training is not supported yet")
         self.memory = memory
-        size = (config.sim.height, config.sim.width)
-        self.loc_arch = (loc_arch or baseline_architecture(4, size)) if memory else None
-        if self.loc_arch is not None:
-            check_architecture(self.loc_arch, config.sim)
+        self.loc_arch = loc_architecture(loc_arch, config.sim, memory)
         self.out = Path(out_dir)
-        self.data = self.base.layout.data
+        self.data = Path(data_dir) if data_dir is not None else self.out / "data"
         self.progress = progress
         self.feature_dim = config.encoder.feature_dim
         self.vis_from = Path(vis_from) if vis_from is not None else None
@@ -122,7 +162,7 @@ class TopologicalRetrain:
 
     @property
     def run_info(self) -> dict[str, Any]:
-        return {**self.base.run_info, "agent": "topological", "memory": self.memory,
+        return {**retrain_run_info(self.arch, self.seed), "agent": "topological", "memory": self.memory,
                 "vis_from": str(self.vis_from) if self.vis_from else None,
                 "loc_from": str(self.loc_from) if self.loc_from else None,
                 "loc_arch_string": self.loc_arch.to_string() if self.loc_arch else None}
@@ -148,7 +188,7 @@ class TopologicalRetrain:
     def stage_aux(self) -> dict[str, Any]:
         """Stage 1 of F_vis, exactly as `autonav retrain` does it - or adopted from ``vis_from``."""
         if self.vis_from is None:
-            return self.base.stage_aux()
+            return train_stage1(self.arch, self.config, self.data, self.out / "aux", self.progress)
         from autonav.retrain.agent import check_weights
         from autonav.search_space import build_encoder
 
@@ -222,7 +262,7 @@ class TopologicalRetrain:
         """Frozen F_vis (Stage 1) and the trained localisation network (None without memory)."""
         from autonav.topological.loc_train import load_localization
 
-        vis, source = self.base.frozen_encoder()
+        vis, source = stage1_encoder(self.arch, self.feature_dim, self.out / "aux", "stage il")
         loc = None
         if self.memory:
             path = self.out / "loc" / "localization.pt"
@@ -235,14 +275,7 @@ class TopologicalRetrain:
 
     def new_agent(self) -> TopologicalAgent:
         vis, loc, _ = self._perception()
-        with torch.random.fork_rng():
-            torch.manual_seed(self.seed)
-            agent = build_agent(self.arch, self.loc_arch, self.feature_dim, self.topo.localization.embed_dim,
-                                loc.hidden_dim if loc is not None else 0, self.topo.capacity(), NUM_ACTIONS,
-                                self.topo.memory.threshold,
-                                dataclasses.replace(self.topo.navigation, use_memory=self.memory,
-                                                    max_time=max(self.topo.navigation.max_time,
-                                                                 self.topo.task.max_steps + 1)))
+        agent = fresh_agent(self.arch, self.loc_arch, self.config, self.memory)
         agent.encoder["vis"].load_state_dict(vis.state_dict())
         if loc is not None:
             agent.encoder["loc"].load_state_dict(loc.state_dict())
@@ -270,9 +303,7 @@ class TopologicalRetrain:
         return {k: stats[k] for k in ("mean", "ci95", "low", "high", "n")}
 
     def _checkpoint(self, agent: TopologicalAgent, stage: str, provenance: dict[str, Any]) -> TopologicalCheckpoint:
-        return TopologicalCheckpoint(agent=agent, vis_arch=self.arch, loc_arch=self.loc_arch,
-                                     feature_dim=self.feature_dim, stage=stage,
-                                     config=plain(to_dict(self.config)), provenance={"seed": self.seed, **provenance})
+        return checkpoint_of(agent, self.arch, self.loc_arch, self.config, stage, provenance)
 
     def _encoded_demos(self, agent: TopologicalAgent) -> list:
         """Frozen perception of every multi-goal demonstration, cached in ``il/features.pt``."""
@@ -487,4 +518,5 @@ def run_topological_retrain(
     return retrain_outcome(staged, arch, result, agent_path, ("il", "dagger", "ppo"))
 
 
-__all__ = ["NUM_ACTIONS", "TopologicalRetrain", "parse_topological_stages", "run_topological_retrain"]
+__all__ = ["TopologicalRetrain", "checkpoint_of", "fresh_agent", "loc_architecture", "parse_topological_stages",
+           "run_topological_retrain"]

@@ -17,8 +17,13 @@ import torch
 
 from autonav.errors import CheckpointError
 from autonav.utils.files import atomic_write_bytes, atomic_write_json
+from autonav.utils.outputs import disk_full, is_disk_full
 
-__all__ = ["atomic_write_bytes", "atomic_write_json", "load_checkpoint", "save_checkpoint"]
+__all__ = ["TORN_HINT", "atomic_write_bytes", "atomic_write_json", "load_checkpoint", "save_checkpoint"]
+
+
+TORN_HINT = "delete that file and run again with --resume, which redoes what it held"
+"""The fix a torn checkpoint or shard message ends with: a run folder's files are all recomputable."""
 
 
 def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
@@ -33,9 +38,11 @@ def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
             os.fsync(handle.fileno())
         os.chmod(tmp, 0o644)  # mkstemp creates 0600; checkpoints are meant to be shared like other outputs
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if is_disk_full(err):  # torch's own writer says only "unexpected pos" on a full disk
+            raise disk_full(path) from None
         raise
 
 
@@ -47,7 +54,8 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # corrupt or foreign file: one line, no traceback
-        raise CheckpointError(f"{path}: not a readable autonav checkpoint ({type(err).__name__})") from None
+        raise CheckpointError(f"{path}: not a readable autonav checkpoint ({type(err).__name__}; torn by a crash "
+                              f"or not a checkpoint): {TORN_HINT}") from None
     if not isinstance(state, dict):
         raise CheckpointError(f"{path}: expected a dict checkpoint, got {type(state).__name__}")
     return state

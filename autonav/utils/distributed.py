@@ -292,7 +292,7 @@ class _GlobalBatchNorm:
         shape = [1, -1] + [1] * (input.dim() - 2)
         n = input.numel() // input.shape[1] * ctx.world_size
         # One all-reduce of (sum, sum of squares), accumulated in float64: each collective costs ~1.5 ms of
-        # latency on gloo here, and a supernet path has dozens of BatchNorms (benchmarks/distributed_speed.py)
+        # latency on gloo here, and a supernet path has dozens of BatchNorms (benchmarks/speed/distributed_speed.py)
         sums = all_reduce(torch.stack([input.sum(dims, dtype=torch.float64),
                                        (input * input).sum(dims, dtype=torch.float64)])) / n
         mean = sums[0]

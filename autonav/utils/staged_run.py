@@ -46,8 +46,9 @@ from typing import Any, Literal
 import yaml
 
 from autonav.config import to_dict
-from autonav.errors import ConfigError
+from autonav.errors import ConfigError, RunFolderError
 from autonav.utils.files import atomic_write_bytes, atomic_write_json
+from autonav.utils.json_data import json_plain
 from autonav.utils.run_folder import claim_run_folder, is_empty
 
 StageStatus = Literal["done", "partial", "new"]
@@ -125,6 +126,28 @@ class StagedResult:
     new_folder: bool = False
 
 
+def _read_record(path: Path, parse: Callable[[str], Any]) -> dict[str, Any]:
+    """A run folder's own record (``config.yaml``, ``run.json``, the summary) as a mapping, or one line.
+
+    Why: these files are written by the run, but a hand edit, a copy in another encoding or a torn disk made
+    ``--resume`` end in a ``UnicodeDecodeError``/``JSONDecodeError`` traceback.
+    """
+    try:
+        data = parse(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        problem = "not UTF-8 text"
+    except (ValueError, yaml.YAMLError):  # json.JSONDecodeError is a ValueError
+        problem = f"not valid {'YAML' if path.suffix in ('.yaml', '.yml') else 'JSON'}"
+    except (OSError, RecursionError) as err:
+        problem = f"unreadable ({type(err).__name__})"
+    else:
+        if isinstance(data, dict):
+            return data
+        problem = f"expected a mapping, got {type(data).__name__}"
+    raise RunFolderError(f"{path}: {problem}; this run folder's record is damaged: restore the file or choose "
+                         "another --out")
+
+
 def parse_stage_names(text: str | None, known: Sequence[str], *, excluded: Mapping[str, str] | None = None,
                       owner: str = "") -> list[str]:
     """``"a,b"`` -> those stages in declaration order; None: every known stage not ``excluded``.
@@ -144,11 +167,6 @@ def parse_stage_names(text: str | None, known: Sequence[str], *, excluded: Mappi
         if name in names:
             raise ConfigError(message)
     return [s for s in known if s in names]
-
-
-def plain(obj: Any) -> Any:
-    """JSON round trip: tuples become lists, as YAML and JSON read them back."""
-    return json.loads(json.dumps(obj))
 
 
 class StagedRun:
@@ -211,7 +229,7 @@ class StagedRun:
             if kind.reopen_needs_resume and not resume:
                 raise ConfigError(f"{out}: holds an earlier {kind.noun}; pass --resume to continue it or choose "
                                   "another --out")
-            diff = kind.difference(yaml.safe_load(saved_cfg.read_text()), self.config)
+            diff = kind.difference(_read_record(saved_cfg, yaml.safe_load), self.config)
             if diff is not None:
                 key, before_value, now = diff
                 raise ConfigError(f"{saved_cfg}: {kind.owner} was started with another config ({key}: "
@@ -225,7 +243,7 @@ class StagedRun:
 
     def _check_run_info(self, saved_run: Path) -> None:
         kind, run_info = self.kind, self.run_info or {}
-        before = json.loads(saved_run.read_text()) if saved_run.is_file() else {}
+        before = _read_record(saved_run, json.loads) if saved_run.is_file() else {}
         key = kind.agent_key
         if key is not None and before.get(key) != run_info.get(key):
             raise ConfigError(f"{saved_run}: this folder holds a {before.get(key) or kind.default_agent} agent's "
@@ -287,7 +305,7 @@ class StagedRun:
             main = distributed.is_main()
             summary: dict[str, Any] = {}
             if self.kind.stage_entries and self.summary_path.is_file():
-                summary = json.loads(self.summary_path.read_text())
+                summary = _read_record(self.summary_path, json.loads)
             if header is not None:
                 summary.update(header())
             result = StagedResult(ran=[], skipped=[], reached=None, summary=summary, new_folder=new_folder)
@@ -330,9 +348,9 @@ class StagedRun:
     def _write_records(self, new_folder: bool) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(self.out / "config.yaml",
-                           yaml.safe_dump(plain(to_dict(self.config)), sort_keys=False).encode())
+                           yaml.safe_dump(json_plain(to_dict(self.config)), sort_keys=False).encode())
         if new_folder and self.run_info is not None:
             atomic_write_json(self.out / "run.json", self.run_info)
 
 
-__all__ = ["Need", "RunKind", "Stage", "StageStatus", "StagedResult", "StagedRun", "parse_stage_names", "plain"]
+__all__ = ["Need", "RunKind", "Stage", "StageStatus", "StagedResult", "StagedRun", "parse_stage_names"]

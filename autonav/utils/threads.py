@@ -8,9 +8,9 @@ spend their time in the renderer.
 
 ``OMP_WAIT_POLICY=PASSIVE`` makes idle OpenMP threads sleep instead of spinning for ~300k iterations
 after every parallel region. On this 2-core machine with other users' jobs running (load average 6-7,
-benchmarks/stage1_speed.py) a bf16 Stage 1 step at 2 threads took 1.7-3.5 s with default waits,
+benchmarks/speed/stage1_speed.py) a bf16 Stage 1 step at 2 threads took 1.7-3.5 s with default waits,
 0.78-2.8 s with PASSIVE, and 0.26-0.28 s at 1 thread; a rollout's learner at 2 spinning threads beside 2 env workers
-made 42-72 env steps/s against 240 at 1 thread (benchmarks/rollout_speed.py). So PASSIVE is set for
+made 42-72 env steps/s against 240 at 1 thread (benchmarks/speed/rollout_speed.py). So PASSIVE is set for
 every process started from here on (libgomp reads it once, at load time: it reaches the current process
 only when set before ``import torch``, which ``autonav.cli`` does), and on a shared machine
 ``--threads 1`` is the faster choice even for a lone process.
@@ -40,14 +40,14 @@ MIN_PARALLEL_THREADS = 4
 """Fewer threads per process than this and the policy gives 1. Our ops are small (64x64 images, batches
 of 32): on this 2-core machine 2 threads (``OMP_WAIT_POLICY=PASSIVE``) were slower than 1 even with the
 machine to themselves, for a bf16 Stage 1 step (165 against 124 ms; 786 against 171 ms next to a busy
-2-thread process; ``benchmarks/stage1_speed.py --variants new new-spin new-1thr``). With spinning waits
+2-thread process; ``benchmarks/speed/stage1_speed.py --variants new new-spin new-1thr``). With spinning waits
 2 threads gained 7 % quiet and lost 16x beside a busy process. Larger per-process shares (a big machine) keep the plain ``C // P``; ``--threads`` overrides."""
 
 
 EVAL_ENVS = 0
 """Default envs of a batched evaluation or DAgger collection (:func:`autonav.evaluation.evaluate_batched`);
 0 plays whole episodes per worker instead. On a 2-core CPU the per-episode layout was the faster one
-(benchmarks/eval_speed.py, quiet: 392 env steps/s against 264-330 for the 2x1 to 1x8 batched layouts): each worker
+(benchmarks/speed/eval_speed.py, quiet: 392 env steps/s against 264-330 for the 2x1 to 1x8 batched layouts): each worker
 keeps its core busy rendering and encoding, while a batched step leaves the cores idle in turn, and
 batching the CPU encoder saves little per frame. Batch on a GPU,
 where one forward for all envs is what pays (``--envs``, ``validation.envs``, ``dagger.envs``)."""

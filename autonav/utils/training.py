@@ -35,6 +35,7 @@ same checkpoint, so a killed run resumes to exactly the weights, logs and valida
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +45,7 @@ import numpy as np
 from tqdm import tqdm
 
 from autonav.config import bounded, check_bounds
-from autonav.errors import CheckpointError
+from autonav.errors import CheckpointError, TrainingError
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
 
 Step = Callable[[], Mapping[str, float]]
@@ -150,6 +151,7 @@ class TrainingLoop:
         try:
             while self.iteration < self.total:
                 values = step()
+                self._check_finite(values)
                 self.iteration += 1
                 self.window = [*self.window, {k: float(v) for k, v in values.items()}][-self.log_every:]
                 last = self.iteration == self.total
@@ -169,6 +171,20 @@ class TrainingLoop:
                 self.save(state)
         finally:
             bar.close()
+
+    def _check_finite(self, values: Mapping[str, float]) -> None:
+        """Stop the run at a NaN or infinite loss, before it is counted, logged or saved.
+
+        Why: a diverged run used to go on to its end and write NaN weights that the next stage loaded as if
+        trained (Stage 1 "completed" with an all-NaN ``encoder.pt``). Raising here leaves the stage unfinished
+        and its last checkpoint (finite weights) in place.
+        """
+        for name, value in values.items():
+            if "loss" in name and not math.isfinite(float(value)):
+                raise TrainingError(
+                    f"{self.path.parent}: {self.desc}: {name} is {float(value)} at iteration {self.iteration + 1}, "
+                    "training diverged and the stage is not marked done; lower its learning rate and start "
+                    "again in a fresh --out")
 
     def _log(self) -> None:
         names = dict.fromkeys(name for values in self.window for name in values)

@@ -1,6 +1,6 @@
 """Independent trials, run one after another in this process or as tasks on Ray (issue 14, part 2).
 
-A *trial* is one job with its own output folder (``benchmarks/compare.py``: one agent retrained and
+A *trial* is one job with its own output folder (``benchmarks/evidence/compare.py``: one agent retrained and
 evaluated at one seed). :func:`run_trials` calls ``fn(trial)`` for each:
 
 * ``ray_address=None``: sequentially, in this process, in order (what every run did before Ray);
