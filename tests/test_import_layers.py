@@ -26,8 +26,8 @@ sim and the three above, nothing higher) are all imported by ``autonav.envs`` or
 share the envs layer; ``cli`` dispatches to ``autonav.commands``. ``experiment``
 (:class:`~autonav.experiment.ExperimentConfig`) is what the run drivers of search, retrain and topological
 take, so it sits below them; it composes their config sections, which is the one upward edge the table
-allows (:data:`ALLOWED`): each section module imports nothing of its package's drivers, and
-:func:`import_cycles` proves that no such edge closes a circle.
+allows (:data:`ALLOWED`); :func:`import_cycles` proves that no section module, nor anything it imports,
+imports the experiment back (no such edge closes a circle).
 
 The checker reads every ``autonav/**/*.py`` with :mod:`ast`: ``import autonav.x``, ``from autonav.x import
 y`` (``y`` resolved to ``autonav.x.y`` when that is a module), relative imports, imports inside functions

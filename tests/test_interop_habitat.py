@@ -313,8 +313,13 @@ print(json.dumps(report))
 '''
 
 
-@pytest.mark.skipif(importlib.util.find_spec("habitat") is None,
-                    reason="habitat-lab not importable (see docs/interop.md to put it on PYTHONPATH)")
+HABITAT_SITE = Path(os.environ.get("AUTONAV_HABITAT_SITE", Path(__file__).resolve().parents[1] / ".venv" / "habitat-site"))
+"""Where scripts/bootstrap.sh installs habitat-lab apart from the venv (its pins clash with ours)."""
+
+
+@pytest.mark.skipif(importlib.util.find_spec("habitat") is None and not (HABITAT_SITE / "habitat").is_dir(),
+                    reason="habitat-lab not installed (scripts/bootstrap.sh puts it in .venv/habitat-site; "
+                           "see docs/interop.md)")
 def test_habitat_lab_reader(tmp_path: Path, episodes: list[Episode]) -> None:
     files = {"autonav-z-up": tmp_path / "ours.json.gz", HABITAT_FRAME: tmp_path / "ours_habitat.json.gz"}
     for frame, path in files.items():
@@ -322,7 +327,8 @@ def test_habitat_lab_reader(tmp_path: Path, episodes: list[Episode]) -> None:
     script = tmp_path / "reader.py"
     script.write_text(READER)
     args = [str(a) for path in files.values() for a in (path, path.with_name(f"back_{path.name}"))]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+    site = [str(HABITAT_SITE)] if (HABITAT_SITE / "habitat").is_dir() else []
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([*site, *(p for p in sys.path if p)])}
     done = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, env=env, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     report = json.loads(done.stdout.strip().splitlines()[-1])

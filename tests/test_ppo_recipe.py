@@ -114,3 +114,20 @@ def test_bad_recipes_are_one_line_config_errors() -> None:
         PPOConfig(critic_lr_start=1e-4)
     with pytest.raises(ConfigValueError, match="critic_lr_start"):
         PPOConfig(critic_lr_start=-1e-4, actor_warmup_updates=2)
+
+
+def test_a_non_finite_ppo_loss_stops_the_run_before_it_is_saved(tmp_path: Path,
+                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    import autonav.rl.trainer as trainer
+    from autonav.errors import TrainingError
+
+    original = trainer.ppo_update
+
+    def poisoned(*args: Any) -> dict[str, float]:
+        return {**original(*args), "value_loss": float("nan")}
+
+    monkeypatch.setattr(trainer, "ppo_update", poisoned)
+    config = PPOConfig(num_steps=4, num_epochs=1, num_minibatches=2, checkpoint_interval=1)
+    with pytest.raises(TrainingError, match="value_loss is nan"):
+        train_ppo(make_agent(), _corridor_venv(2), config, total_steps=8 * 3, out_dir=tmp_path, progress=False)
+    assert not (tmp_path / "checkpoints" / "ppo_last.pt").exists()

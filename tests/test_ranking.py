@@ -30,6 +30,7 @@ def test_tau_and_rho_equal_hand_computed_values() -> None:
     assert kendall_tau([1, 1, 2, 3], [1, 2, 3, 4]) == pytest.approx(5 / np.sqrt(5 * 6))
 
 
+@pytest.mark.slow
 def test_bootstrap_ci_covers_the_population_tau_about_95_percent_of_the_time() -> None:
     # bivariate normal with r = 0.6: the population Kendall tau is (2 / pi) arcsin(r)
     r = 0.6
@@ -132,3 +133,21 @@ def test_prefix_sharing_scores_equal_scoring_each_path_alone(feature_source: str
     for arch in wanted:
         alone = bc_validation_loss(supernet, policy, arch, demos, 4, 2, feature_source)[0]
         assert scores[arch] == pytest.approx(alone, abs=1e-6)
+
+
+def test_seed_noise_compares_a_second_seed_with_the_spread_of_the_sample(tmp_path) -> None:
+    import json
+
+    from autonav.search_space import Architecture
+    from autonav.studies.ranking import RankOptions, arch_slug, seed_noise
+
+    archs = [Architecture.from_indices("S", a, 4, 32) for a in ((4, 2, 2, 2), (0, 0, 0, 0), (4, 4, 4, 4))]
+    for arch, nll in zip(archs[:2], (0.50, 0.60)):
+        folder = tmp_path / "archs" / arch_slug(arch) / "seed1"
+        folder.mkdir(parents=True)
+        (folder / "result.json").write_text(json.dumps({"heldout_nll": nll + 0.01, "spl_mean": 0.5}))
+    rows = [{"arch": a.to_string(), "nll": n, "spl": s} for a, n, s in zip(archs, (0.50, 0.60, 0.70), (0.6, 0.5, 0.4))]
+    noise = seed_noise(RankOptions(config=tmp_path / "c.yaml", out=tmp_path, noise_archs=2), archs, rows)
+    assert noise["nll_seed_abs_diff"] == pytest.approx(0.01)
+    assert noise["nll_sample_sd"] == pytest.approx(0.1)
+    assert noise["spl_seed_abs_diff"] == pytest.approx(0.05) and len(noise["archs"]) == 2

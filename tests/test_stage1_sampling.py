@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from autonav.auxiliary.trainer import train_auxiliary
@@ -21,6 +22,7 @@ def test_fair_paths_draw_every_candidate_of_every_layer_exactly_once() -> None:
     assert sorted(p[1] for p in uneven) == [0, 1, 2, 3, 4] and set(p[0] for p in uneven) == {0, 1, 2}
 
 
+@pytest.mark.slow
 def test_one_fair_step_moves_every_candidate_where_spos_moves_one(tmp_path) -> None:
     store = _make_store(tmp_path / "frames")
     torch.manual_seed(0)

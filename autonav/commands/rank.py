@@ -55,6 +55,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="held-out demonstrations on val scenes for the BC NLL (default 200)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config key (dotted), e.g. auxiliary.iterations=400")
+    parser.add_argument("--noise-archs", type=_positive("--noise-archs", 0, 10**6), default=0,
+                        help="train the first N architectures (SplitNet and the corners first) at one more seed, "
+                             "to measure the seed-to-seed noise that bounds τ (default 0)")
     parser.add_argument("--report-only", action="store_true", help="tabulate the finished trials; train nothing")
     parser.add_argument("--progress", action="store_true", help="progress bars inside the trials")
     add_ray_arguments(parser, "the (architecture, seed) trials")
@@ -68,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
                           arch_seed=args.arch_seed, searches=tuple(Path(s) for s in args.search), seeds=args.seeds,
                           episodes=args.episodes, episodes_per_scene=args.episodes_per_scene,
                           episode_seed=args.episode_seed, heldout=args.heldout, overrides=tuple(args.set),
-                          report_only=args.report_only, progress=args.progress, ray=args.ray,
+                          noise_archs=args.noise_archs, report_only=args.report_only, progress=args.progress, ray=args.ray,
                           max_retries=args.max_retries, trial_cpus=args.trial_cpus)
     print(markdown(run_study(options)))
     return 0

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any, Generic, TypeVar
 
 from autonav.experiment import config_difference
+from autonav.metrics import mean_ci95
 from autonav.retrain.config import RetrainPPOConfig
 from autonav.utils.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
 from autonav.utils.distributed import barrier, is_main, on_main
@@ -50,6 +51,41 @@ def summary_files(staged: StagedRun, agent: Path) -> dict[str, Any]:
     """The summary's ``files``: the run's current agent and the stages' TensorBoard folders."""
     return {"agent": str(agent) if agent.is_file() else None,
             "tensorboard": [str(staged.out / s / "tb") for s in staged.names if (staged.out / s / "tb").is_dir()]}
+
+
+def publish_agent(save: Callable[[Path, T], None], path: Path, agent: T, run_agent: Path) -> None:
+    """Rank 0 writes a stage's agent to ``path`` with ``save`` and copies it to the run's ``agent.pt``
+    (``run_agent``: the agent after the last stage reached, what `autonav eval` loads); every rank returns
+    once it is there. Both agent kinds' stages end this way."""
+    if is_main():
+        save(path, agent)
+        shutil.copyfile(path, run_agent)
+    barrier()
+
+
+def spl_gain(spl: list[float], reference: list[float]) -> dict[str, float]:
+    """SPL of an agent minus a reference's, paired on the same validation episodes: mean, 95% CI, its bounds
+    (``low``, ``high``) and ``n`` (PPO's ``keep: significant`` rule reads ``low``)."""
+    stats = mean_ci95([a - b for a, b in zip(spl, reference, strict=True)])
+    return {k: stats[k] for k in ("mean", "ci95", "low", "high", "n")}
+
+
+def kept_dagger_round(keep: str, rounds: list[dict[str, Any]], start_validation: Path, folder: Path,
+                      start_policy: dict[str, Any]) -> tuple[int, dict[str, float], dict[str, Any] | None]:
+    """DAgger's keep rule, one for both agent kinds: the round kept, its validation, and the policy state to
+    load (None: the last round's, which the agent already holds).
+
+    ``keep="last"``: the last round. ``keep="best"``: of the starting agent (round 0, its validation in
+    ``start_validation``) and every round, the one with the highest validation SPL, the earlier on a tie;
+    a round's policy is read from ``folder/round_XX/policy.pt``.
+    """
+    kept, validation = len(rounds), rounds[-1]["validation"]
+    if keep != "best":
+        return kept, validation, None
+    candidates = [(0, json.loads(start_validation.read_text())), *((r["round"], r["validation"]) for r in rounds)]
+    kept, validation = max(candidates, key=lambda c: (c[1]["spl"], -c[0]))
+    state = start_policy if kept == 0 else load_checkpoint(folder / f"round_{kept:02d}" / "policy.pt")["policy"]
+    return kept, validation, state
 
 
 # -- caches ------------------------------------------------------------------------------------------------
@@ -253,13 +289,10 @@ def run_ppo_stage(stage: PPOStage[T]) -> PPOOutcome[T]:
         kept.provenance.update({**info, "ppo_kept_update": int(final["update"]), "validation": final})
     else:
         kept.provenance.update({**info, "validation": final})
-    if main:
-        stage.save(stage.folder / "agent.pt", kept)
-        shutil.copyfile(stage.folder / "agent.pt", stage.agent_file)
-    barrier()
+    publish_agent(stage.save, stage.folder / "agent.pt", kept, stage.agent_file)
     return PPOOutcome(updates=num_updates, steps=num_updates * batch, started_from=started_from,
                       validations=validations, kept=kept, final=final, gain=gain, train=summary)
 
 
 __all__ = ["RETRAIN", "RETRAIN_TOPOLOGICAL", "CachedEpisodes", "PPOOutcome", "PPOStage", "cached_by_digest",
-           "run_ppo_stage", "summary_files"]
+           "kept_dagger_round", "publish_agent", "run_ppo_stage", "spl_gain", "summary_files"]

@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
@@ -59,7 +58,6 @@ from torch import nn
 from autonav.config import to_dict
 from autonav.errors import ArchitectureError, ConfigError
 from autonav.experiment import ExperimentConfig
-from autonav.metrics import mean_ci95
 from autonav.policy import IN_CHANNELS, RGBD, RecurrentPolicy
 from autonav.policy.demos import DemoSet
 from autonav.retrain.agent import (
@@ -85,7 +83,10 @@ from autonav.retrain.shared import (
     CachedEpisodes,
     PPOStage,
     cached_by_digest,
+    kept_dagger_round,
+    publish_agent,
     run_ppo_stage,
+    spl_gain,
     summary_files,
 )
 from autonav.search_space import (
@@ -338,8 +339,7 @@ class Retrain:
             spl = [[r.spl for r in evaluate_agent(a, episodes, self.task, temperature=temperature,
                                                   workers=val.workers, envs=val.envs, split="val").records]
                    for a in (agent, reference)]
-            stats = mean_ci95([a - b for a, b in zip(*spl, strict=True)])
-            return {k: stats[k] for k in ("mean", "ci95", "low", "high", "n")}
+            return spl_gain(*spl)
 
         return on_main(gain)
 
@@ -427,10 +427,7 @@ class Retrain:
 
     def _save_agent(self, path: Path, agent: TrainedAgent) -> None:
         """Rank 0 writes a stage's agent and copies it to ``agent.pt``; every rank returns once it is there."""
-        if is_main():
-            save_agent(path, agent)
-            shutil.copyfile(path, self.layout.agent)
-        barrier()
+        publish_agent(save_agent, path, agent, self.layout.agent)
 
     def _start_agent(self, stage: str) -> TrainedAgent:
         """The agent a later stage starts from: DAgger's if that stage is done (PPO only), else BC's."""
@@ -510,12 +507,9 @@ class Retrain:
             if writer is not None:
                 writer.close()
         barrier()  # the rounds' files are written before any rank reads the kept one
-        kept, validation = cfg.rounds, rounds[-1]["validation"]
-        if cfg.keep == "best":
-            candidates = [(0, json.loads(start_path.read_text())), *((r["round"], r["validation"]) for r in rounds)]
-            kept, validation = max(candidates, key=lambda c: (c[1]["spl"], -c[0]))
-            policy_state = start_policy if kept == 0 else load_checkpoint(
-                self.layout.dagger / f"round_{kept:02d}" / "policy.pt")["policy"]
+        kept, validation, policy_state = kept_dagger_round(cfg.keep, rounds, start_path, self.layout.dagger,
+                                                           start_policy)
+        if policy_state is not None:
             agent.policy.load_state_dict(policy_state)
         agent.stage = "dagger"
         agent.provenance.update({"dagger_rounds": cfg.rounds, "dagger": json_safe(rounds), "dagger_kept_round": kept,

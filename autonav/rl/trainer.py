@@ -58,7 +58,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
 from autonav.config import to_dict
-from autonav.errors import CheckpointError
+from autonav.errors import CheckpointError, TrainingError
 from autonav.policy import Agent
 from autonav.rl.config import PPOConfig
 from autonav.rl.gae import compute_gae
@@ -193,6 +193,7 @@ def train_ppo(
                 start_log_probs, start_hidden = _start_log_probs(start_policy, rollout, start_hidden)
             stats = ppo_update(agent.policy, optimizer, rollout, gae.advantages, gae.returns, config, rng,
                                start_log_probs)
+            _check_finite(stats, update + 1, ckpt_path)
 
             episode_means = _episode_means(window)
             if writer is not None:
@@ -218,6 +219,15 @@ def train_ppo(
         **_episode_means(window),
         "stats": stats,
     }
+
+
+def _check_finite(stats: dict[str, float], update: int, ckpt_path: Path) -> None:
+    """Stop on a NaN or infinite loss before the update is counted or saved: the last checkpoint stays the
+    last good state, and the stage is not marked done."""
+    bad = [k for k in ("policy_loss", "value_loss", "entropy", "kl_to_start") if not math.isfinite(stats.get(k, 0.0))]
+    if bad:
+        raise TrainingError(f"PPO update {update}: {bad[0]} is {stats[bad[0]]} (a non-finite loss); the stage stops "
+                            f"here, {ckpt_path} keeps the last good state (lower the learning rate, then --resume)")
 
 
 def _frozen_copy(policy: nn.Module) -> nn.Module:

@@ -267,6 +267,10 @@ class RankOptions:
     episode_seed: int = 0
     heldout: int = 200
     overrides: tuple[str, ...] = ()
+    noise_archs: int = 0
+    """Train the first this many architectures (the named ones first) once more, at seed ``seeds``: how far
+    two training seeds of one architecture disagree, against how far architectures differ, bounds the τ
+    any supernet can reach."""
     report_only: bool = False
     progress: bool = False
     ray: str | None = None
@@ -339,15 +343,20 @@ def run_study(options: RankOptions) -> dict[str, Any]:
         def job(arch: Architecture | None, seed: int) -> TrialJob:
             return TrialJob(arch, seed, config, options.out, episodes, settings, options.progress)
 
-        data = [Trial(f"data/seed{s}", options.out / "data" / f"seed{s}", job(None, s)) for s in seeds]
+        extra = options.seeds  # the noise trials' seed
+        noisy = archs[:options.noise_archs]
+        data = [Trial(f"data/seed{s}", options.out / "data" / f"seed{s}", job(None, s))
+                for s in (seeds + [extra] if noisy else seeds)]
+        wanted = [(a, s) for s in seeds for a in archs] + [(a, extra) for a in noisy]
         trials = [Trial(f"{a.to_string()}/seed{s}", options.out / "archs" / arch_slug(a) / f"seed{s}", job(a, s))
-                  for s in seeds for a in archs if read_result(options.out, a, s) is None]
+                  for a, s in wanted if read_result(options.out, a, s) is None]
         where = "sequentially" if options.ray is None else f"on Ray ({options.ray})"
         print(f"{len(archs)} architectures x {len(seeds)} seed(s): {len(trials)} trial(s) to run {where}", flush=True)
         with ray_session(options.ray):
             run_trials(data, run_trial, options.ray, options.max_retries, cpus_per_trial=options.trial_cpus)
             run_trials(trials, logged_trial, options.ray, options.max_retries, cpus_per_trial=options.trial_cpus)
     report = build_report(options, archs, labels, seeds)
+    report["seed_noise"] = seed_noise(options, archs, report["rows"])
     report["wall_s"] = time.perf_counter() - started
     atomic_write_json(options.out / "results.json", json_safe(report))
     atomic_write_bytes(options.out / "table.md", markdown(report).encode())
@@ -418,6 +427,25 @@ def build_report(options: RankOptions, archs: list[Architecture], labels: dict[s
     return report
 
 
+def seed_noise(options: RankOptions, archs: list[Architecture], rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """How much a second training seed moves an architecture's standalone scores, against the spread of the
+    sample (``noise_archs``): the mean |Δ| over the re-trained architectures and the sample's SD."""
+    pairs = []
+    for arch in archs[:options.noise_archs]:
+        again = read_result(options.out, arch, options.seeds)
+        row = next((r for r in rows if r["arch"] == arch.to_string()), None)
+        if again is not None and row is not None:
+            pairs.append({"arch": row["arch"], "nll": [row["nll"], again["heldout_nll"]],
+                          "spl": [row["spl"], again["spl_mean"]]})
+    if not pairs or len(rows) < 2:
+        return None
+    out: dict[str, Any] = {"archs": pairs}
+    for metric in ("nll", "spl"):
+        out[f"{metric}_seed_abs_diff"] = float(np.mean([abs(p[metric][0] - p[metric][1]) for p in pairs]))
+        out[f"{metric}_sample_sd"] = float(np.std([r[metric] for r in rows], ddof=1))
+    return out
+
+
 def _ci(stats: dict[str, Any], key: str) -> str:
     low, high = stats[f"{key}_ci95"]
     return f"{stats[key]:+.3f} [{low:+.3f}, {high:+.3f}]"
@@ -444,6 +472,11 @@ def markdown(report: dict[str, Any]) -> str:
                   f"ρ {_ci(sn['vs_nll'], 'spearman_rho')}, top-5 overlap {sn['vs_nll']['top5_overlap']}",
                   f"- against standalone SPL: τ {_ci(sn['vs_spl'], 'kendall_tau')}, "
                   f"ρ {_ci(sn['vs_spl'], 'spearman_rho')}, top-5 overlap {sn['vs_spl']['top5_overlap']}"]
+    noise = report.get("seed_noise")
+    if noise:
+        lines += ["", f"Seed noise ({len(noise['archs'])} architectures trained at a second seed): held-out NLL moves "
+                      f"{noise['nll_seed_abs_diff']:.4f} on average against a sample SD of {noise['nll_sample_sd']:.4f}; "
+                      f"SPL {noise['spl_seed_abs_diff']:.3f} against {noise['spl_sample_sd']:.3f}."]
     header = "| architecture | label | held-out NLL | SPL | Success |" + "".join(
         f" supernet {i + 1} D_V loss |" for i in range(len(report["supernets"])))
     lines += ["", header, "| --- | --- | --: | --: | --: |" + " --: |" * len(report["supernets"])]

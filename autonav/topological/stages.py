@@ -45,7 +45,6 @@ import torch
 from autonav.config import to_dict
 from autonav.errors import ConfigError
 from autonav.experiment import ExperimentConfig
-from autonav.metrics import mean_ci95
 from autonav.policy import IN_CHANNELS
 from autonav.retrain.evaluate import headline
 from autonav.retrain.shared import (
@@ -53,7 +52,10 @@ from autonav.retrain.shared import (
     CachedEpisodes,
     PPOStage,
     cached_by_digest,
+    kept_dagger_round,
+    publish_agent,
     run_ppo_stage,
+    spl_gain,
     summary_files,
 )
 from autonav.retrain.stages import (
@@ -298,9 +300,7 @@ class TopologicalRetrain:
 
     def paired_gain(self, agent: TopologicalAgent, reference: TopologicalAgent) -> dict[str, float]:
         """SPL of ``agent`` minus ``reference`` on the same validation episodes: mean, 95% CI (PPO's keep rule)."""
-        spl = [[r.spl for r in self._validation(a).records] for a in (agent, reference)]
-        stats = mean_ci95([a - b for a, b in zip(*spl, strict=True)])
-        return {k: stats[k] for k in ("mean", "ci95", "low", "high", "n")}
+        return spl_gain(*[[r.spl for r in self._validation(a).records] for a in (agent, reference)])
 
     def _checkpoint(self, agent: TopologicalAgent, stage: str, provenance: dict[str, Any]) -> TopologicalCheckpoint:
         return checkpoint_of(agent, self.arch, self.loc_arch, self.config, stage, provenance)
@@ -355,8 +355,7 @@ class TopologicalRetrain:
         ckpt = self._checkpoint(agent, "il", {"il_iterations": result.iterations, "demonstrations": len(demos),
                                               "demonstration_steps": steps, "il_loss": result.loss,
                                               "il_accuracy": result.accuracy, "validation": last})
-        save_topological_agent(self.out / "il" / "agent.pt", ckpt)
-        shutil.copyfile(self.out / "il" / "agent.pt", self.out / "agent.pt")
+        publish_agent(save_topological_agent, self.out / "il" / "agent.pt", ckpt, self.out / "agent.pt")
         return {"iterations": result.iterations, "loss": result.loss, "accuracy": result.accuracy,
                 "demonstrations": len(demos), "steps": steps, "validation": last}
 
@@ -417,16 +416,12 @@ class TopologicalRetrain:
                 atomic_write_json(folder / "validation.json", json_safe(rounds))
         finally:
             writer.close()
-        kept, validation = cfg.rounds, rounds[-1]["validation"]
-        if cfg.keep == "best":
-            candidates = [(0, json.loads(start_path.read_text())), *((x["round"], x["validation"]) for x in rounds)]
-            kept, validation = max(candidates, key=lambda c: (c[1]["spl"], -c[0]))
-            agent.policy.load_state_dict(start_policy if kept == 0 else
-                                         load_checkpoint(folder / f"round_{kept:02d}" / "policy.pt")["policy"])
+        kept, validation, policy_state = kept_dagger_round(cfg.keep, rounds, start_path, folder, start_policy)
+        if policy_state is not None:
+            agent.policy.load_state_dict(policy_state)
         ckpt = self._checkpoint(agent, "dagger", {**loaded.provenance, "dagger": json_safe(rounds),
                                                   "dagger_kept_round": kept, "validation": validation})
-        save_topological_agent(folder / "agent.pt", ckpt)
-        shutil.copyfile(folder / "agent.pt", self.out / "agent.pt")
+        publish_agent(save_topological_agent, folder / "agent.pt", ckpt, self.out / "agent.pt")
         return {"rounds": json_safe(rounds), "kept_round": kept, "validation": validation}
 
     def _vec_env(self) -> Any:
