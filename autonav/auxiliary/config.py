@@ -49,7 +49,7 @@ class AuxiliaryConfig:
     """Under torchrun, BatchNorm normalises over the global batch, so W ranks train what one process does
     (:func:`autonav.utils.distributed.global_batch_norm`). False: per-rank statistics, as plain DDP has them,
     with a few collectives per step instead of two more per BatchNorm layer. On this 2-core machine's gloo, 2 ranks
-    ran Stage 1 at 0.32-0.45x one process with it and at 0.85-1.04x without it (benchmarks/distributed_speed.py);
+    ran Stage 1 at 0.32-0.45x one process with it and at 0.85-1.04x without it (benchmarks/speed/distributed_speed.py);
     on NCCL a collective costs far less. Ignored in one process."""
     buffer_shards: int = bounded(4, ge=1)
     """Shards held in memory at once by the stream; frames are shuffled within this buffer."""

@@ -6,7 +6,7 @@ a 3x3 conv gives the output channels. Widths start at ``width`` and halve per up
 the decoders exist to shape the encoder, and must stay cheap on a 2-core CPU. With ``bilinear_levels``
 the last upsampling blocks are left out and the output is finished by bilinear interpolation, since
 the full-resolution 8-channel layers are about half of a Stage 1 step (issue 12). One level saves 27 %
-of a step at 1 thread, but at the quick budget of benchmarks/auxiliary_eval.py the normals error rose
+of a step at 1 thread, but at the quick budget of benchmarks/evidence/auxiliary_eval.py the normals error rose
 (24.8 deg at both seeds against 21.9 / 24.3), so it is off by default.
 
 The pair heads: E classifies the action from the two frames' feature maps, P predicts the flat feature

@@ -65,6 +65,7 @@ from autonav.policy.chunks import ChunkStream
 from autonav.policy.demos import DemoSet
 from autonav.policy.recurrent import POINTGOAL_DIM, RecurrentPolicy, encode_pointgoal
 from autonav.search.config import BCSearchConfig
+from autonav.sim.agent import NUM_MOTION_ACTIONS
 from autonav.search_space.spaces import sample_architectures
 from autonav.search_space.strategies import FixedPath, PathChoice, SamplingStrategy, TwoPath, UniformPath
 from autonav.search_space.supernet import Supernet
@@ -80,7 +81,7 @@ from autonav.utils.distributed import (
 )
 from autonav.utils.training import TrainingLoop
 
-NUM_ACTIONS = 3  # PointNav without STOP (the seed's setting)
+NUM_ACTIONS = NUM_MOTION_ACTIONS  # PointNav without STOP (the seed's setting); a name kept for its importers
 KIND = "bc-search"
 _SPLIT_SALT = {"train": 11, "val": 13}
 

@@ -41,6 +41,7 @@ from autonav.errors import ConfigError
 from autonav.experiment import ExperimentConfig, config_difference
 from autonav.policy.demos import collect_demonstrations, load_demonstrations, split_demonstrations
 from autonav.search.bc_search import BCSearch, RandomComparison, SearchResult, bc_validation_loss, compare_with_random
+from autonav.policy.agent import IN_CHANNELS  # RGB-D, the seed's input
 from autonav.search.config import BCSearchConfig
 from autonav.search.derive import PathScorer, evolve, exhaustive, first_demos
 from autonav.search.path_scores import score_every_path
@@ -53,7 +54,6 @@ from autonav.utils.checkpoint import load_checkpoint
 from autonav.utils.distributed import check_divisible, context, is_main, main_first, on_main
 from autonav.utils.staged_run import Need, RunKind, Stage, StagedRun
 
-IN_CHANNELS = 4  # RGB-D, the seed's input
 
 
 @dataclass

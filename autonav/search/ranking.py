@@ -2,7 +2,7 @@
 
 A weight-sharing search is only as good as the order its supernet puts architectures in: if that order is
 not the order that training each architecture alone gives, the argmax of β is a draw. This module holds the
-torch-free parts of the study that measures it (``benchmarks/ranking.py``):
+torch-free parts of the study that measures it (`autonav rank`, :mod:`autonav.studies.ranking`):
 
 * the architectures to rank: a fixed-seed uniform sample of the space plus named points (SplitNet, the
   extremes, each search's α*), :func:`study_architectures`;

@@ -1,6 +1,6 @@
 """A finished search reopened: its frozen supernet, its Stage 2 policy and D_V, to score any path of its space.
 
-The ranking study (:mod:`autonav.studies.ranking`), ``benchmarks/search_evidence.py`` and a re-derivation of α*
+The ranking study (:mod:`autonav.studies.ranking`), ``benchmarks/evidence/search_evidence.py`` and a re-derivation of α*
 all score paths the way the search itself did (:func:`~autonav.search.bc_search.bc_validation_loss` with the
 search's ``feature_source``); this is the one place that rebuilds that state from the folder.
 """
@@ -17,6 +17,7 @@ from autonav.config import from_dict
 from autonav.errors import ConfigError
 from autonav.experiment import ExperimentConfig
 from autonav.policy.demos import DemoSet, load_demonstrations, split_demonstrations
+from autonav.policy.agent import IN_CHANNELS
 from autonav.policy.recurrent import POINTGOAL_DIM, RecurrentPolicy
 from autonav.search.bc_search import NUM_ACTIONS, bc_validation_loss, policy_input_dim
 from autonav.search.derive import first_demos
@@ -25,7 +26,6 @@ from autonav.search_space.supernet import Supernet
 from autonav.utils.checkpoint import load_checkpoint
 from autonav.utils.files import file_digest
 
-IN_CHANNELS = 4
 
 
 @dataclass

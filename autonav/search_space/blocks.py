@@ -18,7 +18,7 @@ class SameConv2d(nn.Conv2d):
     is not deterministic: the weight gradient of a 128-channel 5x5 conv on 1x1, or 7x7 on 1x1 and 2x2, differed
     on every one of 29 repeated identical calls (``benchmarks/bf16_conv_determinism.py``). That broke same-seed
     searches at 32x32 and twice made one fail on a NaN, once traced to a supernet weight
-    (``benchmarks/repeat_search.py`` runs, issue 14's note); tests/test_search_space.py pins the fix. Such
+    (``benchmarks/evidence/repeat_search.py`` runs, issue 14's note); tests/test_search_space.py pins the fix. Such
     maps are tiny, so fp32 costs nothing."""
 
     def forward(self, x: Tensor) -> Tensor:

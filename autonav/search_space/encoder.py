@@ -62,7 +62,7 @@ class Encoder(nn.Module):
     channels_last: bool = True
     """Feed the convolutions channels-last input: oneDNN runs them faster on it here, forward and backward
     (issue 12: PPO's collector with the baseline went from 0.235 to 0.320 of the renderer's limit,
-    ``benchmarks/rollout_speed.py --checkpoint``); the values are the same up to summation order."""
+    ``benchmarks/speed/rollout_speed.py --checkpoint``); the values are the same up to summation order."""
 
     def forward_features(self, x: Tensor) -> Tensor:
         check_input(x, self.in_channels, self.image_size)

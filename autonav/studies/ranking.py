@@ -5,7 +5,7 @@
 * ``study.json``: the config and evaluation settings the folder was made with (a later run with other ones
   is refused in one line) and the architectures in it (a later run may add some: a new search's α*);
 * ``data/seed<k>``: the frames and demonstrations every architecture of training seed k shares, as
-  ``benchmarks/compare.py`` shares them; ``heldout``: demonstrations on ``val`` scenes for the BC NLL;
+  ``benchmarks/evidence/compare.py`` shares them; ``heldout``: demonstrations on ``val`` scenes for the BC NLL;
 * ``archs/<arch>/seed<k>``: one **trial** per (architecture, seed), the retrain's ``aux`` and ``bc``
   stages at the config's budget, then the held-out BC NLL (``nll.json``) and Success / SPL on the same
   ``test`` episodes for every architecture (``eval.json``), gathered in ``result.json``. Each step resumes
@@ -21,7 +21,6 @@ end, on a smaller set; the trained weights are those of the config's budget eith
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -34,9 +33,8 @@ import torch
 from autonav.config import to_dict
 from autonav.errors import ConfigError
 from autonav.experiment import ExperimentConfig
-from autonav.policy.bc import bc_accuracy, bc_loss, gather_batch, plan_chunks
+from autonav.policy.agent import IN_CHANNELS
 from autonav.policy.demos import DemoSet, collect_demonstrations, load_demonstrations
-from autonav.policy.recurrent import encode_pointgoal
 from autonav.search_space import Architecture
 from autonav.search_space.spaces import get_space
 from autonav.utils.checkpoint import atomic_write_json
@@ -52,22 +50,21 @@ def arch_slug(arch: Architecture) -> str:
     return arch.to_string().replace(":", "-")
 
 
-def config_digest(config: ExperimentConfig) -> str:
-    """Digest of the settings a standalone trial trains and evaluates under: everything but the run seed (the
-    study sets each trial's own), the ``search:`` section and the retrain's DAgger and PPO (no trial runs
-    them), so resizing those in the config keeps a study folder usable."""
-    tree = to_dict(dataclasses.replace(config, seed=0))
-    tree.pop("search", None)
-    for unused in ("dagger", "ppo"):
-        tree["retrain"].pop(unused, None)
-    return hashlib.sha256(json.dumps(tree, sort_keys=True, default=str).encode()).hexdigest()[:16]
+def trial_config(config: ExperimentConfig) -> ExperimentConfig:
+    """The part of ``config`` a standalone trial trains and evaluates under: the run seed (each trial sets its
+    own), the ``search:`` section and the retrain's DAgger and PPO (no trial runs them) put at their defaults,
+    so resizing those in the config file keeps a study folder usable."""
+    from autonav.retrain.config import RetrainConfig
+
+    default = ExperimentConfig()
+    retrain = dataclasses.replace(config.retrain, dagger=RetrainConfig().dagger, ppo=RetrainConfig().ppo)
+    return dataclasses.replace(config, seed=0, search=default.search, retrain=retrain)
 
 
 @dataclass(frozen=True)
 class StudySettings:
-    """What makes two study runs comparable: the same config, test episodes and held-out demonstrations."""
+    """What makes two study runs comparable: the same trial config, test episodes and held-out demonstrations."""
 
-    config_digest: str
     space: str
     episodes: int
     episode_seed: int
@@ -75,30 +72,42 @@ class StudySettings:
     heldout: int
     heldout_scenes: int
 
-    def check_against(self, folder: Path) -> None:
-        """Refuse ``folder`` if it was made with other settings (one line naming the first difference)."""
+    def check_against(self, folder: Path, config: ExperimentConfig) -> None:
+        """Refuse ``folder`` if it was made with other settings (one line naming the first difference). The
+        config is compared key by key as a run folder's is (:func:`autonav.experiment.config_difference`), so a
+        field added to autonav since compares at its default."""
+        from autonav.experiment import config_difference
+
         path = folder / STUDY_FILE
         if not path.is_file():
             return
         try:
-            stored = json.loads(path.read_text())["settings"]
+            manifest = json.loads(path.read_text())
+            stored, tree = manifest["settings"], manifest["trial_config"]
         except (OSError, ValueError, KeyError, TypeError):
             raise ConfigError(f"{path}: not a ranking-study manifest; use another --out") from None
+        diff = config_difference(tree, trial_config(config))
+        if diff is not None:
+            key, before, now = diff
+            raise ConfigError(f"{folder}: this study folder was made with another config ({key} was {before!r}, "
+                              f"now {now!r}); use another --out or the same settings")
         for key, value in dataclasses.asdict(self).items():
             if stored.get(key) != value:
-                what = "another config" if key == "config_digest" else f"{key} = {stored.get(key)!r}"
-                raise ConfigError(f"{folder}: this study folder was made with {what} (now {value!r}); "
-                                  "use another --out or the same settings")
+                raise ConfigError(f"{folder}: this study folder was made with {key} = {stored.get(key)!r} (now "
+                                  f"{value!r}); use another --out or the same settings")
 
 
-def write_manifest(folder: Path, settings: StudySettings, archs: Sequence[Architecture], config_path: str) -> None:
+def write_manifest(folder: Path, settings: StudySettings, config: ExperimentConfig, archs: Sequence[Architecture],
+                   config_path: str) -> None:
     """``study.json``: the settings and the architectures (kept in order; new ones appended)."""
     path = folder / STUDY_FILE
     known: list[str] = json.loads(path.read_text())["archs"] if path.is_file() else []
     for arch in archs:
         if arch.to_string() not in known:
             known.append(arch.to_string())
-    atomic_write_json(path, {"settings": dataclasses.asdict(settings), "config": config_path, "archs": known})
+    tree = json.loads(path.read_text())["trial_config"] if path.is_file() else to_dict(trial_config(config))
+    atomic_write_json(path, {"settings": dataclasses.asdict(settings), "config": config_path, "trial_config": tree,
+                             "archs": known})
 
 
 @dataclass(frozen=True)
@@ -131,29 +140,13 @@ def collect_heldout(study: Path, config: ExperimentConfig, settings: StudySettin
                                   progress=progress, split="val")
 
 
-@torch.no_grad()
 def heldout_nll(agent: Any, demos: DemoSet) -> tuple[float, float]:
     """Mean BC negative log-likelihood (and accuracy) of the expert's labels under ``agent`` over every step of
     ``demos``, its GRU state carried through each episode as when acting."""
+    from autonav.policy.nll import demonstration_nll
     from autonav.retrain.bc import encode_demonstrations
 
-    features = encode_demonstrations(agent.view, demos)
-    policy = agent.policy
-    policy.eval()
-    plan = plan_chunks([len(d) for d in features.demos], NLL_CHUNK_LEN, NLL_LANES, rng=None)
-    hidden = policy.initial_hidden(NLL_LANES)
-    total_loss = total_acc = total_steps = 0.0
-    for index in range(plan.num_batches):
-        batch = gather_batch(features.demos, plan, index)
-        t, n = batch.action.shape
-        out = policy.forward_sequence(batch.observation.float().reshape(t, n, -1), encode_pointgoal(batch.goal.float()),
-                                      batch.prev_action, hidden, batch.masks)
-        hidden = out.hidden
-        steps = float(batch.valid.sum())
-        total_loss += float(bc_loss(out.logits, batch.label, batch.valid)) * steps
-        total_acc += float(bc_accuracy(out.logits, batch.label, batch.valid)) * steps
-        total_steps += steps
-    return total_loss / total_steps, total_acc / total_steps
+    return demonstration_nll(agent.policy, encode_demonstrations(agent.view, demos), NLL_CHUNK_LEN, NLL_LANES)
 
 
 def _cached(path: Path, key: dict[str, Any], compute: Any) -> Any:
@@ -184,7 +177,7 @@ def run_trial(trial: Trial) -> None:
         from autonav.search_space import baseline_architecture
 
         size = (cfg.sim.height, cfg.sim.width)
-        Retrain(baseline_architecture(4, size), cfg, trial.out / "unused", data_dir=data_dir(job.study, job.seed),
+        Retrain(baseline_architecture(IN_CHANNELS, size), cfg, trial.out / "unused", data_dir=data_dir(job.study, job.seed),
                 progress=job.progress).collect_data()
         collect_heldout(job.study, cfg, job.settings, job.progress)
         return
@@ -298,10 +291,11 @@ def architectures(options: RankOptions, config: ExperimentConfig) -> tuple[list[
     labels: dict[str, str] = {}
     named: list[tuple[int, ...]] = []
     if space == "S":
-        splitnet = baseline_architecture(4, size)
+        splitnet = baseline_architecture(IN_CHANNELS, size)
         named.append(splitnet.indices)
         labels[splitnet.to_string()] = "SplitNet"
     named += extreme_architectures(space)
+    searched: list[tuple[int, ...]] = []
     for run in options.searches:
         path = run / "architecture.json"
         if not path.is_file():
@@ -310,10 +304,13 @@ def architectures(options: RankOptions, config: ExperimentConfig) -> tuple[list[
         if arch.space != space:
             raise ConfigError(f"{path}: an architecture of space {arch.space}, but the study ranks space {space} "
                               f"({options.config}: encoder.space)")
-        named.append(arch.indices)
+        searched.append(arch.indices)
         labels[arch.to_string()] = (labels.get(arch.to_string(), "") + f" α*({run.name})").strip()
+    # the uniform sample depends on the fixed points alone, so adding a search later never changes it;
+    # an α* that the sample already holds is not trained twice
     indices = study_architectures(space, options.archs, options.arch_seed, named)
-    return [Architecture.from_indices(space, i, 4, size) for i in indices], labels
+    indices += [a for a in dict.fromkeys(searched) if a not in indices]
+    return [Architecture.from_indices(space, i, IN_CHANNELS, size) for i in indices], labels
 
 
 def run_study(options: RankOptions) -> dict[str, Any]:
@@ -330,11 +327,11 @@ def run_study(options: RankOptions) -> dict[str, Any]:
     check_ray(options.ray)
     config = study_config(options)
     archs, labels = architectures(options, config)
-    settings = StudySettings(config_digest(config), config.encoder.space, options.episodes, options.episode_seed,
+    settings = StudySettings(config.encoder.space, options.episodes, options.episode_seed,
                              options.episodes_per_scene, options.heldout, max(1, options.heldout // 10))
-    settings.check_against(options.out)
+    settings.check_against(options.out, config)
     options.out.mkdir(parents=True, exist_ok=True)
-    write_manifest(options.out, settings, archs, str(options.config))
+    write_manifest(options.out, settings, config, archs, str(options.config))
     seeds = list(range(options.seeds))
     if not options.report_only:
         episodes = make_episodes("test", options.episodes, options.episode_seed, config.sim,
