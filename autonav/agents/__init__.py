@@ -8,7 +8,8 @@ Public API:
 * :class:`EvalRun`, :class:`Evaluation` -- the evaluation contract, re-exported from :mod:`autonav.evaluation`
   (imported on first use: it loads the envs);
 * the built-in kinds, which register themselves when this package imports them: ``gru``
-  (:mod:`autonav.agents.gru`, PointNav) and ``topological`` (:mod:`autonav.agents.topological`, ImageNav).
+  (:mod:`autonav.agents.gru`, PointNav), ``topological`` (:mod:`autonav.agents.topological`, ImageNav) and
+  ``random-actions`` (:mod:`autonav.agents.random_actions`, the floor and the smallest kind).
   A new kind is one more module here that calls :func:`register_agent`, and one more import below.
 
 The task spec every ``agent.pt`` carries is :class:`autonav.envs.task.TaskSpec`. Importing this package is
@@ -31,7 +32,7 @@ from autonav.agents.registry import (
     options_from_args,
     register_agent,
 )
-from autonav.agents import gru, topological  # noqa: F401  (each registers its kind; gru first)
+from autonav.agents import gru, topological, random_actions  # noqa: F401  (each registers its kind; gru first)
 from autonav.utils.lazy import lazy_getattr
 
 if TYPE_CHECKING:

@@ -109,7 +109,8 @@ def evaluator(agent: TrainedAgent, task: TaskSpec, options: GruEvalOptions, run:
 KIND = register_agent(
     "gru", summary="the PointNav GRU policy on the frozen encoder (default)", formats=(FORMAT,),
     retrain_options=GruRetrainOptions, eval_options=GruEvalOptions, build=build, save=save, load=load,
-    task_spec=task_spec, retrain=retrain, evaluator=evaluator)
+    task_spec=task_spec, retrain=retrain, evaluator=evaluator,
+    stages=("aux", "bc", "dagger", "ppo"))  # autonav.retrain.config.STAGES (that module imports torch)
 
 __all__ = ["FORMAT", "GruEvalOptions", "GruRetrainOptions", "KIND", "build", "evaluator", "load", "retrain", "save",
            "task_spec"]

@@ -75,6 +75,8 @@ class AgentKind:
     task_spec: Callable[[Any, str], Any]
     retrain: Callable[..., Any]
     evaluator: Callable[..., Evaluation]
+    stages: tuple[str, ...] = ()
+    """Its retrain stages in protocol order (what ``--stages`` takes for it)."""
 
     def options(self, command: str) -> type:
         """The options dataclass of ``command`` ("retrain" or "eval")."""
@@ -89,7 +91,7 @@ _KINDS: dict[str, AgentKind] = {}
 def register_agent(name: str, *, summary: str, formats: Sequence[str], retrain_options: type, eval_options: type,
                    build: Callable[..., Any], save: Callable[..., None], load: Callable[..., Any],
                    task_spec: Callable[..., Any], retrain: Callable[..., Any],
-                   evaluator: Callable[..., Evaluation]) -> AgentKind:
+                   evaluator: Callable[..., Evaluation], stages: Sequence[str] = ()) -> AgentKind:
     """Register agent kind ``name`` (module docstring); a name or a format registered twice is a ValueError."""
     if not name or not name.replace("-", "").replace("_", "").isalnum():
         raise ValueError(f"register_agent: expected a plain name, got {name!r}")
@@ -105,7 +107,7 @@ def register_agent(name: str, *, summary: str, formats: Sequence[str], retrain_o
             raise ValueError(f"register_agent: {name!r}: options must be dataclasses, got {cls!r}")
     kind = AgentKind(name=name, summary=summary, formats=tuple(formats), retrain_options=retrain_options,
                      eval_options=eval_options, build=build, save=save, load=load, task_spec=task_spec,
-                     retrain=retrain, evaluator=evaluator)
+                     retrain=retrain, evaluator=evaluator, stages=tuple(stages))
     _KINDS[name] = kind
     return kind
 
@@ -158,11 +160,18 @@ def _dest(flag: str) -> str:
 
 
 def add_option_flags(parser: argparse.ArgumentParser, command: str) -> None:
-    """Add every registered kind's ``command`` flags to ``parser`` (help text names the kind).
+    """Add every registered kind's ``command`` flags to ``parser``, each kind's in an argument group of its own
+    (titled ``--agent NAME``, with its summary and, for retrain, its stages); a flag several kinds take is
+    in the first one's group, its help naming them all.
 
     A flag not given leaves no attribute behind (``argparse.SUPPRESS``), which is how
     :func:`options_from_args` tells a given flag from a default.
     """
+    groups = {}
+    for name in agent_kinds():
+        kind = _KINDS[name]
+        stages = f" (stages: {','.join(kind.stages)})" if command == "retrain" and kind.stages else ""
+        groups[name] = parser.add_argument_group(f"--agent {name}", f"{kind.summary}{stages}")
     owners: dict[str, list[str]] = {}
     specs: dict[str, tuple[dataclasses.Field, str]] = {}
     for name in agent_kinds():
@@ -172,7 +181,7 @@ def add_option_flags(parser: argparse.ArgumentParser, command: str) -> None:
                 continue
             owners.setdefault(spec["flag"], []).append(name)
             specs.setdefault(spec["flag"], (f, name))
-    for flag, (f, _) in specs.items():
+    for flag, (f, first) in specs.items():
         spec = f.metadata[OPTION]
         who = ", ".join(owners[flag])
         kwargs: dict[str, Any] = {"dest": _dest(flag), "default": argparse.SUPPRESS,
@@ -182,7 +191,7 @@ def add_option_flags(parser: argparse.ArgumentParser, command: str) -> None:
         else:
             kwargs["type"] = spec["type"] or str
             kwargs["metavar"] = spec["metavar"] or flag.lstrip("-").replace("-", "_").upper()
-        parser.add_argument(flag, **kwargs)
+        groups[first].add_argument(flag, **kwargs)
 
 
 def options_from_args(kind: AgentKind, command: str, args: argparse.Namespace, context: str) -> Any:

@@ -151,7 +151,8 @@ def evaluator(ckpt: TopologicalCheckpoint, task: TaskSpec, options: TopologicalE
 KIND = register_agent(
     "topological", summary="the ImageNav topological-memory agent with this architecture as its visual encoder F_vis",
     formats=(FORMAT,), retrain_options=TopologicalRetrainOptions, eval_options=TopologicalEvalOptions, build=build,
-    save=save, load=load, task_spec=task_spec, retrain=retrain, evaluator=evaluator)
+    save=save, load=load, task_spec=task_spec, retrain=retrain, evaluator=evaluator,
+    stages=("aux", "loc", "il", "dagger", "ppo"))  # autonav.topological.config.STAGES (that module imports torch)
 
 __all__ = ["FORMAT", "KIND", "TopologicalEvalOptions", "TopologicalRetrainOptions", "build", "evaluator", "load",
            "retrain", "save", "task_spec", "task_spec_of"]

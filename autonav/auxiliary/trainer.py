@@ -222,6 +222,88 @@ def _load_into(module: nn.Module, weights: dict[str, Any], what: str, path: Path
         raise CheckpointError(f"{path}: {what} weights do not match ({str(err).splitlines()[0]})") from None
 
 
+@dataclass
+class _Learner:
+    """What one auxiliary step updates: the model and its heads, their optimiser and RNG, and the settings."""
+
+    model: nn.Module
+    heads: AuxiliaryHeads
+    params: list[nn.Parameter]
+    optimizer: torch.optim.Optimizer
+    generator: torch.Generator
+    config: AuxiliaryConfig
+    precision: str
+    device: torch.device
+    supernet: bool
+
+    def losses(self, batch: PairBatch, arch: list[int] | None, batch_norm: Any = None) -> dict[str, torch.Tensor]:
+        """AN-Eq. 4-8 on ``batch`` through path ``arch`` (None: the standalone encoder), in fp32 where it
+        matters; ``batch_norm``: a context for the BatchNorm layers (the global batch under torchrun)."""
+        with autocast_context(self.precision, self.device), fp32_modules(self.model, self.heads), \
+                batch_norm or nullcontext():
+            out = encode(self.model, batch.encoder_input(), arch)
+            return self.heads.losses(out.feature_map, out.feature, batch)
+
+
+def _step(learner: _Learner, stream: Any, far: float, dist: Any) -> dict[str, float]:
+    """One step of AN-Eq. 10: a batch of pairs, augmented; a path ``a_i ~ U`` for a supernet (every candidate
+    once under ``sampling: fair``: :func:`_fair_step`); one optimiser step. Under torchrun each rank trains on
+    its share of the batch (:func:`_sharded_step`). The step's loss values."""
+    config = learner.config
+    batch = pairs_from_numpy(stream.next_batch(), far, config.mask_collisions)
+    batch = augment(batch, learner.generator, flip=config.hflip, jitter=config.color_jitter)
+    if learner.supernet and config.sampling == "fair":  # FairNAS: every candidate once, one optimiser step
+        return _fair_step(learner, batch)
+    arch = sample_path(learner.model, learner.generator) if learner.supernet else None  # the same on every rank
+    if dist.distributed:
+        return _sharded_step(learner, batch, arch, dist)
+    learner.optimizer.zero_grad(set_to_none=True)  # unsampled ops keep grad None: no Adam step for them
+    losses = learner.losses(batch, arch)
+    loss = total_loss(losses, config.weights)  # AN-Eq. 9
+    loss.backward()
+    learner.optimizer.step()
+    return {k: float(v.detach()) for k, v in losses.items()} | {"total": float(loss.detach())}
+
+
+def _sharded_step(learner: _Learner, batch: PairBatch, arch: list[int] | None, dist: Any) -> dict[str, float]:
+    """One step on this rank's share of ``batch``: losses scaled so that their rank mean is the full-batch mean,
+    gradients all-reduced, one optimiser step; the logged losses are the rank means."""
+    config, model, heads = learner.config, learner.model, learner.heads
+    batch, scales = shard_batch(batch, dist.rank, dist.world_size)
+    learner.optimizer.zero_grad(set_to_none=True)
+    # BatchNorm (the decoders') over the global batch while training on shares; evaluation, where every
+    # rank sees the same frames, keeps the plain layers
+    losses = learner.losses(batch, arch, global_batch_norm(model, heads) if config.global_batch_norm else None)
+    losses = {k: v * scales.get(k, 1.0) for k, v in losses.items()}  # rank mean of these = full-batch mean
+    total_loss(losses, config.weights).backward()
+    all_reduce_gradients(learner.params)
+    learner.optimizer.step()
+    if not config.global_batch_norm:  # per-rank statistics: every rank keeps rank 0's, as DDP does
+        broadcast_buffers(model, heads)
+    names = list(losses)
+    means = all_reduce_sum(torch.stack([losses[k].detach().float() for k in names])) / dist.world_size
+    logged = dict(zip(names, means))
+    return {k: float(v) for k, v in logged.items()} | {"total": float(total_loss(logged, config.weights))}
+
+
+def _fair_step(learner: _Learner, batch: PairBatch) -> dict[str, float]:
+    """One FairNAS step (auxiliary.sampling: fair): the gradients of the ``m`` strictly fair paths on this
+    batch summed (each loss divided by ``m``, so the step is their mean), then one Adam step. One process
+    only (refused under torchrun by the config check)."""
+    paths = fair_paths(learner.model.num_choices, learner.generator)
+    learner.optimizer.zero_grad(set_to_none=True)
+    logged: dict[str, float] = {}
+    for arch in paths:
+        losses = learner.losses(batch, arch)
+        loss = total_loss(losses, learner.config.weights) / len(paths)  # AN-Eq. 9, averaged over the fair paths
+        loss.backward()
+        for k, v in losses.items():
+            logged[k] = logged.get(k, 0.0) + float(v.detach()) / len(paths)
+        logged["total"] = logged.get("total", 0.0) + float(loss.detach())
+    learner.optimizer.step()
+    return logged
+
+
 def train_auxiliary(
     encoder_or_supernet: nn.Module,
     config: AuxiliaryConfig,
@@ -268,6 +350,7 @@ def train_auxiliary(
     optimizer = torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay)
     generator = torch.Generator().manual_seed(config.seed)
     stream = pair_stream(data, config.batch_size, config.seed, buffer_shards=config.buffer_shards)
+    learner = _Learner(model, heads, params, optimizer, generator, config, precision, device, supernet)
     evaluations: list[dict[str, Any]] = []
     ckpt_path = out_dir / CHECKPOINT
     loop = TrainingLoop(kind, ckpt_path, config.iterations, log_every=config.log_every,
@@ -296,59 +379,6 @@ def train_auxiliary(
                 "heads": heads.state_dict(), "optimizer": optimizer.state_dict(), "rng": _rng_state(generator),
                 "stream": stream.state_dict(), "evaluations": evaluations}
 
-    def step() -> dict[str, float]:
-        np_batch = stream.next_batch()
-        batch = pairs_from_numpy(np_batch, far, config.mask_collisions)
-        batch = augment(batch, generator, flip=config.hflip, jitter=config.color_jitter)
-        if supernet and config.sampling == "fair":  # FairNAS: every candidate once, one optimiser step
-            return fair_step(np_batch, batch)
-        arch = sample_path(model, generator) if supernet else None  # a_i ~ U (AN-Eq. 10), the same on every rank
-        scales: dict[str, float] = {}
-        if dist.distributed:
-            batch, scales = shard_batch(batch, dist.rank, dist.world_size)
-        optimizer.zero_grad(set_to_none=True)  # unsampled ops keep grad None: no Adam step for them
-        # BatchNorm (the decoders') over the global batch while training on shares; evaluation, where every
-        # rank sees the same frames, keeps the plain layers
-        sync_bn = (global_batch_norm(model, heads) if dist.distributed and config.global_batch_norm
-                   else nullcontext())
-        with autocast_context(precision, device), fp32_modules(model, heads), sync_bn:
-            out = encode(model, batch.encoder_input(), arch)
-            losses = heads.losses(out.feature_map, out.feature, batch)  # AN-Eq. 4-8, in fp32
-        if not dist.distributed:
-            loss = total_loss(losses, config.weights)  # AN-Eq. 9
-            loss.backward()
-            optimizer.step()
-            return {k: float(v.detach()) for k, v in losses.items()} | {"total": float(loss.detach())}
-        losses = {k: v * scales.get(k, 1.0) for k, v in losses.items()}  # rank mean of these = full-batch mean
-        total_loss(losses, config.weights).backward()
-        all_reduce_gradients(params)
-        optimizer.step()
-        if not config.global_batch_norm:  # per-rank statistics: every rank keeps rank 0's, as DDP does
-            broadcast_buffers(model, heads)
-        names = list(losses)
-        means = all_reduce_sum(torch.stack([losses[k].detach().float() for k in names])) / dist.world_size
-        logged = dict(zip(names, means))
-        return {k: float(v) for k, v in logged.items()} | {"total": float(total_loss(logged, config.weights))}
-
-    def fair_step(np_batch: Any, batch: Any) -> dict[str, float]:
-        """One FairNAS step (auxiliary.sampling: fair): the gradients of the ``m`` strictly fair paths on this
-        batch summed (each loss divided by ``m``, so the step is their mean), then one Adam step. One process
-        only (refused under torchrun by the config check)."""
-        paths = fair_paths(model.num_choices, generator)
-        optimizer.zero_grad(set_to_none=True)
-        logged: dict[str, float] = {}
-        for arch in paths:
-            with autocast_context(precision, device), fp32_modules(model, heads):
-                out = encode(model, batch.encoder_input(), arch)
-                losses = heads.losses(out.feature_map, out.feature, batch)
-            loss = total_loss(losses, config.weights) / len(paths)  # AN-Eq. 9, averaged over the fair paths
-            loss.backward()
-            for k, v in losses.items():
-                logged[k] = logged.get(k, 0.0) + float(v.detach()) / len(paths)
-            logged["total"] = logged.get("total", 0.0) + float(loss.detach())
-        optimizer.step()
-        return logged
-
     def evaluate(iteration: int) -> dict[str, float]:
         """Metrics and a PNG grid per evaluated path; recorded here (``evaluations``), so the loop logs nothing."""
         assert eval_shards is not None
@@ -376,7 +406,7 @@ def train_auxiliary(
     writer = loop.writer = (SummaryWriter(str(out_dir / "tb"), purge_step=loop.iteration or None) if dist.main
                             else None)
     try:
-        loop.run(step, state, None if eval_shards is None else evaluate, callback)
+        loop.run(lambda: _step(learner, stream, far, dist), state, None if eval_shards is None else evaluate, callback)
     finally:
         if writer is not None:
             writer.close()

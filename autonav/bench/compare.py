@@ -17,8 +17,10 @@ seeded per episode; argmax at 0):
 * the blind agent (baseline architecture fed zeros: what navigation without vision achieves);
 * random actions, untrained (the floor, Table 1's "Random").
 
-``--agents`` keeps only the named rows (their slugs: ``baseline``, ``searched-S``, ``searched-L``,
-``random-S``, ``random-L``, ``blind``, ``random-actions``). ``--set KEY=VALUE`` overrides a config key
+``--arch NAME=ARCH`` adds a row of any architecture (a JSON or an arch string), e.g. the median random
+architecture and the best of K by the supernet of a ranking study. ``--agents`` keeps only the named rows
+(their slugs: ``baseline``, ``searched-S``, ``searched-L``, ``random-S``, ``random-L``, ``blind``,
+``random-actions`` and each ``--arch`` NAME). ``--set KEY=VALUE`` overrides a config key
 (dotted, YAML value) for a variant, e.g. ``--set retrain.prev_action=true``.
 
 Writes ``table.md`` (Method | BC | PPO | MACs | Params | SPL | Success | SoftSPL, mean ± 95% CI over seeds),
@@ -110,6 +112,11 @@ def entries(args: argparse.Namespace, size: tuple[int, int]) -> list[Entry]:
         if path is not None:
             arch = load_architecture(path)
             out.append(Entry(f"searched-{space}", f"Auto-Navigator-{space} ({arch.to_string()})", arch))
+    for item in getattr(args, "arch", None) or ():
+        slug, arch = named_architecture(item, size)
+        if slug in {e.slug for e in out}:
+            raise ConfigError(f"--arch {item}: the row {slug!r} is already in the table; choose another name")
+        out.append(Entry(slug, f"{slug} ({arch.to_string()})", arch))
     if not args.no_random:
         for space in ("S", "L"):
             indices = sample_architectures(space, 1, args.random_seed)[0]
@@ -128,6 +135,21 @@ def entries(args: argparse.Namespace, size: tuple[int, int]) -> list[Entry]:
         raise ConfigError(f"--agents: unknown or unavailable agent {missing[0] if missing else args.agents!r} "
                           f"(here: {', '.join(sorted(known))}; searched-S / -L need --arch-s / --arch-l)")
     return [e for e in out if e.slug in wanted]
+
+
+def named_architecture(item: str, size: tuple[int, int]) -> tuple[str, Architecture]:
+    """``--arch NAME=WHAT``: a table row called NAME whose architecture is an architecture JSON (a path, e.g.
+    ``searches/found/pointnav-s-seed0.json``) or an arch string (``S:c5-c1-c3-p3``)."""
+    name, sep, what = item.partition("=")
+    if not sep or not name or not what or not all(c.isalnum() or c in "-_" for c in name):
+        raise ConfigError(f"--arch {item!r}: expected NAME=ARCH (NAME of letters, digits, - and _; ARCH an "
+                          "architecture JSON or a string such as S:c5-c1-c3-p3)")
+    path = Path(what)
+    if path.suffix == ".json":
+        if not path.is_file():
+            raise ConfigError(f"--arch {name}: {path} does not exist")
+        return name, load_architecture(path)  # an image size other than the config's is refused by the retrain
+    return name, Architecture.from_string(what, IN_CHANNELS, size)
 
 
 def _evaluate_cached(path: Path, run: Any, key: dict[str, Any]) -> list[dict[str, Any]]:
@@ -405,6 +427,9 @@ def main(argv: list[str] | None = None, trial_fn: Callable[[Trial], None] = run_
                         help="comma-separated rows to run (default: all; e.g. baseline,blind,searched-S)")
     parser.add_argument("--arch-s", type=Path, default=None, help="searched architecture of space S")
     parser.add_argument("--arch-l", type=Path, default=None, help="searched architecture of space L")
+    parser.add_argument("--arch", action="append", default=[], metavar="NAME=ARCH",
+                        help="one more row: an architecture JSON or string under a name of its own, e.g. "
+                             "median-random=S:c5-c1-c3-p3 (repeatable)")
     parser.add_argument("--seeds", type=int, default=3, help="training seeds per agent (default 3)")
     parser.add_argument("--first-seed", type=int, default=0, help="seeds are first-seed .. first-seed+N-1")
     parser.add_argument("--random-seeds", type=int, default=None,

@@ -53,10 +53,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=seed_argument, default=0, help="seed of sampled actions (default 0)")
     parser.add_argument("--workers", type=int, default=2, help="worker processes (0: this process; default 2)")
     parser.add_argument("--maps", type=int, default=4,
-                        help="trajectory maps (topological agent: graph pictures) to draw (default 4)")
+                        help="episode pictures to draw, as the agent's kind draws them (default 4)")
     parser.add_argument("--bands", default=None,
-                        help="comma-separated difficulty bands of generated episodes (default: the agent's task "
-                             "bands: all three for a GRU agent, medium = 3-5 m for the topological agent)")
+                        help="comma-separated difficulty bands of generated episodes (default: the bands of the "
+                             "task the agent was trained for)")
     add_option_flags(parser, "eval")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)

@@ -1,16 +1,15 @@
-"""`autonav retrain`: train one architecture with the retrain protocol (auxiliary -> BC -> DAgger -> PPO).
+"""`autonav retrain`: train one architecture with an agent kind's retrain protocol (stages such as
+auxiliary -> imitation -> DAgger -> PPO), for the kind ``--agent`` names.
 
     autonav retrain --arch runs/quick/architecture.json --config searches/quick.yaml --out runs/quick-retrain
-    autonav retrain --arch baseline.json --config searches/quick.yaml --out runs/blind --blind
-    autonav retrain ... --stages aux,bc            # then later: --stages ppo (reads aux/ and bc/ from --out)
-    autonav retrain ... --inherit-supernet runs/quick  # encoder weights from the search's supernet, no Stage 1
-    autonav retrain --agent topological --arch A.json --config searches/imagenav-topological.yaml --out runs/topo
+    autonav retrain ... --stages aux,bc            # then later: --stages ppo (reads the earlier stages from --out)
+    autonav retrain --agent KIND --arch A.json --config searches/KIND.yaml --out runs/KIND
 
 Writes ``agent.pt`` (what `autonav eval` loads), per-stage folders with checkpoints and TensorBoard logs,
 and ``retrain_summary.json``; ``--resume`` skips complete stages and continues an interrupted one.
 
-``--agent`` names a kind of the agent registry (:mod:`autonav.agents`); each kind brings its own flags
-(``--blind`` for gru, ``--no-memory`` for topological, ...), and a flag of another kind is refused.
+``--agent`` names a kind of the agent registry (:mod:`autonav.agents`); each kind names its own stages and
+brings its own flags, in an argument group of its own, and a flag of another kind is refused.
 """
 
 from __future__ import annotations
@@ -30,17 +29,19 @@ if TYPE_CHECKING:
 def register(subparsers: argparse._SubParsersAction) -> None:
     from autonav.agents import add_option_flags, agent_kinds, get_agent_kind
 
-    parser = subparsers.add_parser("retrain", help="retrain an architecture: auxiliary -> BC -> PPO; writes agent.pt",
-                                   description=__doc__.splitlines()[0],
+    parser = subparsers.add_parser("retrain", help="retrain an architecture with an agent kind; writes agent.pt",
+                                   description=" ".join(__doc__.splitlines()[:2]),
                                    formatter_class=argparse.RawDescriptionHelpFormatter,
-                                   epilog="\n".join(__doc__.splitlines()[2:7]))
+                                   epilog="\n".join(__doc__.splitlines()[3:6]))
     parser.add_argument("--arch", required=True, help="architecture JSON (from `autonav search` or `autonav export`)")
     parser.add_argument("--config", required=True, help="search YAML with an optional retrain: section")
     parser.add_argument("--out", required=True, help="output folder, e.g. runs/quick-retrain")
     parser.add_argument("--agent", default="gru", metavar="KIND",
                         help="; ".join(f"{name}: {get_agent_kind(name).summary}" for name in agent_kinds()))
     parser.add_argument("--stages", default=None,
-                        help="comma-separated subset of aux,bc,dagger,ppo (topological: aux,loc,il,dagger,ppo; default: all)")
+                        help="comma-separated subset of the kind's stages (" + "; ".join(
+                            f"{name}: {','.join(get_agent_kind(name).stages)}" for name in agent_kinds()) +
+                        "; default: all that apply)")
     add_option_flags(parser, "retrain")
     parser.add_argument("--data-dir", default=None,
                         help="where frames and demonstrations are collected / reused (default: OUT/data)")

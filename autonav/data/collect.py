@@ -58,7 +58,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import zipfile
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Union
@@ -213,6 +213,66 @@ def _read_kept(root: Path, job: ShardJob) -> tuple[Arrays, ...]:
     return tuple(out)
 
 
+def _checked_plan(jobs: list[ShardJob]) -> list[ShardJob]:
+    """``jobs``, refused (ValueError) unless numbered 0, 1, ... with file names of their own."""
+    if not jobs:
+        raise ValueError("collect_shards: the plan has no shards")
+    if [job.shard for job in jobs] != list(range(len(jobs))):
+        raise ValueError("collect_shards: jobs must be numbered 0, 1, ... in order")
+    names = [name for job in jobs for name in job.files]
+    if not all(job.files for job in jobs) or len(set(names)) != len(names) or INDEX_NAME in names:
+        raise ValueError("collect_shards: every job needs its own file names (and none may be the index)")
+    return jobs
+
+
+def _made_shards(root: Path, todo: Sequence[ShardJob], make: Callable[[ShardJob], Made],
+                 summarise: Callable[[ShardJob, Sequence[Arrays]], Mapping[str, Any]] | None, workers: int,
+                 cleanup: Callable[[], None] | None) -> Iterator[tuple[int, dict, dict]]:
+    """``(shard, entry, fields)`` of each job of ``todo`` as it is written: in ``workers`` spawned processes
+    when there are several jobs, else in this process (then ``cleanup``)."""
+    if workers > 1 and len(todo) > 1:
+        ctx = mp.get_context("spawn")  # no fork after torch / PyBullet state exists in the parent
+        tasks = [(make, summarise, job, str(root)) for job in todo]
+        with ctx.Pool(min(workers, len(todo)), initializer=ignore_sigint) as pool:
+            yield from pool.imap_unordered(_collect_in_worker, tasks)
+    elif todo:
+        try:
+            for job in todo:
+                yield _collect_one((make, summarise, job, str(root)))
+        finally:
+            if cleanup is not None:
+                cleanup()
+
+
+class _Progress:
+    """A collection's progress, in frames when every job plans its frame count (else in shards): a tqdm bar
+    (``progress=True``) or ``progress(done, total)`` at the start and after each shard."""
+
+    def __init__(self, jobs: Sequence[ShardJob], todo: Sequence[ShardJob], progress: bool | Callable[[int, int], None],
+                 desc: str, unit: str) -> None:
+        by_frames = all(job.frames is not None for job in jobs)
+        self.by_frames = by_frames
+        self.total = sum(self.size(job) for job in jobs)
+        self.done = self.total - sum(self.size(job) for job in todo)
+        self.bar = tqdm(total=self.total, initial=self.done, unit=unit if by_frames else "shard", desc=desc,
+                        disable=progress is not True, dynamic_ncols=True)
+        self.report = progress if callable(progress) else None
+        if self.report:
+            self.report(self.done, self.total)
+
+    def size(self, job: ShardJob) -> int:
+        return int(job.frames) if self.by_frames else 1
+
+    def add(self, job: ShardJob) -> None:
+        self.done += self.size(job)
+        self.bar.update(self.size(job))
+        if self.report:
+            self.report(self.done, self.total)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
 # ------------------------------------------------------------------------------------------------ the store
 def collect_shards(
     root: str | Path,
@@ -249,14 +309,7 @@ def collect_shards(
     if index is not None and not resume:
         raise ConfigError(f"{root}: holds an interrupted collection; pass resume=True to continue it "
                           "or delete the folder")
-    jobs = list(jobs() if callable(jobs) else jobs)
-    if not jobs:
-        raise ValueError("collect_shards: the plan has no shards")
-    if [job.shard for job in jobs] != list(range(len(jobs))):
-        raise ValueError("collect_shards: jobs must be numbered 0, 1, ... in order")
-    names = [name for job in jobs for name in job.files]
-    if not all(job.files for job in jobs) or len(set(names)) != len(names) or INDEX_NAME in names:
-        raise ValueError("collect_shards: every job needs its own file names (and none may be the index)")
+    jobs = _checked_plan(list(jobs() if callable(jobs) else jobs))
     root.mkdir(parents=True, exist_ok=True)
     # The incomplete index first: a resumed (or mistaken) collection is checked against its provenance.
     write_index(root, shards=[], fields={}, image_size=image_size, provenance=provenance, complete=False)
@@ -266,41 +319,13 @@ def collect_shards(
         if (root / job.file).is_file():
             results[job.shard] = _entry(root, job, _read_kept(root, job), summarise)
     todo = [job for job in jobs if results[job.shard] is None]
-
-    by_frames = all(job.frames is not None for job in jobs)
-    size = (lambda job: int(job.frames)) if by_frames else (lambda job: 1)  # noqa: E731
-    total = sum(size(job) for job in jobs)
-    done = total - sum(size(job) for job in todo)
-    bar = tqdm(total=total, initial=done, unit=unit if by_frames else "shard", desc=desc,
-               disable=progress is not True, dynamic_ncols=True)
-    report = progress if callable(progress) else None
-    if report:
-        report(done, total)
-
-    def finished(shard: int, entry: dict[str, Any], fields: dict[str, Any]) -> None:
-        nonlocal done
-        results[shard] = (entry, fields)
-        done += size(jobs[shard])
-        bar.update(size(jobs[shard]))
-        if report:
-            report(done, total)
-
+    tracker = _Progress(jobs, todo, progress, desc, unit)
     try:
-        if workers > 1 and len(todo) > 1:
-            ctx = mp.get_context("spawn")  # no fork after torch / PyBullet state exists in the parent
-            tasks = [(make, summarise, job, str(root)) for job in todo]
-            with ctx.Pool(min(workers, len(todo)), initializer=ignore_sigint) as pool:
-                for shard, entry, fields in pool.imap_unordered(_collect_in_worker, tasks):
-                    finished(shard, entry, fields)
-        elif todo:
-            try:
-                for job in todo:
-                    finished(*_collect_one((make, summarise, job, str(root))))
-            finally:
-                if cleanup is not None:
-                    cleanup()
+        for shard, entry, fields in _made_shards(root, todo, make, summarise, workers, cleanup):
+            results[shard] = (entry, fields)
+            tracker.add(jobs[shard])
     finally:
-        bar.close()
+        tracker.close()
 
     entries = [r for r in results if r is not None]
     fields = entries[0][1]

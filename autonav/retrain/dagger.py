@@ -35,10 +35,7 @@ Layout under ``dagger/``::
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
 import io
-import multiprocessing as mp
 import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -49,7 +46,6 @@ import numpy as np
 import torch
 
 from autonav.config import to_dict
-from autonav.data.collect import describe_difference
 from autonav.data.shards import read_index, write_index
 from autonav.utils.files import atomic_write_bytes
 from autonav.utils.workers import ignore_sigint
@@ -58,7 +54,9 @@ from autonav.episodes import Episode, episode_from_dict, generate_episodes
 from autonav.errors import CheckpointError, ConfigError
 from autonav.policy import Demonstration, NO_ACTION, observations_to_image, pointgoal_from_observations
 from autonav.policy.demos import DemoSet
-from autonav.retrain.agent import TrainedAgent, load_agent, save_agent, state_digest
+from autonav.retrain import rounds
+from autonav.retrain.agent import TrainedAgent, load_agent, save_agent
+from autonav.retrain.rounds import existing_round, mixing_rate, run_shard_jobs, weights_digest
 from autonav.sim.splits import parse_scene_id
 
 EPISODES_PER_SHARD = 8
@@ -67,20 +65,9 @@ OUTCOMES: tuple[str, ...] = ("success", "spl", "steps", "collisions", "expert_sh
 _ROUND_SEED_SALT = 7919  # keeps DAgger's episodes apart from the demonstrations' (same run seed)
 
 
-def mixing_rate(round_index: int, beta: float, beta_decay: float) -> float:
-    """``beta_i = beta * beta_decay ** (i - 1)``: the expert's share of executed actions in round ``i`` (1-based)."""
-    if round_index < 1:
-        raise ValueError(f"round_index: expected >= 1, got {round_index}")
-    return float(beta * beta_decay ** (round_index - 1))
-
-
 def agent_digest(agent: TrainedAgent) -> str:
     """Digest of the weights an agent acts with (encoder and policy): names the policy that collected a round."""
-    joint = hashlib.sha256()
-    joint.update(state_digest(agent.encoder).encode())
-    joint.update(state_digest(agent.policy).encode())
-    joint.update(f"{agent.blind}/{agent.feature_source}".encode())
-    return joint.hexdigest()
+    return weights_digest(agent.encoder, agent.policy, extra=f"{agent.blind}/{agent.feature_source}")
 
 
 # ------------------------------------------------------------------------------------------------ workers
@@ -365,24 +352,6 @@ def round_episodes(spec: RoundSpec, sim: Any) -> list[Episode]:
                              episodes_per_scene=spec.episodes_per_scene, sim_config=sim)
 
 
-def existing_round(data_dir: Path, round_index: int, provenance: dict[str, Any]) -> dict[str, Any] | None:
-    """The index of a round already (partly) collected in ``data_dir``, or None; :class:`ConfigError` if another
-    policy (``provenance["collector_digest"]``) or other settings collected it. Shared by both agents' DAgger."""
-    if not (data_dir / "index.json").is_file():
-        return None
-    index = read_index(data_dir)
-    old, digest = index.get("provenance", {}), str(provenance["collector_digest"])
-    if old.get("collector_digest") != digest:
-        raise ConfigError(f"{data_dir}: DAgger round {round_index} was collected by another policy "
-                          f"(digest {str(old.get('collector_digest'))[:12]}, this run's is {digest[:12]}); "
-                          "use another --out")
-    changed = describe_difference(old, provenance)  # the shard writer's one provenance comparison
-    if changed is not None:
-        raise ConfigError(f"{data_dir}: DAgger round {round_index} was collected with other settings "
-                          f"({changed}); use another --out")
-    return index
-
-
 def collect_round(
     data_dir: Path, spec: RoundSpec, collector_path: Path, digest: str, task: dict[str, Any], sim: Any,
     progress: Callable[[int, int], None] | None = None,
@@ -424,28 +393,15 @@ def collect_round(
     done = len(jobs) - len(missing)
     if progress:
         progress(done, len(jobs))
-    if todo and spec.envs > 0:
-        def shard_written(written: int) -> None:
-            if progress:
-                progress(done + written, len(jobs))
 
+    def shard_written(written: int) -> None:
+        if progress:
+            progress(done + written, len(jobs))
+
+    if todo and spec.envs > 0:
         _collect_batched(todo, load_agent(collector_path), spec, task, shard_written)
     elif todo:
-        if spec.workers > 1 and len(todo) > 1:
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(min(spec.workers, len(todo)), initializer=_worker_init) as pool:
-                for _ in pool.imap_unordered(_collect_shard, todo):
-                    done += 1
-                    if progress:
-                        progress(done, len(jobs))
-        else:
-            threads = torch.get_num_threads()
-            for job in todo:
-                _collect_shard(dataclasses.replace(job, threads=threads))
-                done += 1
-                if progress:
-                    progress(done, len(jobs))
-            torch.set_num_threads(threads)
+        run_shard_jobs(todo, _collect_shard, spec.workers, _worker_init, shard_written)
     barrier()  # every rank's shards are written
 
     def finish() -> None:
@@ -541,15 +497,8 @@ def task_fields(task: Any) -> dict[str, Any]:
 
 def save_collector(path: Path, agent: TrainedAgent) -> str:
     """Write the round's collecting agent and return its digest; a resumed round must find the same one."""
-    digest = agent_digest(agent)
-    if path.is_file():
-        saved = agent_digest(load_agent(path))
-        if saved != digest:
-            raise ConfigError(f"{path}: this DAgger round was collected by another policy (digest {saved[:12]}, "
-                              f"this run's is {digest[:12]}); use another --out")
-        return digest
-    save_agent(path, agent)
-    return digest
+    return rounds.save_collector(path, agent_digest(agent), lambda p: agent_digest(load_agent(p)),
+                                 lambda p: save_agent(p, agent))
 
 
 __all__ = [

@@ -1,8 +1,10 @@
 """What the PointNav retrain (:mod:`autonav.retrain.stages`) and the topological agent's
-(:mod:`autonav.topological.stages`) share: their run kinds, the PPO stage, and the cached validation
-episodes and frozen features.
+(:mod:`autonav.topological.stages`) share: their run kinds, the agent-kind interface
+(:class:`AgentStages`) and the two stage drivers written once for every kind - DAgger
+(:func:`run_dagger_stage`) and PPO (:func:`run_ppo_stage`) - and the cached validation episodes and
+frozen features.
 
-**The PPO stage** (:func:`run_ppo_stage`): fine-tune the agent a stage before left (loaded by ``start``),
+**The PPO stage** (:func:`run_ppo_stage`): fine-tune the agent a stage before left (``kind.start("ppo")``),
 perception frozen, under :func:`autonav.rl.train_ppo`; validate it on the fixed validation episodes every
 ``validate_every`` updates and after the last, into ``ppo/validation.json`` and TensorBoard ``ppo/tb``;
 then save ``ppo/agent.pt`` and copy it to the run's ``agent.pt``. With a ``keep`` rule (``retrain.ppo.keep``)
@@ -23,16 +25,20 @@ from __future__ import annotations
 import json
 import math
 import shutil
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any, Generic, TypeVar
 
 from autonav.experiment import config_difference
 from autonav.metrics import mean_ci95
+from autonav.retrain.agent import check_weights
 from autonav.retrain.config import RetrainPPOConfig
+from autonav.retrain.rounds import mixing_rate
 from autonav.utils.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
-from autonav.utils.distributed import barrier, is_main, on_main
+from autonav.utils.distributed import barrier, broadcast_object, is_main, on_main
 from autonav.utils.json_data import json_safe
 from autonav.utils.staged_run import RunKind, StagedRun
 
@@ -126,44 +132,168 @@ def cached_by_digest(path: Path, digest: str, read: Callable[[dict[str, Any]], T
     return value
 
 
-# -- the PPO stage -----------------------------------------------------------------------------------------
-@dataclass
-class PPOStage(Generic[T]):
-    """How one agent kind runs Stage 3; ``T`` is its saved record (``.stage``, ``.provenance``)."""
+# -- the agent-kind interface ------------------------------------------------------------------------------
+class AgentStages(ABC, Generic[T]):
+    """What one agent kind implements so that the shared drivers run its DAgger and PPO stages
+    (:func:`run_dagger_stage`, :func:`run_ppo_stage`); ``T`` is its saved record (``.stage``, ``.provenance``).
 
-    folder: Path
-    """``RUN/ppo``."""
-    agent_file: Path
-    """``RUN/agent.pt``, which gets a copy of the kept agent."""
-    ppo: RetrainPPOConfig
+    A kind writes only what differs: where a stage's starting record comes from and how records are saved,
+    loaded and validated; DAgger's data (its rollout and labels) and trainer; PPO's trainee and envs. The
+    drivers own the loops, the resume rules and the keep rules (:func:`kept_dagger_round`, ``ppo.keep``).
+    """
+
+    out: Path
+    """The run folder: stage ``s`` writes ``out/s/agent.pt`` and copies it to ``out/agent.pt``."""
     seed: int
-    validate_every: int
-    start: Callable[[], T]
-    """Load the record PPO starts from (afresh on every call; refusing when the stage before is missing)."""
-    trainee: Callable[[T], Any]
-    """What :func:`train_ppo` trains (sharing the record's policy)."""
-    make_env: Callable[[], Any]
-    """The training vector env, or a list of env groups."""
-    validate: Callable[[T], dict[str, float]]
-    """Validation means (``success``, ``spl``, ...) of a record on the run's validation episodes."""
-    save: Callable[[Path, T], None]
-    info: Callable[[T, str], dict[str, Any]] = lambda record, started_from: {}
-    """Provenance entries after training, beside ``ppo_updates`` / ``ppo_steps`` (record, the stage PPO
-    started from)."""
-    keep: str | None = None
-    """``retrain.ppo.keep`` (``significant`` / ``best`` / ``last``); None: no candidates, the trained agent."""
-    load: Callable[[Path], T] | None = None
-    """Read a saved candidate (with ``keep``)."""
-    paired_gain: Callable[[T, T], dict[str, float]] | None = None
-    """SPL of one record minus another on the same episodes: ``mean``, ``ci95``, ``low``, ``high``, ``n``
-    (``keep: significant``)."""
-    validate_in_loop: bool = True
-    """Validate in ``train_ppo``'s callback; False: between ``train_ppo`` calls (module docstring)."""
-    before_train: Callable[[T], None] | None = None
-    """Called before each ``train_ppo`` call (e.g. clearing the agent's memory)."""
-    progress: bool = True
+    progress: bool
+    dagger_tags: tuple[str, str] = ("val/", "rollouts/")
+    """TensorBoard prefixes of a DAgger round's validation means and rollout outcomes."""
+
+    @abstractmethod
+    def start(self, stage: str) -> T:
+        """The record ``stage`` (``dagger``, ``ppo``) starts from, loaded afresh; a missing stage before it is
+        one ConfigError naming it."""
+
+    @abstractmethod
+    def save(self, path: Path, record: T) -> None:
+        """Write ``record`` to ``path`` (rank 0 only calls it)."""
+
+    @abstractmethod
+    def load(self, path: Path) -> T:
+        """Read a record :meth:`save` wrote."""
+
+    @abstractmethod
+    def validate(self, record: T) -> dict[str, float]:
+        """Validation means (``success``, ``spl``, ...) on the run's fixed validation episodes; every rank gets
+        the same."""
+
+    @abstractmethod
+    def paired_gain(self, record: T, reference: T) -> dict[str, float]:
+        """SPL of ``record`` minus ``reference`` on the same validation episodes (:func:`spl_gain`)."""
+
+    def publish(self, stage: str, record: T) -> None:
+        """Save ``record`` as ``out/<stage>/agent.pt`` and copy it to the run's ``agent.pt``."""
+        publish_agent(self.save, self.out / stage / "agent.pt", record, self.out / "agent.pt")
+
+    # DAgger
+    @abstractmethod
+    def policy(self, record: T) -> Any:
+        """The module DAgger trains (an ``nn.Module``; each round saves and reloads its state)."""
+
+    @abstractmethod
+    def demonstrations(self, record: T) -> Any:
+        """The imitation stage's demonstrations as the policy reads them (DAgger's first set)."""
+
+    @abstractmethod
+    def dagger_round(self, record: T, round_index: int, beta: float, folder: Path, finished: bool) -> Any:
+        """Round ``round_index``'s data, collected into ``folder/data`` with ``record`` as the learner of the
+        mixture (``beta``: the expert's share) and labelled by the expert, or resumed; ``finished``: the round
+        was trained before, so only make sure its data are whole. Returns the round's set."""
+
+    @abstractmethod
+    def dagger_train(self, record: T, sets: list[Any], round_index: int, folder: Path) -> dict[str, Any]:
+        """Retrain :meth:`policy` on the aggregate of ``sets`` in ``folder/train`` (resuming exactly); the
+        round's ``rollouts`` (closed-loop outcome means), ``demonstrations``, ``steps``, ``loss``, ``accuracy``."""
+
+    @abstractmethod
+    def dagger_record(self, record: T, rounds: list[dict[str, Any]], kept: int,
+                      validation: dict[str, float]) -> T:
+        """The DAgger stage's record (its policy already the kept round's), with its provenance."""
+
+    # PPO
+    @abstractmethod
+    def ppo_trainee(self, record: T) -> Any:
+        """What :func:`autonav.rl.train_ppo` trains, sharing the record's policy."""
+
+    @abstractmethod
+    def ppo_env(self) -> Any:
+        """The training vector env (:func:`vector_env`), or a list of env groups."""
+
+    def ppo_info(self, record: T, started_from: str) -> dict[str, Any]:
+        """Provenance entries after PPO, beside ``ppo_updates`` / ``ppo_steps``."""
+        return {}
+
+    def before_ppo(self, record: T) -> None:
+        """Called before each ``train_ppo`` call (e.g. clearing the agent's memory)."""
 
 
+def vector_env(fns: list[Callable[[], Any]], ppo: RetrainPPOConfig, groups: int = 1) -> Any:
+    """PPO's training envs from ``fns`` as ``ppo.vec_env`` names them (``dummy``, ``subproc``, or the shared-memory
+    vector env, in ``groups`` env groups), with threads x processes kept within the cores."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    from autonav.envs.vector import make_vec_env, make_vec_env_groups
+    from autonav.utils.threads import configure_threads
+
+    if ppo.vec_env == "dummy":
+        return DummyVecEnv(fns)
+    if ppo.vec_env == "subproc":
+        configure_threads(processes=1 + ppo.num_envs)
+        return SubprocVecEnv(fns, start_method="spawn")
+    workers = min(ppo.env_workers, len(fns))
+    configure_threads(processes=1 + workers)  # the learner beside its env workers
+    if groups > 1:
+        return make_vec_env_groups(fns, workers, groups, start_method="spawn")
+    return make_vec_env(fns, num_workers=workers, start_method="spawn")
+
+
+# -- the DAgger stage --------------------------------------------------------------------------------------
+def run_dagger_stage(kind: AgentStages[T], cfg: Any) -> dict[str, Any]:
+    """DAgger for any agent kind: rounds from the imitation agent, each collected by the kind
+    (:meth:`AgentStages.dagger_round`), trained on the aggregate and validated; the kept round is
+    :func:`kept_dagger_round`'s (``cfg.keep``). A finished round (``round_XX/policy.pt``) is reloaded, an
+    interrupted one resumes. ``cfg``: the kind's DAgger config (``rounds``, ``beta``, ``beta_decay``, ``keep``).
+    Under torchrun rank 0 decides every branch and alone writes."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    record, folder = kind.start("dagger"), kind.out / "dagger"
+    policy = kind.policy(record)
+    sets = [kind.demonstrations(record)]
+    start_path = folder / "start_validation.json"
+    if cfg.keep == "best" and not broadcast_object(start_path.is_file()):  # the start is a candidate (round 0)
+        start = kind.validate(record)
+        if is_main():
+            atomic_write_json(start_path, json_safe(start))
+    start_policy = {k: v.clone() for k, v in policy.state_dict().items()}
+    rounds: list[dict[str, Any]] = []
+    writer = SummaryWriter(str(folder / "tb")) if is_main() else None
+    try:
+        for r in range(1, cfg.rounds + 1):
+            round_dir, beta = folder / f"round_{r:02d}", mixing_rate(r, cfg.beta, cfg.beta_decay)
+            finished = round_dir / "policy.pt"
+            if broadcast_object(finished.is_file()):  # rank 0's view: the ranks take the same branch
+                state = load_checkpoint(finished)
+                check_weights(policy, state["policy"], "policy", str(finished))
+                sets.append(kind.dagger_round(record, r, beta, round_dir, finished=True))
+                rounds.append(state["summary"])
+                continue
+            sets.append(kind.dagger_round(record, r, beta, round_dir, finished=False))
+            summary = {"round": r, "beta": beta, **kind.dagger_train(record, sets, r, round_dir),
+                       "validation": kind.validate(record)}
+            rounds.append(summary)
+            if writer is not None:  # rank 0
+                _log_round(writer, kind.dagger_tags, summary)
+                save_checkpoint(finished, {"policy": policy.state_dict(), "summary": json_safe(summary)})
+                atomic_write_json(folder / "validation.json", json_safe(rounds))
+    finally:
+        if writer is not None:
+            writer.close()
+    barrier()  # the rounds' files are written before any rank reads the kept one
+    kept, validation, policy_state = kept_dagger_round(cfg.keep, rounds, start_path, folder, start_policy)
+    if policy_state is not None:
+        policy.load_state_dict(policy_state)
+    kind.publish("dagger", kind.dagger_record(record, rounds, kept, validation))
+    return {"rounds": json_safe(rounds), "kept_round": kept, "validation": validation}
+
+
+def _log_round(writer: Any, tags: tuple[str, str], summary: dict[str, Any]) -> None:
+    for name, value in summary["validation"].items():
+        writer.add_scalar(f"{tags[0]}{name}", value, summary["round"])
+    for name, value in summary["rollouts"].items():
+        writer.add_scalar(f"{tags[1]}{name}", value, summary["round"])
+
+
+# -- the PPO stage -----------------------------------------------------------------------------------------
 @dataclass
 class PPOOutcome(Generic[T]):
     """What :func:`run_ppo_stage` trained and kept."""
@@ -194,105 +324,123 @@ class PPOOutcome(Generic[T]):
         return {k: stats.get(k) for k in ("approx_kl", "clip_fraction", "explained_variance")}
 
 
-def run_ppo_stage(stage: PPOStage[T]) -> PPOOutcome[T]:
+class _Validations(Generic[T]):
+    """PPO's validation history (``ppo/validation.json``): each validated update's means, and with a keep
+    rule the best one's agent in ``ppo/best/agent.pt`` as it appears. Rank 0 alone writes."""
+
+    def __init__(self, kind: AgentStages[T], folder: Path, keep: str | None, writer: Any) -> None:
+        self.kind, self.folder, self.keep, self.writer = kind, folder, keep, writer
+        self.path = folder / "validation.json"
+        self.items: list[dict[str, Any]] = on_main(
+            lambda: json.loads(self.path.read_text()) if self.path.is_file() else [])
+
+    def has(self, update: int) -> bool:
+        return any(int(v["update"]) == update for v in self.items)
+
+    def best(self) -> dict[str, Any]:
+        return max(self.items, key=lambda v: (v["spl"], -v["update"]))
+
+    def record(self, record: T, update: int, global_step: int) -> None:
+        means = self.kind.validate(record)
+        self.items[:] = [v for v in self.items if int(v["update"]) != update]
+        self.items.append({"update": update, "global_step": global_step, **means})
+        if self.writer is None:  # not rank 0
+            return
+        for name, value in means.items():
+            self.writer.add_scalar(f"val/{name}", value, global_step)
+        if self.keep is not None and self.best()["update"] == update:
+            self.kind.save(self.folder / "best" / "agent.pt", record)
+        atomic_write_json(self.path, json_safe(self.items))
+
+
+def run_ppo_stage(kind: AgentStages[T], ppo: RetrainPPOConfig, validate_every: int,
+                  validate_in_loop: bool = True) -> PPOOutcome[T]:
     """Stage 3 for any agent kind (module docstring); resumes from ``ppo/checkpoints/ppo_last.pt``."""
     from torch.utils.tensorboard import SummaryWriter
 
     from autonav.rl import train_ppo
 
-    record = stage.start()
-    started_from = record.stage
-    record.stage = "ppo"
-    ppo = stage.ppo
-    config = ppo.ppo_config(stage.seed)
+    record = kind.start("ppo")
+    started_from, record.stage = record.stage, "ppo"
+    folder, config = kind.out / "ppo", ppo.ppo_config(kind.seed)
     batch = ppo.num_envs * config.num_steps
     num_updates = math.ceil(ppo.total_steps / batch)
-    history = stage.folder / "validation.json"
-    validations: list[dict[str, Any]] = on_main(lambda: json.loads(history.read_text()) if history.is_file() else [])
-    best_dir, last_dir = stage.folder / "best", stage.folder / "last"
-    main = is_main()  # under torchrun rank 0 alone writes; every rank trains and gets the same validations
-    writer = SummaryWriter(str(stage.folder / "tb")) if main else None
-    save = stage.save if main else (lambda path, record: None)
-
-    def best_validation() -> dict[str, Any]:
-        return max(validations, key=lambda v: (v["spl"], -v["update"]))
-
-    def record_validation(update: int, global_step: int) -> None:
-        means = stage.validate(record)
-        validations[:] = [v for v in validations if int(v["update"]) != update]
-        validations.append({"update": update, "global_step": global_step, **means})
-        if writer is not None:
-            for name, value in means.items():
-                writer.add_scalar(f"val/{name}", value, global_step)
-        if stage.keep is not None and best_validation()["update"] == update:
-            save(best_dir / "agent.pt", record)
-        if main:
-            atomic_write_json(history, json_safe(validations))
-
-    if stage.keep is not None and not any(int(v["update"]) == 0 for v in validations):
-        record_validation(0, 0)  # the start is a candidate: PPO never hands on a worse-validated policy
-    trainee = stage.trainee(record)
-    env = stage.make_env()
+    writer = SummaryWriter(str(folder / "tb")) if is_main() else None  # under torchrun rank 0 alone writes
+    validations = _Validations(kind, folder, ppo.keep, writer)
+    if ppo.keep is not None and not validations.has(0):
+        validations.record(record, 0, 0)  # the start is a candidate: PPO never hands on a worse-validated policy
+    trainee, env = kind.ppo_trainee(record), kind.ppo_env()
+    train = partial(train_ppo, trainee, env, config, out_dir=folder, resume=True, writer=writer)
     try:
-        if stage.validate_in_loop:
-            summary = train_ppo(trainee, env, config, num_updates * batch, stage.folder, resume=True, writer=writer,
-                                progress=stage.progress, callback=record_validation,
-                                callback_every=stage.validate_every)
-            if not any(int(v["update"]) == num_updates for v in validations):  # resumed after the last update
-                record_validation(num_updates, int(summary["global_step"]))
+        if validate_in_loop:
+            summary = train(num_updates * batch, progress=kind.progress, callback=partial(validations.record, record),
+                            callback_every=validate_every)
+            if not validations.has(num_updates):  # resumed after the last update
+                validations.record(record, num_updates, int(summary["global_step"]))
         else:
-            every = num_updates if config.anneal_lr else stage.validate_every
-            done = {int(v["update"]) for v in validations}
-            summary = {}
-            for update in sorted({*range(every, num_updates, every), num_updates}):
-                if update in done:
-                    continue
-                if stage.before_train is not None:
-                    stage.before_train(record)
-                summary = train_ppo(trainee, env, config, update * batch, stage.folder, resume=True, writer=writer,
-                                    progress=stage.progress)
-                record_validation(update, update * batch)
-            if not summary:  # every boundary was validated before an interruption: load the trained policy back
-                if stage.before_train is not None:
-                    stage.before_train(record)
-                summary = train_ppo(trainee, env, config, num_updates * batch, stage.folder, resume=True,
-                                    writer=writer, progress=False)
+            summary = _train_between_validations(kind, record, train, validations, num_updates, batch,
+                                                 num_updates if config.anneal_lr else validate_every)
     finally:
         for group in env if isinstance(env, list) else [env]:
             group.close()
         if writer is not None:
             writer.close()
     barrier()  # rank 0's best/ and last/ agents are written before any rank reads them
-
-    info = {"ppo_updates": num_updates, "ppo_steps": num_updates * batch, **stage.info(record, started_from)}
-    kept, final, gain = record, validations[-1] if validations else None, None
-    if stage.keep is not None:
-        assert stage.load is not None
-        record.provenance.update({**info, "ppo_kept_update": num_updates, "validation": validations[-1]})
-        save(last_dir / "agent.pt", record)
-        barrier()
-        best = best_validation()
-        if stage.keep != "last":
-            kept, final = stage.load(best_dir / "agent.pt"), best
-        if stage.keep == "significant" and int(best["update"]) != 0:
-            assert stage.paired_gain is not None
-            start = stage.start()
-            gain = stage.paired_gain(kept, start)
-            gain["candidate_update"] = int(best["update"])
-            if not gain["low"] > 0:  # not shown better than where PPO started: hand the start on
-                start.stage = "ppo"
-                kept, final = start, next(v for v in validations if int(v["update"]) == 0)
-            if main:
-                atomic_write_json(stage.folder / "keep.json", json_safe(gain))
-        info["ppo_gain_over_start"] = gain
-        assert final is not None
-        kept.provenance.update({**info, "ppo_kept_update": int(final["update"]), "validation": final})
-    else:
-        kept.provenance.update({**info, "validation": final})
-    publish_agent(stage.save, stage.folder / "agent.pt", kept, stage.agent_file)
+    info = {"ppo_updates": num_updates, "ppo_steps": num_updates * batch, **kind.ppo_info(record, started_from)}
+    kept, final, gain = _kept_ppo_agent(kind, ppo.keep, record, validations, info, num_updates)
+    kind.publish("ppo", kept)
     return PPOOutcome(updates=num_updates, steps=num_updates * batch, started_from=started_from,
-                      validations=validations, kept=kept, final=final, gain=gain, train=summary)
+                      validations=validations.items, kept=kept, final=final, gain=gain, train=summary)
 
 
-__all__ = ["RETRAIN", "RETRAIN_TOPOLOGICAL", "CachedEpisodes", "PPOOutcome", "PPOStage", "cached_by_digest",
-           "kept_dagger_round", "publish_agent", "run_ppo_stage", "spl_gain", "summary_files"]
+def _train_between_validations(kind: AgentStages[T], record: T, train: Callable[..., dict[str, Any]],
+                               validations: _Validations[T], num_updates: int, batch: int,
+                               every: int) -> dict[str, Any]:
+    """PPO for an agent whose validation would disturb its rollout state: one ``train_ppo`` call up to each
+    validation boundary not validated yet (module docstring); ``train_ppo``'s last summary."""
+    summary: dict[str, Any] = {}
+    for update in sorted({*range(every, num_updates, every), num_updates}):
+        if validations.has(update):
+            continue
+        kind.before_ppo(record)
+        summary = train(update * batch, progress=kind.progress)
+        validations.record(record, update, update * batch)
+    if not summary:  # every boundary was validated before an interruption: load the trained policy back
+        kind.before_ppo(record)
+        summary = train(num_updates * batch, progress=False)
+    return summary
+
+
+def _kept_ppo_agent(kind: AgentStages[T], keep: str | None, record: T, validations: _Validations[T],
+                    info: dict[str, Any], num_updates: int) -> tuple[T, dict[str, Any] | None, dict[str, Any] | None]:
+    """PPO's keep rule (module docstring): the agent handed on, its validation and the paired gain tested;
+    writes ``ppo/last/agent.pt`` and ``ppo/keep.json``, and the provenance of the kept agent."""
+    final = validations.items[-1] if validations.items else None
+    if keep is None:
+        record.provenance.update({**info, "validation": final})
+        return record, final, None
+    kept, gain, folder = record, None, kind.out / "ppo"
+    record.provenance.update({**info, "ppo_kept_update": num_updates, "validation": final})
+    if is_main():
+        kind.save(folder / "last" / "agent.pt", record)
+    barrier()
+    best = validations.best()
+    if keep != "last":
+        kept, final = kind.load(folder / "best" / "agent.pt"), best
+    if keep == "significant" and int(best["update"]) != 0:
+        start = kind.start("ppo")
+        gain = {**kind.paired_gain(kept, start), "candidate_update": int(best["update"])}
+        if not gain["low"] > 0:  # not shown better than where PPO started: hand the start on
+            start.stage = "ppo"
+            kept, final = start, next(v for v in validations.items if int(v["update"]) == 0)
+        if is_main():
+            atomic_write_json(folder / "keep.json", json_safe(gain))
+    assert final is not None
+    kept.provenance.update({**info, "ppo_gain_over_start": gain, "ppo_kept_update": int(final["update"]),
+                            "validation": final})
+    return kept, final, gain
+
+
+__all__ = ["RETRAIN", "RETRAIN_TOPOLOGICAL", "AgentStages", "CachedEpisodes", "PPOOutcome", "cached_by_digest",
+           "kept_dagger_round", "publish_agent", "run_dagger_stage", "run_ppo_stage", "spl_gain", "summary_files",
+           "vector_env"]

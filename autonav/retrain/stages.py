@@ -80,14 +80,15 @@ from autonav.retrain.evaluate import (
 )
 from autonav.retrain.shared import (
     RETRAIN,
+    AgentStages,
     CachedEpisodes,
-    PPOStage,
     cached_by_digest,
-    kept_dagger_round,
     publish_agent,
+    run_dagger_stage,
     run_ppo_stage,
     spl_gain,
     summary_files,
+    vector_env,
 )
 from autonav.search_space import (
     Architecture,
@@ -96,12 +97,8 @@ from autonav.search_space import (
     save_architecture,
 )
 from autonav.sim.simulator import SimConfig
-from autonav.utils.checkpoint import (
-    atomic_write_json,
-    load_checkpoint,
-    save_checkpoint,
-)
-from autonav.utils.distributed import barrier, broadcast_object, check_divisible, context, is_main, main_first, on_main
+from autonav.utils.checkpoint import atomic_write_json, load_checkpoint
+from autonav.utils.distributed import broadcast_object, check_divisible, context, is_main, main_first, on_main
 from autonav.utils.json_data import json_plain, json_safe
 from autonav.utils.staged_run import Need, Stage, StagedResult, StagedRun, parse_stage_names
 
@@ -232,7 +229,7 @@ def retrain_run_info(arch: Architecture, seed: int, blind: bool = False, inherit
             "inherit_supernet": str(inherit) if inherit else None, "seed": seed}
 
 
-class Retrain:
+class Retrain(AgentStages[TrainedAgent]):
     """One retrain folder and its stages (see the module docstring); :func:`run_retrain` drives it."""
 
     def __init__(self, arch: Architecture, config: ExperimentConfig, out_dir: str | Path, *, blind: bool = False,
@@ -245,6 +242,7 @@ class Retrain:
         self.blind = blind
         self.inherit = Path(inherit_supernet) if inherit_supernet is not None else None
         self.layout = _Layout(Path(out_dir), Path(data_dir) if data_dir is not None else None)
+        self.out = self.layout.out
         self.progress = progress
         self.feature_dim = config.encoder.feature_dim
         self.task = task_config(config.sim, config.retrain)
@@ -425,11 +423,18 @@ class Retrain:
                 "demonstrations": len(demos), "steps": steps, "encoder_source": source,
                 "validation": result.validations[-1] if result.validations else None}
 
+    # -- the agent-kind interface (:class:`autonav.retrain.shared.AgentStages`) ------------------------
     def _save_agent(self, path: Path, agent: TrainedAgent) -> None:
         """Rank 0 writes a stage's agent and copies it to ``agent.pt``; every rank returns once it is there."""
         publish_agent(save_agent, path, agent, self.layout.agent)
 
-    def _start_agent(self, stage: str) -> TrainedAgent:
+    def save(self, path: Path, record: TrainedAgent) -> None:
+        save_agent(path, record)
+
+    def load(self, path: Path) -> TrainedAgent:
+        return load_agent(path)
+
+    def start(self, stage: str) -> TrainedAgent:
         """The agent a later stage starts from: DAgger's if that stage is done (PPO only), else BC's."""
         dagger_path, bc_path = self.layout.dagger / "agent.pt", self.layout.bc / "agent.pt"
         path = dagger_path if stage == "ppo" and dagger_path.is_file() else bc_path
@@ -442,128 +447,89 @@ class Retrain:
         agent.config = json_plain(to_dict(self.config))  # what this stage runs under (e.g. its retrain.temperature)
         return agent
 
-    # -- DAgger ----------------------------------------------------------------------------------------
+    # -- DAgger (:func:`autonav.retrain.shared.run_dagger_stage`; rollouts in :mod:`autonav.retrain.dagger`)
     def stage_dagger(self) -> dict[str, Any]:
-        """DAgger rounds from the BC agent (:mod:`autonav.retrain.dagger`), validating after each round."""
-        from torch.utils.tensorboard import SummaryWriter
+        """DAgger rounds from the BC agent, validating after each round."""
+        return run_dagger_stage(self, self.config.retrain.dagger)
 
+    def policy(self, record: TrainedAgent) -> nn.Module:
+        return record.policy
+
+    def demonstrations(self, record: TrainedAgent) -> DemoSet:
+        return self._features(record.view)
+
+    def dagger_round(self, record: TrainedAgent, round_index: int, beta: float, folder: Path,
+                     finished: bool) -> DemoSet:
+        """The round's episodes walked by the mixture in PointNav envs, labelled by the shortest-path expert."""
         from autonav.retrain import dagger
 
-        agent = self._start_agent("dagger")
-        retrain = self.config.retrain
-        cfg = retrain.dagger
-        sets = [self._features(agent.view)]
-        start_path = self.layout.dagger / "start_validation.json"
-        if cfg.keep == "best" and not broadcast_object(start_path.is_file()):  # the BC agent is a candidate too
-            start = self.validate(agent)  # (round 0)
-            if is_main():
-                atomic_write_json(start_path, json_safe(start))
-        start_policy = {k: v.clone() for k, v in agent.policy.state_dict().items()}
+        cfg, temperature = self.config.retrain.dagger, self.config.retrain.temperature
+        spec = dagger.RoundSpec(round_index, cfg.episodes, cfg.episodes_per_scene, tuple(cfg.bands), beta, self.seed,
+                                cfg.workers, temperature, cfg.envs, cfg.groups)
         # Rollouts end at dagger.max_steps (Ross et al. roll out T steps; our T is shorter than the task's limit)
         task = dagger.task_fields(dataclasses.replace(self.task, max_steps=min(cfg.max_steps, self.task.max_steps)))
-        rounds: list[dict[str, Any]] = []
-        writer = SummaryWriter(str(self.layout.dagger / "tb")) if is_main() else None
-        try:
-            for r in range(1, cfg.rounds + 1):
-                folder = self.layout.dagger / f"round_{r:02d}"
-                finished = folder / "policy.pt"
-                beta = dagger.mixing_rate(r, cfg.beta, cfg.beta_decay)
-                spec = dagger.RoundSpec(r, cfg.episodes, cfg.episodes_per_scene, tuple(cfg.bands), beta, self.seed,
-                                        cfg.workers, retrain.temperature, cfg.envs, cfg.groups)
-                if broadcast_object(finished.is_file()):  # rank 0's view: the ranks take the same branch
-                    state = load_checkpoint(finished)
-                    check_weights(agent.policy, state["policy"], "policy", str(finished))
-                    if not broadcast_object(dagger.round_ready(folder / "data")):  # deleted or torn since
-                        dagger.recollect_round(folder / "data", spec, folder / "collector.pt", task, self.config.sim)
-                    sets.append(dagger.load_round(folder / "data"))
-                    rounds.append(state["summary"])
-                    continue
-                digest = on_main(lambda: dagger.save_collector(folder / "collector.pt", agent))
-                bar = _ShardBar(f"dagger round {r}", self.progress)
-                try:
-                    dagger.collect_round(folder / "data", spec, folder / "collector.pt", digest, task,
-                                         self.config.sim, progress=bar.update)
-                finally:
-                    bar.close()
-                sets.append(dagger.load_round(folder / "data"))
-                aggregate = dagger.concat(sets)
-                bc_cfg = dataclasses.replace(retrain.bc, iterations=cfg.iterations, lr=cfg.lr or retrain.bc.lr)
-                trainer = BCTrainer(agent.policy, aggregate, bc_cfg, self.seed + r, folder / "train", writer=None,
-                                    progress=self.progress)
-                result = trainer.run(resume=True)
-                summary = {"round": r, "beta": beta, "rollouts": dagger.round_outcomes(folder / "data"),
-                           "demonstrations": len(aggregate),
-                           "steps": int(sum(len(d) for d in aggregate.demos)), "loss": result.loss,
-                           "accuracy": result.accuracy, "validation": self.validate(agent)}
-                rounds.append(summary)
-                if writer is not None:  # rank 0
-                    for name, value in summary["validation"].items():
-                        writer.add_scalar(f"val/{name}", value, r)
-                    for name, value in summary["rollouts"].items():
-                        writer.add_scalar(f"rollouts/{name}", value, r)
-                    save_checkpoint(finished, {"policy": agent.policy.state_dict(), "summary": json_safe(summary)})
-                    atomic_write_json(self.layout.dagger / "validation.json", json_safe(rounds))
-        finally:
-            if writer is not None:
-                writer.close()
-        barrier()  # the rounds' files are written before any rank reads the kept one
-        kept, validation, policy_state = kept_dagger_round(cfg.keep, rounds, start_path, self.layout.dagger,
-                                                           start_policy)
-        if policy_state is not None:
-            agent.policy.load_state_dict(policy_state)
-        agent.stage = "dagger"
-        agent.provenance.update({"dagger_rounds": cfg.rounds, "dagger": json_safe(rounds), "dagger_kept_round": kept,
-                                 "validation": validation})
-        self._save_agent(self.layout.dagger / "agent.pt", agent)
-        return {"rounds": json_safe(rounds), "kept_round": kept, "validation": validation}
+        data, collector = folder / "data", folder / "collector.pt"
+        if finished:
+            if not broadcast_object(dagger.round_ready(data)):  # deleted or torn since
+                dagger.recollect_round(data, spec, collector, task, self.config.sim)
+        else:
+            digest = on_main(lambda: dagger.save_collector(collector, record))
+            bar = _ShardBar(f"dagger round {round_index}", self.progress)
+            try:
+                dagger.collect_round(data, spec, collector, digest, task, self.config.sim, progress=bar.update)
+            finally:
+                bar.close()
+        return dagger.load_round(data)
 
-    # -- stage 3 ---------------------------------------------------------------------------------------
-    def _vec_env(self) -> Any:
-        from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    def dagger_train(self, record: TrainedAgent, sets: list[Any], round_index: int, folder: Path) -> dict[str, Any]:
+        from autonav.retrain import dagger
 
+        retrain = self.config.retrain
+        aggregate = dagger.concat(sets)
+        bc_cfg = dataclasses.replace(retrain.bc, iterations=retrain.dagger.iterations,
+                                     lr=retrain.dagger.lr or retrain.bc.lr)
+        result = BCTrainer(record.policy, aggregate, bc_cfg, self.seed + round_index, folder / "train", writer=None,
+                           progress=self.progress).run(resume=True)
+        return {"rollouts": dagger.round_outcomes(folder / "data"), "demonstrations": len(aggregate),
+                "steps": int(sum(len(d) for d in aggregate.demos)), "loss": result.loss, "accuracy": result.accuracy}
+
+    def dagger_record(self, record: TrainedAgent, rounds: list[dict[str, Any]], kept: int,
+                      validation: dict[str, float]) -> TrainedAgent:
+        record.stage = "dagger"
+        record.provenance.update({"dagger_rounds": self.config.retrain.dagger.rounds, "dagger": json_safe(rounds),
+                                  "dagger_kept_round": kept, "validation": validation})
+        return record
+
+    # -- stage 3 (:func:`autonav.retrain.shared.run_ppo_stage`) ----------------------------------------
+    def ppo_env(self) -> Any:
         from autonav.envs import PointNavEnv
-        from autonav.envs.vector import make_vec_env, make_vec_env_groups
-        from autonav.utils.threads import configure_threads
 
         ppo = self.config.retrain.ppo
         cfg = dataclasses.replace(self.task, num_scenes=ppo.scenes, episodes_per_scene=ppo.episodes_per_scene)
         fns = [partial(PointNavEnv, cfg, "train") for _ in range(rank_envs(ppo.num_envs, ppo.env_groups))]
-        if ppo.vec_env == "dummy":
-            return DummyVecEnv(fns)
-        if ppo.vec_env == "subproc":
-            configure_threads(processes=1 + ppo.num_envs)
-            return SubprocVecEnv(fns, start_method="spawn")
-        workers = min(ppo.env_workers, len(fns))
-        configure_threads(processes=1 + workers)  # the learner beside its env workers: threads x processes <= cores
-        if ppo.env_groups > 1:
-            return make_vec_env_groups(fns, workers, ppo.env_groups, start_method="spawn")
-        return make_vec_env(fns, num_workers=workers, start_method="spawn")
+        return vector_env(fns, ppo, ppo.env_groups)
+
+    def ppo_trainee(self, record: TrainedAgent) -> Any:
+        from autonav.policy import Agent
+
+        return Agent(record.view, record.policy, record.channels, freeze_encoder=True)
+
+    def ppo_info(self, record: TrainedAgent, started_from: str) -> dict[str, Any]:
+        return {"ppo_started_from": started_from, "encoder_digest_after_ppo": state_digest(record.encoder)}
 
     def stage_ppo(self) -> dict[str, Any]:
         """Stage 3: PPO fine-tuning from the DAgger (or BC) agent, encoder frozen, validated in a callback
-        (:func:`autonav.retrain.shared.run_ppo_stage`, under ``retrain.ppo.keep``).
-
-        The starting policy is validated too (update 0), so ``ppo.keep: best`` never hands on a policy that
-        validated worse than the one PPO started from.
+        under ``retrain.ppo.keep``. The starting policy is validated too (update 0), so ``ppo.keep: best``
+        never hands on a policy that validated worse than the one PPO started from.
         """
-        from autonav.policy import Agent
-
         retrain = self.config.retrain
-        outcome = run_ppo_stage(PPOStage(
-            folder=self.layout.ppo, agent_file=self.layout.agent, ppo=retrain.ppo, seed=self.seed,
-            validate_every=retrain.validation.ppo_every, start=lambda: self._start_agent("ppo"),
-            trainee=lambda agent: Agent(agent.view, agent.policy, agent.channels, freeze_encoder=True),
-            make_env=self._vec_env, validate=self.validate, save=save_agent,
-            info=lambda agent, started_from: {"ppo_started_from": started_from,
-                                              "encoder_digest_after_ppo": state_digest(agent.encoder)},
-            keep=retrain.ppo.keep, load=load_agent, paired_gain=self.paired_gain, progress=self.progress))
+        outcome = run_ppo_stage(self, retrain.ppo, retrain.validation.ppo_every)
         final = outcome.final
         assert final is not None
         return {"updates": outcome.updates, "steps": outcome.steps, "started_from": outcome.started_from,
                 "kept": retrain.ppo.keep, "kept_update": int(final["update"]), "validation": final,
                 "gain_over_start": outcome.gain, "validation_start": outcome.start_validation,
                 "train_window": outcome.train_window, "last_update": outcome.last_update}
-
 
 def rank_envs(num_envs: int, groups: int = 1) -> int:
     """This rank's share of ``retrain.ppo.num_envs`` (all of them for one process), in whole env groups."""

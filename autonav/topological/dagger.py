@@ -29,9 +29,7 @@ depends only on ``(seed, i, k)`` and its scene, never on the worker layout.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import math
-import multiprocessing as mp
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,8 +42,7 @@ from autonav.config import to_dict
 from autonav.data.shards import read_index, write_index
 from autonav.errors import ConfigError
 from autonav.policy import NO_ACTION, observations_to_image
-from autonav.retrain.agent import state_digest
-from autonav.retrain.dagger import existing_round, mixing_rate  # the same beta schedule and resume rule as the GRU's
+from autonav.retrain.rounds import existing_round, mixing_rate, run_shard_jobs, weights_digest
 from autonav.sim.agent import Action, AgentState
 from autonav.sim.expert import ShortestPathExpert
 from autonav.sim.simulator import SimConfig, Simulator
@@ -70,10 +67,7 @@ _SEED_SALT = 104_729  # keeps DAgger's draws apart from the demonstrations' (sam
 
 def agent_digest(agent: TopologicalAgent) -> str:
     """Digest of the weights the agent acts with (perception and navigation module)."""
-    joint = hashlib.sha256()
-    joint.update(state_digest(agent.encoder).encode())
-    joint.update(state_digest(agent.policy).encode())
-    return joint.hexdigest()
+    return weights_digest(agent.encoder, agent.policy)
 
 
 @dataclass(frozen=True)
@@ -247,24 +241,16 @@ def collect_round(
     done = len(jobs) - len(todo)
     if progress:
         progress(done, len(jobs))
-    if config.workers > 1 and len(todo) > 1:
-        with mp.get_context("spawn").Pool(min(config.workers, len(todo)), initializer=ignore_sigint) as pool:
-            for _ in pool.imap_unordered(_collect_shard, todo):
-                done += 1
-                if progress:
-                    progress(done, len(jobs))
-    elif todo:
-        threads = torch.get_num_threads()
-        try:
-            for job in todo:
-                _collect_shard(dataclasses.replace(job, threads=threads))
-                done += 1
-                if progress:
-                    progress(done, len(jobs))
-        finally:
-            torch.set_num_threads(threads)
-            close_worker_simulator()
-            _WORKER.clear()
+
+    def shard_done(k: int) -> None:
+        if progress:
+            progress(done + k, len(jobs))
+
+    def cleanup() -> None:
+        close_worker_simulator()
+        _WORKER.clear()
+
+    run_shard_jobs(todo, _collect_shard, config.workers, ignore_sigint, shard_done, cleanup)
     shards = []
     for job in jobs:
         demos = load_checkpoint(job.path)["demos"]
@@ -291,23 +277,10 @@ def round_outcomes(data_dir: Path) -> dict[str, float]:
     return means
 
 
-def save_collector(path: Path, save: Callable[[Path], None], agent: TopologicalAgent) -> str:
-    """Write the round's collecting agent (``save(path)``) and return its digest; a resumed round must find the same."""
-    digest = agent_digest(agent)
-    if path.is_file():
-        saved = agent_digest(load_topological_agent(path).agent)
-        if saved != digest:
-            raise ConfigError(f"{path}: this DAgger round was collected by another policy (digest {saved[:12]}, "
-                              f"this run's is {digest[:12]}); use another --out")
-        return digest
-    save(path)
-    return digest
-
-
 def aggregate(sets: Sequence[Sequence[EncodedDemo]]) -> list[EncodedDemo]:
     """DAgger's ``D <- D u D_i``: the demonstrations, then every round's rollouts in order."""
     return [d for s in sets for d in s]
 
 
-__all__ = ["KIND", "OUTCOMES", "Rollout", "RolloutSpec", "ShardJob", "agent_digest", "aggregate", "collect_round", "load_round",
-           "mixing_rate", "rollout", "round_outcomes", "save_collector"]
+__all__ = ["KIND", "OUTCOMES", "Rollout", "RolloutSpec", "ShardJob", "agent_digest", "aggregate", "collect_round",
+           "load_round", "mixing_rate", "rollout", "round_outcomes"]

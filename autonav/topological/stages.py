@@ -49,14 +49,14 @@ from autonav.policy import IN_CHANNELS
 from autonav.retrain.evaluate import headline
 from autonav.retrain.shared import (
     RETRAIN_TOPOLOGICAL,
+    AgentStages,
     CachedEpisodes,
-    PPOStage,
     cached_by_digest,
-    kept_dagger_round,
-    publish_agent,
+    run_dagger_stage,
     run_ppo_stage,
     spl_gain,
     summary_files,
+    vector_env,
 )
 from autonav.retrain.stages import (
     RetrainOutcome,
@@ -79,7 +79,7 @@ from autonav.sim.agent import NUM_ACTIONS
 from autonav.sim.simulator import SimConfig
 from autonav.topological.evaluate import episodes_for, evaluate_topological
 from autonav.topological.localization import HIDDEN_DIM
-from autonav.utils.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
+from autonav.utils.checkpoint import atomic_write_json, load_checkpoint
 from autonav.utils.json_data import json_plain, json_safe
 from autonav.utils.staged_run import Need, Stage, StagedRun, parse_stage_names
 
@@ -135,7 +135,7 @@ def checkpoint_of(agent: TopologicalAgent, arch: Architecture, loc_arch: Archite
                                  provenance={"seed": config.seed, **provenance})
 
 
-class TopologicalRetrain:
+class TopologicalRetrain(AgentStages[TopologicalCheckpoint]):
     """One retrain folder of the topological agent (module docstring); :func:`run_topological_retrain` drives it."""
 
     def __init__(self, arch: Architecture, config: ExperimentConfig, out_dir: str | Path, *, memory: bool = True,
@@ -289,7 +289,10 @@ class TopologicalRetrain:
         """The fixed ``val`` episodes (generated once, kept in ``val_episodes.json.gz``)."""
         return self._val_episodes()
 
-    def validate(self, agent: TopologicalAgent) -> dict[str, float]:
+    def validate(self, record: TopologicalCheckpoint) -> dict[str, float]:
+        return self._validate_agent(record.agent)
+
+    def _validate_agent(self, agent: TopologicalAgent) -> dict[str, float]:
         return headline(self._validation(agent).summary)
 
     def _validation(self, agent: TopologicalAgent) -> Any:
@@ -298,9 +301,27 @@ class TopologicalRetrain:
         agent.reset_memory()
         return result
 
-    def paired_gain(self, agent: TopologicalAgent, reference: TopologicalAgent) -> dict[str, float]:
-        """SPL of ``agent`` minus ``reference`` on the same validation episodes: mean, 95% CI (PPO's keep rule)."""
-        return spl_gain(*[[r.spl for r in self._validation(a).records] for a in (agent, reference)])
+    def paired_gain(self, record: TopologicalCheckpoint, reference: TopologicalCheckpoint) -> dict[str, float]:
+        """SPL of ``record`` minus ``reference`` on the same validation episodes: mean, 95% CI (PPO's keep rule)."""
+        return spl_gain(*[[r.spl for r in self._validation(c.agent).records] for c in (record, reference)])
+
+    def save(self, path: Path, record: TopologicalCheckpoint) -> None:
+        save_topological_agent(path, record)
+
+    def load(self, path: Path) -> TopologicalCheckpoint:
+        return load_topological_agent(path)
+
+    def start(self, stage: str) -> TopologicalCheckpoint:
+        """DAgger starts from the imitation agent; PPO from the DAgger agent if that stage is done, else the
+        imitation agent."""
+        il_path, dagger_path = self.out / "il" / "agent.pt", self.out / "dagger" / "agent.pt"
+        path = dagger_path if stage == "ppo" and dagger_path.is_file() else il_path
+        if not path.is_file():
+            raise ConfigError(f"{il_path}: stage {stage} starts from the imitation agent; run --stages il first")
+        loaded = load_topological_agent(path)
+        if stage == "ppo":
+            loaded.provenance["ppo_start"] = str(path.relative_to(self.out))
+        return loaded
 
     def _checkpoint(self, agent: TopologicalAgent, stage: str, provenance: dict[str, Any]) -> TopologicalCheckpoint:
         return checkpoint_of(agent, self.arch, self.loc_arch, self.config, stage, provenance)
@@ -339,7 +360,7 @@ class TopologicalRetrain:
         history = self.out / "il" / "validation.json"
 
         def validate(iteration: int) -> dict[str, float]:
-            summary = self.validate(agent)
+            summary = self._validate_agent(agent)
             atomic_write_json(history, json_safe([*trainer.validations, {"iteration": iteration, **summary}]))
             return summary
 
@@ -355,122 +376,85 @@ class TopologicalRetrain:
         ckpt = self._checkpoint(agent, "il", {"il_iterations": result.iterations, "demonstrations": len(demos),
                                               "demonstration_steps": steps, "il_loss": result.loss,
                                               "il_accuracy": result.accuracy, "validation": last})
-        publish_agent(save_topological_agent, self.out / "il" / "agent.pt", ckpt, self.out / "agent.pt")
+        self.publish("il", ckpt)
         return {"iterations": result.iterations, "loss": result.loss, "accuracy": result.accuracy,
                 "demonstrations": len(demos), "steps": steps, "validation": last}
 
-    def stage_dagger(self) -> dict[str, Any]:
-        """DAgger rounds from the imitation agent (:mod:`autonav.topological.dagger`), validating after each."""
-        from torch.utils.tensorboard import SummaryWriter
+    # -- DAgger (:func:`autonav.retrain.shared.run_dagger_stage`; rollouts in :mod:`autonav.topological.dagger`)
+    dagger_tags = ("dagger/", "dagger/rollouts_")
 
+    def stage_dagger(self) -> dict[str, Any]:
+        """DAgger rounds from the imitation agent, validating after each."""
+        return run_dagger_stage(self, self.topo.dagger)
+
+    def policy(self, record: TopologicalCheckpoint) -> Any:
+        return record.agent.policy
+
+    def demonstrations(self, record: TopologicalCheckpoint) -> list:
+        return self._encoded_demos(record.agent)
+
+    def dagger_round(self, record: TopologicalCheckpoint, round_index: int, beta: float, folder: Path,
+                     finished: bool) -> list:
+        """Multi-goal mixture rollouts labelled by the shortest-path expert (:func:`autonav.topological.dagger.rollout`)."""
+        from autonav.retrain.rounds import save_collector
+        from autonav.topological import dagger
+
+        if not finished:
+            cfg, agent = self.topo.dagger, record.agent
+            folder.mkdir(parents=True, exist_ok=True)
+            collector = folder / "collector.pt"
+            digest = save_collector(collector, dagger.agent_digest(agent),
+                                    lambda path: dagger.agent_digest(load_topological_agent(path).agent),
+                                    lambda path: save_topological_agent(
+                                        path, self._checkpoint(agent, "dagger", {"round": round_index})))
+            spec = dagger.RolloutSpec(round_index, beta, self.seed, cfg.goals_per_demo, tuple(cfg.bands),
+                                      self.topo.demos.stop_distance, self.topo.task.success_distance,
+                                      cfg.max_steps_per_goal, cfg.temperature)
+            dagger.collect_round(folder / "data", cfg, spec, collector, digest, self.config.sim)
+        return dagger.load_round(folder / "data")
+
+    def dagger_train(self, record: TopologicalCheckpoint, sets: list[Any], round_index: int,
+                     folder: Path) -> dict[str, Any]:
         from autonav.topological import dagger
         from autonav.topological.imitation import ImitationTrainer
 
-        il_path = self.out / "il" / "agent.pt"
-        if not il_path.is_file():
-            raise ConfigError(f"{il_path}: stage dagger starts from the imitation agent; run --stages il first")
-        loaded = load_topological_agent(il_path)
-        agent = loaded.agent
-        cfg, folder = self.topo.dagger, self.out / "dagger"
-        folder.mkdir(parents=True, exist_ok=True)
-        sets = [self._encoded_demos(agent)]
-        start_path = folder / "start_validation.json"
-        if cfg.keep == "best" and not start_path.is_file():  # the imitation agent is a candidate too (round 0)
-            atomic_write_json(start_path, json_safe(self.validate(agent)))
-        start_policy = {k: v.clone() for k, v in agent.policy.state_dict().items()}
-        rounds: list[dict[str, Any]] = []
-        writer = SummaryWriter(str(folder / "tb"))
-        try:
-            for r in range(1, cfg.rounds + 1):
-                round_dir = folder / f"round_{r:02d}"
-                finished = round_dir / "policy.pt"
-                if finished.is_file():
-                    state = load_checkpoint(finished)
-                    agent.policy.load_state_dict(state["policy"])
-                    sets.append(dagger.load_round(round_dir / "data"))
-                    rounds.append(state["summary"])
-                    continue
-                beta = dagger.mixing_rate(r, cfg.beta, cfg.beta_decay)
-                round_dir.mkdir(parents=True, exist_ok=True)
-                collector = round_dir / "collector.pt"
-                digest = dagger.save_collector(collector, lambda path: save_topological_agent(
-                    path, self._checkpoint(agent, "dagger", {"round": r})), agent)
-                spec = dagger.RolloutSpec(r, beta, self.seed, cfg.goals_per_demo, tuple(cfg.bands),
-                                          self.topo.demos.stop_distance, self.topo.task.success_distance,
-                                          cfg.max_steps_per_goal, cfg.temperature)
-                dagger.collect_round(round_dir / "data", cfg, spec, collector, digest, self.config.sim)
-                sets.append(dagger.load_round(round_dir / "data"))
-                demos = dagger.aggregate(sets)
-                il_cfg = dataclasses.replace(self.topo.il, iterations=cfg.iterations, lr=cfg.lr or self.topo.il.lr)
-                trainer = ImitationTrainer(agent, demos, il_cfg, self.seed + r, round_dir / "train",
-                                           progress=self.progress)
-                result = trainer.run(resume=True)
-                summary = {"round": r, "beta": beta, "rollouts": dagger.round_outcomes(round_dir / "data"),
-                           "demonstrations": len(demos), "steps": int(sum(len(d) for d in demos)),
-                           "loss": result.loss, "accuracy": result.accuracy, "validation": self.validate(agent)}
-                for name, value in {**summary["validation"], **{f"rollouts_{k}": v for k, v in
-                                                                 summary["rollouts"].items()}}.items():
-                    writer.add_scalar(f"dagger/{name}", value, r)
-                save_checkpoint(finished, {"policy": agent.policy.state_dict(), "summary": json_safe(summary)})
-                rounds.append(summary)
-                atomic_write_json(folder / "validation.json", json_safe(rounds))
-        finally:
-            writer.close()
-        kept, validation, policy_state = kept_dagger_round(cfg.keep, rounds, start_path, folder, start_policy)
-        if policy_state is not None:
-            agent.policy.load_state_dict(policy_state)
-        ckpt = self._checkpoint(agent, "dagger", {**loaded.provenance, "dagger": json_safe(rounds),
-                                                  "dagger_kept_round": kept, "validation": validation})
-        publish_agent(save_topological_agent, folder / "agent.pt", ckpt, self.out / "agent.pt")
-        return {"rounds": json_safe(rounds), "kept_round": kept, "validation": validation}
+        cfg = self.topo.dagger
+        demos = dagger.aggregate(sets)
+        il_cfg = dataclasses.replace(self.topo.il, iterations=cfg.iterations, lr=cfg.lr or self.topo.il.lr)
+        result = ImitationTrainer(record.agent, demos, il_cfg, self.seed + round_index, folder / "train",
+                                  progress=self.progress).run(resume=True)
+        return {"rollouts": dagger.round_outcomes(folder / "data"), "demonstrations": len(demos),
+                "steps": int(sum(len(d) for d in demos)), "loss": result.loss, "accuracy": result.accuracy}
 
-    def _vec_env(self) -> Any:
-        from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    def dagger_record(self, record: TopologicalCheckpoint, rounds: list[dict[str, Any]], kept: int,
+                      validation: dict[str, float]) -> TopologicalCheckpoint:
+        return self._checkpoint(record.agent, "dagger", {**record.provenance, "dagger": json_safe(rounds),
+                                                         "dagger_kept_round": kept, "validation": validation})
 
+    # -- PPO (:func:`autonav.retrain.shared.run_ppo_stage`) --------------------------------------------
+    def ppo_env(self) -> Any:
         from autonav.envs import ImageNavEnv
-        from autonav.envs.vector import make_vec_env
-        from autonav.utils.threads import configure_threads
 
         ppo = self.topo.ppo
         cfg = dataclasses.replace(self.topo.task.env_config(self.config.sim), num_scenes=ppo.scenes,
                                   episodes_per_scene=ppo.episodes_per_scene)
-        fns = [partial(ImageNavEnv, cfg, "train") for _ in range(ppo.num_envs)]
-        if ppo.vec_env == "dummy":
-            return DummyVecEnv(fns)
-        if ppo.vec_env == "subproc":
-            return SubprocVecEnv(fns, start_method="spawn")
-        workers = min(ppo.env_workers, ppo.num_envs)
-        configure_threads(processes=1 + workers)
-        return make_vec_env(fns, num_workers=workers, start_method="spawn")
+        return vector_env([partial(ImageNavEnv, cfg, "train") for _ in range(ppo.num_envs)], ppo)
+
+    def ppo_trainee(self, record: TopologicalCheckpoint) -> Any:
+        return record.agent
+
+    def before_ppo(self, record: TopologicalCheckpoint) -> None:
+        record.agent.reset_memory()
 
     def stage_ppo(self) -> dict[str, Any]:
         """PPO fine-tuning of the DAgger (else the imitation) agent, perception frozen, validating every
-        ``ppo_every`` updates (:func:`autonav.retrain.shared.run_ppo_stage`). The agent keeps one memory for
-        all its envs, so it is validated between ``train_ppo`` calls, on one env group. Which agent is kept
-        is ``topological.ppo.keep``, the GRU agent's rule: the start is validated too (update 0), and under
-        ``significant`` PPO's best replaces it only with a paired SPL gain whose 95% CI is above 0."""
-        outcome = run_ppo_stage(PPOStage(
-            folder=self.out / "ppo", agent_file=self.out / "agent.pt", ppo=self.topo.ppo, seed=self.seed,
-            validate_every=self.topo.validation.ppo_every, start=self._ppo_start, trainee=lambda ckpt: ckpt.agent,
-            make_env=self._vec_env, validate=lambda ckpt: self.validate(ckpt.agent), save=save_topological_agent,
-            keep=self.topo.ppo.keep, load=load_topological_agent,
-            paired_gain=lambda ckpt, start: self.paired_gain(ckpt.agent, start.agent),
-            validate_in_loop=False, before_train=lambda ckpt: ckpt.agent.reset_memory(), progress=self.progress))
+        ``ppo_every`` updates. The agent keeps one memory for all its envs, so it is validated between
+        ``train_ppo`` calls, on one env group. Which agent is kept is ``topological.ppo.keep``, the GRU agent's
+        rule: the start is validated too (update 0), and under ``significant`` PPO's best replaces it only
+        with a paired SPL gain whose 95% CI is above 0."""
+        outcome = run_ppo_stage(self, self.topo.ppo, self.topo.validation.ppo_every, validate_in_loop=False)
         return {"updates": outcome.updates, "steps": outcome.steps, "validation": outcome.final,
                 "train_window": outcome.train_window}
-
-    def _ppo_start(self) -> TopologicalCheckpoint:
-        """The DAgger agent if that stage is done, else the imitation agent."""
-        il_path = self.out / "il" / "agent.pt"
-        start_path = self.out / "dagger" / "agent.pt"
-        if not start_path.is_file():
-            start_path = il_path
-        if not start_path.is_file():
-            raise ConfigError(f"{il_path}: stage ppo starts from the imitation agent; run --stages il first")
-        loaded = load_topological_agent(start_path)
-        loaded.provenance["ppo_start"] = str(start_path.relative_to(self.out))
-        return loaded
-
 
 def run_topological_retrain(
     arch: Architecture,
