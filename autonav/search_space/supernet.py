@@ -244,24 +244,13 @@ class FewShotSupernet(nn.Module):
         """The sub-supernet that holds path ``arch``."""
         return self.subnets[check_indices(self.space, arch)[SPLIT_LAYER]]
 
-    # -- parameter groups (as Supernet) -------------------------------------------------------------------
-    def arch_parameters(self) -> list[nn.Parameter]:
-        return list(self.arch_logits)
-
-    def weight_parameters(self) -> list[nn.Parameter]:
-        arch = {id(p) for p in self.arch_logits}
-        return [p for p in self.parameters() if id(p) not in arch]
-
-    def set_arch_trainable(self, trainable: bool) -> None:
-        for p in self.arch_parameters():
-            p.requires_grad_(trainable)
-
-    def set_weights_trainable(self, trainable: bool) -> None:
-        for p in self.weight_parameters():
-            p.requires_grad_(trainable)
-
-    def arch_probabilities(self) -> list[Tensor]:
-        return [torch.softmax(b.detach(), dim=0) for b in self.arch_logits]
+    # -- parameter groups and AN-Eq. 14, Supernet's own: they read only ``arch_logits`` and ``parameters()`` ---
+    arch_parameters = Supernet.arch_parameters
+    weight_parameters = Supernet.weight_parameters
+    set_arch_trainable = Supernet.set_arch_trainable
+    set_weights_trainable = Supernet.set_weights_trainable
+    arch_probabilities = Supernet.arch_probabilities
+    derive = Supernet.derive
 
     # -- forward ------------------------------------------------------------------------------------------
     def forward(self, x: Tensor, arch: Sequence[int]) -> EncoderOutput:
@@ -279,9 +268,6 @@ class FewShotSupernet(nn.Module):
         return self.sub_for(arch).modules_for(arch)
 
     # -- the result -----------------------------------------------------------------------------------------
-    def derive(self) -> tuple[int, ...]:
-        return tuple(int(torch.argmax(b.detach()).item()) for b in self.arch_logits)
-
     def architecture(self, arch: Sequence[int] | None = None,
                      provenance: Mapping[str, Any] | None = None) -> Architecture:
         indices = self.derive() if arch is None else check_indices(self.space, arch)
