@@ -16,6 +16,7 @@ negative, so τ > 0 always means "the two scorings agree".
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -60,8 +61,6 @@ def bootstrap_ci(x: Sequence[float], y: Sequence[float], statistic: Statistic, *
         return value if np.isfinite(value) else np.nan
 
     with np.errstate(invalid="ignore", divide="ignore"):
-        import warnings
-
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # constant resamples: scipy warns and returns nan, which we drop
             result = stats.bootstrap((x, y), safe, paired=True, vectorized=False, n_resamples=resamples,
