@@ -52,3 +52,10 @@ def save_tiny_agent(path: Path, max_steps: int = 10) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     save_agent(path, agent)
     return path
+
+
+def one_line_error(capsys) -> str:  # noqa: ANN001 - pytest's CaptureFixture
+    """The CLI's stderr, asserted to be exactly one line and no traceback (the project's bad-input rule)."""
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    return err

@@ -23,16 +23,10 @@ from autonav.search_space import architecture_to_dict, baseline_architecture, sa
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
 from autonav.utils.outputs import check_output_file, check_output_folder
 from autonav.utils.training import TrainingLoop
-from stand_ins import TINY_SEARCH, save_tiny_agent
+from stand_ins import TINY_SEARCH, one_line_error, save_tiny_agent
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
-
-
-def one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
-    return err
 
 
 @pytest.fixture()

@@ -19,7 +19,7 @@ from autonav.errors import RunFolderError
 from autonav.experiment import ExperimentConfig, config_difference, load_experiment_config
 from autonav.search_space import Architecture, baseline_architecture, save_architecture
 from autonav.utils.run_folder import KIND_NAME, LOCK_NAME, claim_run_folder, folder_kind, is_empty
-from stand_ins import TINY_SEARCH
+from stand_ins import TINY_SEARCH, one_line_error
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -30,12 +30,6 @@ with claim_run_folder(sys.argv[1], sys.argv[2]):
     print("held", flush=True)
     time.sleep(600)
 """
-
-
-def one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
-    return err
 
 
 @pytest.fixture()
