@@ -17,7 +17,7 @@ where it stopped and yields the same data; a store made with other settings is r
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -48,6 +48,9 @@ class DemoSet:
 
     def __len__(self) -> int:
         return len(self.demos)
+
+    def __iter__(self) -> Iterator[Demonstration]:
+        return iter(self.demos)
 
 
 def _demonstrate_shard(job: ShardJob) -> dict[str, np.ndarray]:

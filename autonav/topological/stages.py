@@ -25,9 +25,10 @@ Stages, each resumable and each writing under ``out_dir``::
 ``memory=False`` trains the memory-less baseline (the same actor and recurrent cell, no graph; seed
 Table 1's "LSTM"); it has no ``loc`` stage.
 
-The stages are declared to :mod:`autonav.utils.staged_run` (:meth:`TopologicalRetrain.staged_run`), which
-owns the folder checks, the resume rules and the summary, as for `autonav retrain`; PPO is
-:func:`autonav.retrain.shared.run_ppo_stage`.
+The stages are declared, and Stage 1, imitation, DAgger and PPO run, by the stage driver every kind shares
+(:class:`autonav.retrain.shared.StagedRetrain`, on :mod:`autonav.utils.staged_run`, which owns the folder
+checks, the resume rules and the summary), as for `autonav retrain`; :class:`TopologicalRetrain` writes the
+``loc`` stage, the adoption of another folder's perception, and its records, demonstrations and rollouts.
 """
 
 from __future__ import annotations
@@ -36,37 +37,29 @@ import dataclasses
 import json
 import shutil
 from collections.abc import Sequence
-from functools import partial
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from autonav.config import to_dict
+from autonav.envs import ImageNavEnv
 from autonav.errors import ConfigError
 from autonav.experiment import ExperimentConfig
 from autonav.policy import IN_CHANNELS
-from autonav.retrain.evaluate import headline
 from autonav.retrain.shared import (
     RETRAIN_TOPOLOGICAL,
-    AgentStages,
-    CachedEpisodes,
-    cached_by_digest,
-    run_dagger_stage,
-    run_ppo_stage,
-    spl_gain,
-    summary_files,
-    vector_env,
-)
-from autonav.retrain.stages import (
     RetrainOutcome,
+    StagedRetrain,
+    cached_by_digest,
     check_architecture,
-    retrain_outcome,
+    freeze,
     retrain_run_info,
     stage1_encoder,
-    train_stage1,
 )
-from autonav.search_space import Architecture, architecture_to_dict, baseline_architecture, save_architecture
+from autonav.search_space import Architecture, architecture_to_dict, baseline_architecture
+from autonav.sim.agent import NUM_ACTIONS
+from autonav.sim.simulator import SimConfig
 from autonav.topological.agent import TopologicalAgent
 from autonav.topological.checkpoint import (
     TopologicalCheckpoint,
@@ -74,15 +67,12 @@ from autonav.topological.checkpoint import (
     load_topological_agent,
     save_topological_agent,
 )
-from autonav.topological.config import STAGES, TopologicalConfig
-from autonav.sim.agent import NUM_ACTIONS
-from autonav.sim.simulator import SimConfig
-from autonav.topological.evaluate import episodes_for, evaluate_topological
+from autonav.topological.config import STAGES
+from autonav.topological.evaluate import evaluate_topological
 from autonav.topological.localization import HIDDEN_DIM
 from autonav.utils.checkpoint import atomic_write_json, load_checkpoint
 from autonav.utils.json_data import json_plain, json_safe
-from autonav.utils.staged_run import Need, Stage, StagedRun, parse_stage_names
-
+from autonav.utils.staged_run import Need, Stage, parse_stage_names
 
 
 def _same_architecture(path: Path, arch: Architecture, flag: str, other: str) -> None:
@@ -135,32 +125,29 @@ def checkpoint_of(agent: TopologicalAgent, arch: Architecture, loc_arch: Archite
                                  provenance={"seed": config.seed, **provenance})
 
 
-class TopologicalRetrain(AgentStages[TopologicalCheckpoint]):
-    """One retrain folder of the topological agent (module docstring); :func:`run_topological_retrain` drives it."""
+class TopologicalRetrain(StagedRetrain[TopologicalCheckpoint]):
+    """One retrain folder of the topological agent (module docstring); what the shared stage driver
+    (:class:`~autonav.retrain.shared.StagedRetrain`) leaves to the kind."""
+
+    section, imitation, imitation_noun, run_kind = "topological", "il", "imitation", RETRAIN_TOPOLOGICAL
+    env, validate_in_loop = ImageNavEnv, False  # one memory for all envs: validated between train_ppo calls
+    dagger_tags = ("dagger/", "dagger/rollouts_")
 
     def __init__(self, arch: Architecture, config: ExperimentConfig, out_dir: str | Path, *, memory: bool = True,
                  loc_arch: Architecture | None = None, data_dir: str | Path | None = None,
                  vis_from: str | Path | None = None, loc_from: str | Path | None = None,
                  progress: bool = True) -> None:
-        check_architecture(arch, config.sim)
-        self.arch, self.config, self.seed = arch, config, config.seed
-        self.topo: TopologicalConfig = config.topological
+        super().__init__(arch, config, out_dir, data_dir, progress, config.topological.task.env_config(config.sim))
+        self.topo = config.topological
         if self.topo.task.panorama:
             raise ConfigError("topological.task.panorama: the retrain builds encoders for single views "
                               f"({config.sim.height}x{config.sim.width}); panorama training is not supported yet")
         self.memory = memory
         self.loc_arch = loc_architecture(loc_arch, config.sim, memory)
-        self.out = Path(out_dir)
-        self.data = Path(data_dir) if data_dir is not None else self.out / "data"
-        self.progress = progress
-        self.feature_dim = config.encoder.feature_dim
         self.vis_from = Path(vis_from) if vis_from is not None else None
         self.loc_from = Path(loc_from) if loc_from is not None else None
         if self.loc_from is not None and not memory:
             raise ConfigError("--loc-from: the memory-less agent has no localisation network")
-        val = self.topo.validation
-        self._val_episodes = CachedEpisodes(self.out / "val_episodes.json.gz", lambda: episodes_for(
-            self.topo, config.sim, "val", val.episodes, val.seed, val.bands, val.episodes_per_scene), config.sim)
 
     @property
     def run_info(self) -> dict[str, Any]:
@@ -169,28 +156,24 @@ class TopologicalRetrain(AgentStages[TopologicalCheckpoint]):
                 "loc_from": str(self.loc_from) if self.loc_from else None,
                 "loc_arch_string": self.loc_arch.to_string() if self.loc_arch else None}
 
-    def staged_run(self) -> StagedRun:
-        """This folder's stages, as :class:`autonav.utils.staged_run.StagedRun` declares them."""
-        il_agent = Need("il")
-        stages = [
-            Stage("aux", self.stage_aux, done="aux/encoder.pt", started=("aux/checkpoint.pt",)),
-            Stage("loc", self.stage_loc, done="loc/localization.pt", started=("loc/checkpoint.pt",)),
-            Stage("il", self.stage_il, done="il/agent.pt", started=("il/checkpoint.pt",),
-                  needs=(Need("aux"), *((Need("loc"),) if self.memory else ()))),
-            Stage("dagger", self.stage_dagger, done="dagger/agent.pt", started=("dagger/round_01/collector.pt",),
-                  needs=(il_agent,)),
-            Stage("ppo", self.stage_ppo, done="ppo/agent.pt", started=("ppo/checkpoints/ppo_last.pt",),
-                  needs=(il_agent,)),
-        ]
-        assert [s.name for s in stages] == list(STAGES)
-        return StagedRun(self.out, RETRAIN_TOPOLOGICAL, self.config, self.seed, stages, run_info=self.run_info,
-                         encode=json_safe)
+    def own_stages(self) -> list[Stage]:
+        return [Stage("loc", self.stage_loc, done="loc/localization.pt", started=("loc/checkpoint.pt",))]
 
-    # -- stages ----------------------------------------------------------------------------------------
+    def imitation_needs(self) -> tuple[Need, ...]:
+        return (Need("aux"), *((Need("loc"),) if self.memory else ()))
+
+    def summary_head(self) -> dict[str, Any]:
+        return {"agent": "topological", "memory": self.memory}
+
+    def write_records(self) -> None:
+        if self.loc_arch is not None:
+            atomic_write_json(self.out / "loc_architecture.json", architecture_to_dict(self.loc_arch))
+
+    # -- perception --------------------------------------------------------------------------------------
     def stage_aux(self) -> dict[str, Any]:
         """Stage 1 of F_vis, exactly as `autonav retrain` does it - or adopted from ``vis_from``."""
         if self.vis_from is None:
-            return train_stage1(self.arch, self.config, self.data, self.out / "aux", self.progress)
+            return super().stage_aux()
         from autonav.retrain.agent import check_weights
         from autonav.search_space import build_encoder
 
@@ -205,8 +188,8 @@ class TopologicalRetrain(AgentStages[TopologicalCheckpoint]):
         return {"adopted_from": str(source)}
 
     def _localization(self) -> Any:
-        from autonav.topological.localization import LocalizationNet
         from autonav.search_space import build_encoder
+        from autonav.topological.localization import LocalizationNet
 
         assert self.loc_arch is not None
         return LocalizationNet(build_encoder(self.loc_arch, self.feature_dim), self.feature_dim,
@@ -260,72 +243,25 @@ class TopologicalRetrain(AgentStages[TopologicalCheckpoint]):
             scores = json.loads((folder / "loc" / "eval.json").read_text())
         return {"adopted_from": str(source), "val": scores}
 
-    def _perception(self) -> tuple[Any, Any, str]:
-        """Frozen F_vis (Stage 1) and the trained localisation network (None without memory)."""
+    def new_agent(self) -> TopologicalAgent:
+        """A fresh navigation module on the frozen F_vis (Stage 1) and localisation network (none without memory)."""
         from autonav.topological.loc_train import load_localization
 
-        vis, source = stage1_encoder(self.arch, self.feature_dim, self.out / "aux", "stage il")
+        vis, _ = stage1_encoder(self.arch, self.feature_dim, self.out / "aux", "stage il")
         loc = None
         if self.memory:
             path = self.out / "loc" / "localization.pt"
             if not path.is_file():
                 raise ConfigError(f"{path}: stage il needs the localisation network; run --stages loc first")
-            loc = load_localization(self._localization(), path)
-            loc.requires_grad_(False)
-            loc.eval()
-        return vis, loc, source
-
-    def new_agent(self) -> TopologicalAgent:
-        vis, loc, _ = self._perception()
+            loc = freeze(load_localization(self._localization(), path))
         agent = fresh_agent(self.arch, self.loc_arch, self.config, self.memory)
         agent.encoder["vis"].load_state_dict(vis.state_dict())
         if loc is not None:
             agent.encoder["loc"].load_state_dict(loc.state_dict())
-        agent.encoder.requires_grad_(False)
-        agent.encoder.eval()
+        freeze(agent.encoder)
         return agent
 
-    def validation_episodes(self) -> list:
-        """The fixed ``val`` episodes (generated once, kept in ``val_episodes.json.gz``)."""
-        return self._val_episodes()
-
-    def validate(self, record: TopologicalCheckpoint) -> dict[str, float]:
-        return self._validate_agent(record.agent)
-
-    def _validate_agent(self, agent: TopologicalAgent) -> dict[str, float]:
-        return headline(self._validation(agent).summary)
-
-    def _validation(self, agent: TopologicalAgent) -> Any:
-        result = evaluate_topological(agent, self.validation_episodes(), self.topo, self.config.sim,
-                                      workers=self.topo.validation.workers, split="val")
-        agent.reset_memory()
-        return result
-
-    def paired_gain(self, record: TopologicalCheckpoint, reference: TopologicalCheckpoint) -> dict[str, float]:
-        """SPL of ``record`` minus ``reference`` on the same validation episodes: mean, 95% CI (PPO's keep rule)."""
-        return spl_gain(*[[r.spl for r in self._validation(c.agent).records] for c in (record, reference)])
-
-    def save(self, path: Path, record: TopologicalCheckpoint) -> None:
-        save_topological_agent(path, record)
-
-    def load(self, path: Path) -> TopologicalCheckpoint:
-        return load_topological_agent(path)
-
-    def start(self, stage: str) -> TopologicalCheckpoint:
-        """DAgger starts from the imitation agent; PPO from the DAgger agent if that stage is done, else the
-        imitation agent."""
-        il_path, dagger_path = self.out / "il" / "agent.pt", self.out / "dagger" / "agent.pt"
-        path = dagger_path if stage == "ppo" and dagger_path.is_file() else il_path
-        if not path.is_file():
-            raise ConfigError(f"{il_path}: stage {stage} starts from the imitation agent; run --stages il first")
-        loaded = load_topological_agent(path)
-        if stage == "ppo":
-            loaded.provenance["ppo_start"] = str(path.relative_to(self.out))
-        return loaded
-
-    def _checkpoint(self, agent: TopologicalAgent, stage: str, provenance: dict[str, Any]) -> TopologicalCheckpoint:
-        return checkpoint_of(agent, self.arch, self.loc_arch, self.config, stage, provenance)
-
+    # -- imitation (the driver's stage_imitation) --------------------------------------------------------
     def _encoded_demos(self, agent: TopologicalAgent) -> list:
         """Frozen perception of every multi-goal demonstration, cached in ``il/features.pt``."""
         from autonav.retrain.agent import state_digest
@@ -349,44 +285,42 @@ class TopologicalRetrain(AgentStages[TopologicalCheckpoint]):
 
         return cached_by_digest(self.out / "il" / "features.pt", state_digest(agent.encoder), read, compute)
 
-    def stage_il(self) -> dict[str, Any]:
-        """Imitation learning of a fresh navigation module on the frozen perception."""
-        from torch.utils.tensorboard import SummaryWriter
-
-        from autonav.topological.imitation import ImitationTrainer
-
+    def imitation_start(self) -> tuple[TopologicalCheckpoint, list, dict[str, Any]]:
+        """Imitation learning starts a fresh navigation module on the frozen perception."""
         agent = self.new_agent()
         demos = self._encoded_demos(agent)
-        history = self.out / "il" / "validation.json"
+        return checkpoint_of(agent, self.arch, self.loc_arch, self.config, "il", {}), demos, {}
 
-        def validate(iteration: int) -> dict[str, float]:
-            summary = self._validate_agent(agent)
-            atomic_write_json(history, json_safe([*trainer.validations, {"iteration": iteration, **summary}]))
-            return summary
+    stage_il = StagedRetrain.stage_imitation
 
-        writer = SummaryWriter(str(self.out / "il" / "tb"))
-        try:
-            trainer = ImitationTrainer(agent, demos, self.topo.il, self.seed, self.out / "il", writer, validate,
-                                       self.topo.validation.every, self.progress)
-            result = trainer.run(resume=True)
-        finally:
-            writer.close()
-        steps = int(sum(len(d) for d in demos))
-        last = result.validations[-1] if result.validations else None
-        ckpt = self._checkpoint(agent, "il", {"il_iterations": result.iterations, "demonstrations": len(demos),
-                                              "demonstration_steps": steps, "il_loss": result.loss,
-                                              "il_accuracy": result.accuracy, "validation": last})
-        self.publish("il", ckpt)
-        return {"iterations": result.iterations, "loss": result.loss, "accuracy": result.accuracy,
-                "demonstrations": len(demos), "steps": steps, "validation": last}
+    def imitation_trainer(self, record: TopologicalCheckpoint, demos: list, config: Any, seed: int, folder: Path,
+                          writer: Any = None, validate: Any = None, every: int = 0) -> Any:
+        from autonav.topological.imitation import ImitationTrainer
+
+        return ImitationTrainer(record.agent, demos, config, seed, folder, writer, validate, every, self.progress)
+
+    # -- the agent-kind interface (:class:`autonav.retrain.shared.AgentStages`) --------------------------
+    def record_at(self, record: TopologicalCheckpoint, stage: str, provenance: dict[str, Any]) -> TopologicalCheckpoint:
+        return checkpoint_of(record.agent, self.arch, self.loc_arch, self.config, stage, provenance)
+
+    def save(self, path: Path, record: TopologicalCheckpoint) -> None:
+        save_topological_agent(path, record)
+
+    def load(self, path: Path) -> TopologicalCheckpoint:
+        return load_topological_agent(path)
+
+    def started(self, record: TopologicalCheckpoint, stage: str, path: Path) -> TopologicalCheckpoint:
+        if stage == "ppo":
+            record.provenance["ppo_start"] = str(path.relative_to(self.out))
+        return record
+
+    def evaluation(self, record: TopologicalCheckpoint, episodes: list) -> Any:
+        result = evaluate_topological(record.agent, episodes, self.topo, self.config.sim,
+                                      workers=self.topo.validation.workers, split="val")
+        record.agent.reset_memory()
+        return result
 
     # -- DAgger (:func:`autonav.retrain.shared.run_dagger_stage`; rollouts in :mod:`autonav.topological.dagger`)
-    dagger_tags = ("dagger/", "dagger/rollouts_")
-
-    def stage_dagger(self) -> dict[str, Any]:
-        """DAgger rounds from the imitation agent, validating after each."""
-        return run_dagger_stage(self, self.topo.dagger)
-
     def policy(self, record: TopologicalCheckpoint) -> Any:
         return record.agent.policy
 
@@ -406,55 +340,30 @@ class TopologicalRetrain(AgentStages[TopologicalCheckpoint]):
             digest = save_collector(collector, dagger.agent_digest(agent),
                                     lambda path: dagger.agent_digest(load_topological_agent(path).agent),
                                     lambda path: save_topological_agent(
-                                        path, self._checkpoint(agent, "dagger", {"round": round_index})))
+                                        path, self.record_at(record, "dagger", {"round": round_index})))
             spec = dagger.RolloutSpec(round_index, beta, self.seed, cfg.goals_per_demo, tuple(cfg.bands),
                                       self.topo.demos.stop_distance, self.topo.task.success_distance,
                                       cfg.max_steps_per_goal, cfg.temperature)
             dagger.collect_round(folder / "data", cfg, spec, collector, digest, self.config.sim)
         return dagger.load_round(folder / "data")
 
-    def dagger_train(self, record: TopologicalCheckpoint, sets: list[Any], round_index: int,
-                     folder: Path) -> dict[str, Any]:
-        from autonav.topological import dagger
-        from autonav.topological.imitation import ImitationTrainer
+    def aggregate(self, sets: list[Any]) -> list:
+        from autonav.topological.dagger import aggregate
 
-        cfg = self.topo.dagger
-        demos = dagger.aggregate(sets)
-        il_cfg = dataclasses.replace(self.topo.il, iterations=cfg.iterations, lr=cfg.lr or self.topo.il.lr)
-        result = ImitationTrainer(record.agent, demos, il_cfg, self.seed + round_index, folder / "train",
-                                  progress=self.progress).run(resume=True)
-        return {"rollouts": dagger.round_outcomes(folder / "data"), "demonstrations": len(demos),
-                "steps": int(sum(len(d) for d in demos)), "loss": result.loss, "accuracy": result.accuracy}
+        return aggregate(sets)
 
-    def dagger_record(self, record: TopologicalCheckpoint, rounds: list[dict[str, Any]], kept: int,
-                      validation: dict[str, float]) -> TopologicalCheckpoint:
-        return self._checkpoint(record.agent, "dagger", {**record.provenance, "dagger": json_safe(rounds),
-                                                         "dagger_kept_round": kept, "validation": validation})
+    def round_outcomes(self, data: Path) -> dict[str, float]:
+        from autonav.topological.dagger import round_outcomes
 
-    # -- PPO (:func:`autonav.retrain.shared.run_ppo_stage`) --------------------------------------------
-    def ppo_env(self) -> Any:
-        from autonav.envs import ImageNavEnv
+        return round_outcomes(data)
 
-        ppo = self.topo.ppo
-        cfg = dataclasses.replace(self.topo.task.env_config(self.config.sim), num_scenes=ppo.scenes,
-                                  episodes_per_scene=ppo.episodes_per_scene)
-        return vector_env([partial(ImageNavEnv, cfg, "train") for _ in range(ppo.num_envs)], ppo)
-
+    # -- PPO (:func:`autonav.retrain.shared.run_ppo_stage`) ----------------------------------------------
     def ppo_trainee(self, record: TopologicalCheckpoint) -> Any:
         return record.agent
 
     def before_ppo(self, record: TopologicalCheckpoint) -> None:
         record.agent.reset_memory()
 
-    def stage_ppo(self) -> dict[str, Any]:
-        """PPO fine-tuning of the DAgger (else the imitation) agent, perception frozen, validating every
-        ``ppo_every`` updates. The agent keeps one memory for all its envs, so it is validated between
-        ``train_ppo`` calls, on one env group. Which agent is kept is ``topological.ppo.keep``, the GRU agent's
-        rule: the start is validated too (update 0), and under ``significant`` PPO's best replaces it only
-        with a paired SPL gain whose 95% CI is above 0."""
-        outcome = run_ppo_stage(self, self.topo.ppo, self.topo.validation.ppo_every, validate_in_loop=False)
-        return {"updates": outcome.updates, "steps": outcome.steps, "validation": outcome.final,
-                "train_window": outcome.train_window}
 
 def run_topological_retrain(
     arch: Architecture,
@@ -477,24 +386,8 @@ def run_topological_retrain(
     adopts instead of training its own - how a comparison shares the perception between agents.
     """
     stages = list(stages) if stages is not None else parse_topological_stages(None, memory)
-    run = TopologicalRetrain(arch, config, out_dir, memory=memory, loc_arch=loc_arch, data_dir=data_dir,
-                             vis_from=vis_from, loc_from=loc_from, progress=progress)
-    staged = run.staged_run()
-
-    def records() -> None:
-        save_architecture(arch, run.out / "architecture.json", feature_dim=config.encoder.feature_dim)
-        if run.loc_arch is not None:
-            atomic_write_json(run.out / "loc_architecture.json", architecture_to_dict(run.loc_arch))
-
-    def header() -> dict[str, Any]:
-        record = json.loads((run.out / "architecture.json").read_text())
-        return {"agent": "topological", "memory": memory, "arch_string": arch.to_string(),
-                "params": record["params"], "macs": record["macs"], "seed": run.seed}
-
-    agent_path = run.out / "agent.pt"
-    result = staged.run(stages, resume=resume, on_new=records, header=header,
-                        closing=lambda result: {"files": summary_files(staged, agent_path)})
-    return retrain_outcome(staged, arch, result, agent_path, ("il", "dagger", "ppo"))
+    return TopologicalRetrain(arch, config, out_dir, memory=memory, loc_arch=loc_arch, data_dir=data_dir,
+                              vis_from=vis_from, loc_from=loc_from, progress=progress).run(stages, resume)
 
 
 __all__ = ["TopologicalRetrain", "checkpoint_of", "fresh_agent", "loc_architecture", "parse_topological_stages",
