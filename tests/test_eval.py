@@ -114,12 +114,10 @@ def test_eval_command_end_to_end_parallel_equals_serial(tmp_path: Path, capsys) 
 
 
 def test_eval_action_rule_flags(tmp_path: Path, capsys) -> None:
-    from argparse import Namespace
-
-    from autonav.commands.eval import acting_temperature
+    from autonav.retrain.evaluate import acting_temperature
 
     def rule(deterministic: bool | None, temperature: float | None, trained: dict | None) -> float:
-        return acting_temperature(Namespace(deterministic=deterministic, temperature=temperature), trained)
+        return acting_temperature(deterministic, temperature, trained)
 
     assert rule(None, None, {"retrain": {"temperature": 0.7}}) == 0.7  # as validated
     assert rule(None, None, {"retrain": {}}) == 0.0  # written before the setting: validated argmax

@@ -141,20 +141,6 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def acting_temperature(args: argparse.Namespace, trained: float | dict | None) -> float:
-    """The evaluation's action rule: 0 (argmax) or a sampling temperature.
-
-    ``--deterministic`` is 0, ``--sampled`` is ``--temperature`` or 1; with neither, ``--temperature`` or the
-    agent's own: ``trained`` is its validated temperature, or a format-1 config tree whose
-    ``retrain.temperature`` it is (agents written before that setting existed were validated argmax).
-    """
-    from autonav.retrain.agent import legacy_temperature
-    from autonav.retrain.evaluate import acting_temperature as rule
-
-    validated = float(trained) if isinstance(trained, (int, float)) else legacy_temperature(trained)
-    return rule(args.deterministic, getattr(args, "temperature", None), validated)
-
-
 def check_episode_options(args: argparse.Namespace) -> None:
     """The episode-set options of both agents' evaluations; fills in the defaults of generated sets."""
     from autonav.errors import ConfigError

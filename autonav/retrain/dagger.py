@@ -46,17 +46,17 @@ import numpy as np
 import torch
 
 from autonav.config import to_dict
-from autonav.data.shards import read_index, write_index
+from autonav.data.shards import read_index
 from autonav.utils.files import atomic_write_bytes
 from autonav.utils.workers import ignore_sigint
-from autonav.utils.distributed import barrier, context, on_main
+from autonav.utils.distributed import on_main
 from autonav.episodes import Episode, episode_from_dict, generate_episodes
 from autonav.errors import CheckpointError, ConfigError
-from autonav.policy import Demonstration, NO_ACTION, observations_to_image, pointgoal_from_observations
+from autonav.policy import Demonstration
 from autonav.policy.demos import DemoSet
 from autonav.retrain import rounds
 from autonav.retrain.agent import TrainedAgent, load_agent, save_agent
-from autonav.retrain.rounds import existing_round, mixing_rate, run_shard_jobs, weights_digest
+from autonav.retrain.rounds import collect_round_shards, existing_round, mixing_rate, run_shard_jobs, weights_digest
 from autonav.sim.splits import parse_scene_id
 
 EPISODES_PER_SHARD = 8
@@ -84,20 +84,6 @@ def _worker_agent(path: str, digest: str) -> TrainedAgent:
     return _WORKER["agent"]
 
 
-def _worker_env(task: dict[str, Any]) -> Any:
-    """One PointNav env per process; its simulator cache keeps the scenes of consecutive shards alive."""
-    from autonav.config import from_dict
-    from autonav.envs import PointNavEnv
-    from autonav.envs.config import PointNavConfig
-
-    key = repr(sorted(task.items()))
-    if _WORKER.get("env_key") != key:
-        if "env" in _WORKER:
-            _WORKER["env"].close()
-        _WORKER.update(env_key=key, env=PointNavEnv(from_dict(PointNavConfig, task), split="train"))
-    return _WORKER["env"]
-
-
 @dataclass(frozen=True)
 class ShardJob:
     """One worker job: walk ``episodes`` with the mixture policy and write them to ``path``."""
@@ -115,62 +101,11 @@ class ShardJob:
     """The learner's action rule: 0 its argmax, otherwise sampled at this temperature."""
 
 
-def _collect_shard(job: ShardJob) -> tuple[int, list[dict[str, float]]]:
-    """Worker: run the mixture on the shard's episodes, label each state with the expert; write the shard."""
-    from autonav.sim.expert import ShortestPathExpert
-
+def _collect_shard(job: ShardJob) -> None:
+    """Worker: the shard's episodes one after the other in one env with a batch-1 forward (the
+    :func:`_collect_batched` loop with one env in this process); writes the shard."""
     torch.set_num_threads(job.threads)
-    agent = _worker_agent(job.agent_path, job.agent_digest)
-    env = _worker_env(job.task)
-    view, policy = agent.view, agent.policy
-    columns: dict[str, list[np.ndarray]] = {k: [] for k in ("feature", "pointgoal", "action", "label", "learner",
-                                                            "pose", "episode", "step", "scene")}
-    outcomes: list[dict[str, float]] = []
-    with torch.no_grad():
-        for k, record in enumerate(job.episodes):
-            episode = episode_from_dict(record)
-            index = job.first_index + k
-            rng = np.random.default_rng([job.seed, index])
-            sampler = torch.Generator().manual_seed(int(rng.integers(2**62)))
-            obs, _ = env.reset(options={"episode": episode})
-            expert = ShortestPathExpert(env.sim, episode.goal_xy, env.config.success_distance, with_stop=False)
-            hidden = policy.initial_hidden(1)
-            prev = torch.tensor([NO_ACTION])
-            mask = torch.zeros(1)
-            scene = parse_scene_id(episode.scene_id)
-            expert_steps, t, done, info = 0, 0, False, {}
-            while not done:
-                state = env.sim.state
-                label = np.asarray(expert.action_probs(state), dtype=np.float32)
-                feature = view(observations_to_image(obs, agent.channels)).feature
-                out = policy.act(feature, pointgoal_from_observations(obs), prev, hidden, mask, generator=sampler,
-                                 temperature=job.temperature)
-                hidden = out.hidden
-                action = learner = int(out.action.item())
-                if job.beta > 0 and rng.random() < job.beta:
-                    action = int(np.argmax(label))  # the expert's action (ties: forward, left, right)
-                    expert_steps += 1
-                columns["feature"].append(feature[0].float().numpy())
-                columns["pointgoal"].append(np.asarray(obs["pointgoal_with_gps_compass"], dtype=np.float32))
-                columns["action"].append(np.int64(action))
-                columns["label"].append(label)
-                columns["learner"].append(np.int64(learner))
-                columns["pose"].append(np.array([state.x, state.y, state.yaw], dtype=np.float64))
-                columns["episode"].append(np.int64(index))
-                columns["step"].append(np.int64(t))
-                columns["scene"].append(np.int64(scene))
-                obs, _, terminated, truncated, info = env.step(action)
-                done = terminated or truncated
-                prev = torch.tensor([action])
-                mask = torch.ones(1)
-                t += 1
-            outcomes.append({"success": float(info.get("success", 0.0)), "spl": float(info.get("spl", 0.0)),
-                             "steps": float(t), "collisions": float(info.get("collisions", 0.0)),
-                             "expert_share": expert_steps / max(t, 1)})  # the order of OUTCOMES
-    arrays = {k: np.stack(v) for k, v in columns.items()}
-    arrays["outcomes"] = np.asarray([[o[k] for k in OUTCOMES] for o in outcomes], dtype=np.float64)
-    _write_npz(Path(job.path), arrays)
-    return len(arrays["action"]), outcomes
+    _collect_batched([job], _worker_agent(job.agent_path, job.agent_digest), envs=1, workers=0)
 
 
 class ExpertLabeller:
@@ -203,35 +138,38 @@ def _labelled_env(task: dict[str, Any]) -> Any:
 
 
 class _EpisodeRows:
-    """One episode's collected columns (the shard layout of :func:`_collect_shard`) and its mixture RNG."""
+    """One episode's collected columns (the shard layout) and its mixture RNG streams: a function of the
+    round's seed and the episode's index alone, so every layout collects the same data."""
 
     def __init__(self, job: ShardJob, k: int) -> None:
         self.record = job.episodes[k]
         self.index = job.first_index + k
         self.scene = parse_scene_id(self.record["scene_id"])
         self.rng = np.random.default_rng([job.seed, self.index])
-        self.sampler = torch.Generator().manual_seed(int(self.rng.integers(2**62)))  # as _collect_shard draws it
+        self.sampler = torch.Generator().manual_seed(int(self.rng.integers(2**62)))
         self.columns: dict[str, list[np.ndarray]] = {k: [] for k in ("feature", "pointgoal", "action", "label",
                                                                      "learner", "pose", "episode", "step", "scene")}
         self.expert_steps = 0
         self.outcome: dict[str, float] | None = None
 
 
-def _collect_batched(jobs: Sequence[ShardJob], agent: TrainedAgent, spec: RoundSpec, task: dict[str, Any],
-                     shard_written: Callable[[int], None]) -> None:
-    """Collect ``jobs`` through a vector env: ``spec.envs`` envs in ``spec.workers`` processes, the learner's
-    batched forward here. Each episode keeps the RNG streams :func:`_collect_shard` gives it, so the data
-    are the same up to the float rounding of a batch; a shard is written when its last episode ends."""
+def _collect_batched(jobs: Sequence[ShardJob], agent: TrainedAgent, envs: int, workers: int, groups: int = 1,
+                     shard_written: Callable[[int], None] | None = None) -> None:
+    """Collect ``jobs`` through a vector env: ``envs`` envs in ``workers`` processes (0: this one), in
+    ``groups`` pipelined env groups, the learner's batched forward here. Each episode keeps its own RNG
+    streams (:class:`_EpisodeRows`), so the data are the same up to the float rounding of a batch; a shard
+    is written when its last episode ends."""
     from functools import partial
 
     from autonav.evaluation import EpisodeSlots, drive_slots, make_env_groups
     from autonav.retrain.agent import BatchedAgentPolicy
 
+    beta = jobs[0].beta
     episodes = [_EpisodeRows(job, k) for job in jobs for k in range(len(job.episodes))]
     shard_of = [n for n, job in enumerate(jobs) for _ in job.episodes]
     left = [len(job.episodes) for job in jobs]
-    num_envs = max(1, min(spec.envs, len(episodes)))
-    policy = BatchedAgentPolicy(agent, temperature=spec.temperature)
+    num_envs = max(1, min(envs, len(episodes)))
+    policy = BatchedAgentPolicy(agent, temperature=jobs[0].temperature)
     infos: list[dict[str, Any]] = [{} for _ in range(num_envs)]  # each slot's last step (or reset) info
     written = 0
 
@@ -254,7 +192,7 @@ def _collect_batched(jobs: Sequence[ShardJob], agent: TrainedAgent, spec: RoundS
                 continue
             slot = sl.start + local
             rows, label = episodes[index], infos[slot]["expert_label"]
-            if spec.beta > 0 and rows.rng.random() < spec.beta:
+            if beta > 0 and rows.rng.random() < beta:
                 executed[local] = int(np.argmax(label))  # the expert's action (ties: forward, left, right)
                 rows.expert_steps += 1
             cols, t = rows.columns, len(rows.columns["action"])
@@ -287,9 +225,10 @@ def _collect_batched(jobs: Sequence[ShardJob], agent: TrainedAgent, spec: RoundS
             if left[shard] == 0:
                 _write_rows(Path(jobs[shard].path), [e for e, n in zip(episodes, shard_of) if n == shard])
                 written += 1
-                shard_written(written)
+                if shard_written is not None:
+                    shard_written(written)
 
-    vec = make_env_groups(partial(_labelled_env, task), num_envs, spec.workers, spec.groups)
+    vec = make_env_groups(partial(_labelled_env, jobs[0].task), num_envs, workers, groups)
     try:
         slots = EpisodeSlots(vec, num_envs, len(episodes), lambda index: episode_from_dict(episodes[index].record))
         policy.begin(num_envs)
@@ -366,54 +305,26 @@ def collect_round(
                   "temperature": spec.temperature,
                   "seed": spec.seed, "num_episodes": spec.num_episodes,
                   "episodes_per_scene": spec.episodes_per_scene, "bands": list(spec.bands), "task": task}
-    def complete() -> bool:
-        index = existing_round(data_dir, spec.round_index, provenance)
-        return bool(index is not None and index.get("complete")
-                    and all(_shard_readable(data_dir / s["file"]) for s in index["shards"]))
 
-    if on_main(complete):  # rank 0's view, so every rank takes the same branch
-        return data_dir
-    episodes = round_episodes(spec, sim)
-    jobs = [ShardJob(str(data_dir / f"shard_{n:05d}.npz"), [ep.to_dict() for ep in episodes[lo:lo + EPISODES_PER_SHARD]],
-                     lo, str(collector_path), digest, task, spec.beta, spec.seed * 1000 + spec.round_index,
-                     temperature=spec.temperature)
-            for n, lo in enumerate(range(0, len(episodes), EPISODES_PER_SHARD))]
+    def jobs() -> list[ShardJob]:
+        episodes = round_episodes(spec, sim)
+        return [ShardJob(str(data_dir / f"shard_{n:05d}.npz"), [ep.to_dict() for ep in episodes[lo:lo + EPISODES_PER_SHARD]],
+                         lo, str(collector_path), digest, task, spec.beta, spec.seed * 1000 + spec.round_index,
+                         temperature=spec.temperature)
+                for n, lo in enumerate(range(0, len(episodes), EPISODES_PER_SHARD))]
 
-    def start() -> list[str]:
-        data_dir.mkdir(parents=True, exist_ok=True)
-        write_index(data_dir, shards=[], fields={}, image_size=None, provenance=provenance, complete=False)
-        for job in jobs:  # a torn shard (truncated, or a crash outside the atomic write) is collected again
-            if Path(job.path).is_file() and not _shard_readable(Path(job.path)):
-                Path(job.path).unlink()
-        return [j.path for j in jobs if not Path(j.path).is_file()]
+    def collect(todo: list[ShardJob], written: Callable[[int], None]) -> None:
+        if spec.envs > 0:
+            _collect_batched(todo, load_agent(collector_path), spec.envs, spec.workers, spec.groups, written)
+        else:
+            run_shard_jobs(todo, _collect_shard, spec.workers, _worker_init, written)
 
-    missing = set(on_main(start))  # decided before any rank writes a shard
-    ranks = context()
-    todo = [j for j in jobs if j.path in missing][ranks.rank::ranks.world_size]
-    done = len(jobs) - len(missing)
-    if progress:
-        progress(done, len(jobs))
+    def entry(job: ShardJob) -> dict[str, Any]:
+        with np.load(job.path) as data:
+            return {"file": Path(job.path).name, "frames": int(data["action"].shape[0]),
+                    "episodes": int(data["outcomes"].shape[0])}
 
-    def shard_written(written: int) -> None:
-        if progress:
-            progress(done + written, len(jobs))
-
-    if todo and spec.envs > 0:
-        _collect_batched(todo, load_agent(collector_path), spec, task, shard_written)
-    elif todo:
-        run_shard_jobs(todo, _collect_shard, spec.workers, _worker_init, shard_written)
-    barrier()  # every rank's shards are written
-
-    def finish() -> None:
-        shards = []
-        for job in jobs:
-            with np.load(job.path) as data:
-                shards.append({"file": Path(job.path).name, "frames": int(data["action"].shape[0]),
-                               "episodes": int(data["outcomes"].shape[0])})
-        write_index(data_dir, shards=shards, fields={}, image_size=None, provenance=provenance, complete=True)
-
-    on_main(finish)
-    return data_dir
+    return collect_round_shards(data_dir, spec.round_index, provenance, jobs, _shard_readable, collect, entry, progress)
 
 
 def _shard_readable(path: Path) -> bool:

@@ -21,7 +21,7 @@ from autonav.episodes import BANDS, Episode, generate_episodes, scene_ids_of
 from autonav.errors import CheckpointError, ConfigError, EpisodeError
 from autonav.evaluation import EvalResult, evaluate, evaluate_batched
 from autonav.metrics import EpisodeMetrics, aggregate, aggregate_by
-from autonav.retrain.agent import AgentPolicy, BatchedAgentPolicy, TrainedAgent, check_image_size
+from autonav.retrain.agent import AgentPolicy, BatchedAgentPolicy, TrainedAgent, check_image_size, legacy_temperature
 from autonav.sim.simulator import SimConfig
 from autonav.sim.splits import parse_scene_id, split_of
 
@@ -106,11 +106,14 @@ def evaluate_agent(
                     record_trajectories=record_trajectories, progress=progress)
 
 
-def acting_temperature(deterministic: bool | None, temperature: float | None, validated: float) -> float:
+def acting_temperature(deterministic: bool | None, temperature: float | None,
+                       validated: float | Mapping[str, Any] | None) -> float:
     """The evaluation's action rule: 0 (argmax) or a sampling temperature.
 
     ``deterministic`` True (``--deterministic``) is 0, False (``--sampled``) is ``temperature`` or 1; with
-    neither, ``temperature`` (``--temperature``) or the agent's ``validated`` one.
+    neither, ``temperature`` (``--temperature``) or the agent's own: ``validated`` is its validated
+    temperature, or a format-1 config tree whose ``retrain.temperature`` it is (agents written before that
+    setting existed were validated argmax).
     """
     if temperature is not None:
         if deterministic:
@@ -122,7 +125,7 @@ def acting_temperature(deterministic: bool | None, temperature: float | None, va
         return 0.0
     if deterministic is False:
         return 1.0
-    return float(validated)
+    return float(validated) if isinstance(validated, (int, float)) else legacy_temperature(validated)
 
 
 class GruEvaluation:

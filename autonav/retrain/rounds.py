@@ -6,6 +6,8 @@ its shard format: :mod:`autonav.retrain.dagger`, :mod:`autonav.topological.dagge
 - :func:`weights_digest` and :func:`save_collector`: the digest that names the policy collecting a round,
   and the round's ``collector.pt`` written once and checked on resume;
 - :func:`existing_round`: a round's index, refused when another policy or other settings collected it;
+- :func:`collect_round_shards`: one round's collection, for every kind: reuse a complete round, collect
+  the missing or torn shards (dealt out over the ranks under torchrun), then index them;
 - :func:`run_shard_jobs`: a round's missing shards, in spawned workers or in this process.
 """
 
@@ -21,9 +23,10 @@ from typing import Any
 import torch
 
 from autonav.data.collect import describe_difference
-from autonav.data.shards import read_index
+from autonav.data.shards import read_index, write_index
 from autonav.errors import ConfigError
 from autonav.retrain.agent import state_digest
+from autonav.utils.distributed import barrier, context, on_main
 
 
 def mixing_rate(round_index: int, beta: float, beta_decay: float) -> float:
@@ -73,6 +76,48 @@ def existing_round(data_dir: Path, round_index: int, provenance: dict[str, Any])
     return index
 
 
+def collect_round_shards(data_dir: Path, round_index: int, provenance: dict[str, Any], jobs: Callable[[], Sequence[Any]],
+                         whole: Callable[[Path], bool], collect: Callable[[list[Any], Callable[[int], None]], None],
+                         entry: Callable[[Any], dict[str, Any]],
+                         progress: Callable[[int, int], None] | None = None) -> Path:
+    """Collect (or finish collecting) one DAgger round into ``data_dir``; refuse data another policy collected.
+
+    A complete round (:func:`existing_round` with ``provenance``, every shard ``whole``) is reused as it is.
+    Otherwise the round's ``jobs()`` (each with a shard ``path``) are planned, torn shards deleted, and
+    ``collect(todo, written)`` makes the missing ones (``written(k)`` once ``k`` of them are written); under
+    torchrun they are dealt out over the ranks (rank r takes every W-th). Rank 0 decides every branch, and
+    writes the index (one ``entry(job)`` per shard) once every shard is there.
+    """
+
+    def complete() -> bool:
+        index = existing_round(data_dir, round_index, provenance)
+        return bool(index is not None and index.get("complete") and all(whole(data_dir / s["file"]) for s in index["shards"]))
+
+    if on_main(complete):  # rank 0's view, so every rank takes the same branch
+        return data_dir
+    planned = list(jobs())
+
+    def start() -> list[str]:
+        data_dir.mkdir(parents=True, exist_ok=True)
+        write_index(data_dir, shards=[], fields={}, image_size=None, provenance=provenance, complete=False)
+        for job in planned:  # a torn shard (truncated, or a crash outside the atomic write) is collected again
+            if Path(job.path).is_file() and not whole(Path(job.path)):
+                Path(job.path).unlink()
+        return [j.path for j in planned if not Path(j.path).is_file()]
+
+    missing = set(on_main(start))  # decided before any rank writes a shard
+    ranks, done = context(), len(planned) - len(missing)
+    if progress:
+        progress(done, len(planned))
+    todo = [j for j in planned if j.path in missing][ranks.rank::ranks.world_size]
+    if todo:
+        collect(todo, lambda written: progress(done + written, len(planned)) if progress else None)
+    barrier()  # every rank's shards are written
+    on_main(lambda: write_index(data_dir, shards=[entry(job) for job in planned], fields={}, image_size=None,
+                                provenance=provenance, complete=True))
+    return data_dir
+
+
 def run_shard_jobs(todo: Sequence[Any], collect: Callable[[Any], Any], workers: int, initializer: Callable[[], None],
                    done: Callable[[int], None], cleanup: Callable[[], None] | None = None) -> None:
     """Run ``collect`` on every job of ``todo`` (dataclasses with a ``threads`` field): in a pool of
@@ -94,4 +139,4 @@ def run_shard_jobs(todo: Sequence[Any], collect: Callable[[Any], Any], workers: 
             cleanup()
 
 
-__all__ = ["existing_round", "mixing_rate", "run_shard_jobs", "save_collector", "weights_digest"]
+__all__ = ["collect_round_shards", "existing_round", "mixing_rate", "run_shard_jobs", "save_collector", "weights_digest"]

@@ -39,10 +39,10 @@ import numpy as np
 import torch
 
 from autonav.config import to_dict
-from autonav.data.shards import read_index, write_index
+from autonav.data.shards import read_index
 from autonav.errors import ConfigError
 from autonav.policy import NO_ACTION, observations_to_image
-from autonav.retrain.rounds import existing_round, mixing_rate, run_shard_jobs, weights_digest
+from autonav.retrain.rounds import collect_round_shards, mixing_rate, run_shard_jobs, weights_digest
 from autonav.sim.agent import Action, AgentState
 from autonav.sim.expert import ShortestPathExpert
 from autonav.sim.simulator import SimConfig, Simulator
@@ -209,55 +209,43 @@ def _collect_shard(job: ShardJob) -> int:
     return len(job.ids)
 
 
-def _shard_ok(job: ShardJob) -> bool:
-    """Is the shard at ``job.path`` whole and the one this job writes (an earlier run of the same round)?"""
-    if not Path(job.path).is_file():
-        return False
+def _shard_whole(path: Path) -> bool:
+    """Is the shard at ``path`` whole and one of this module's (a torn or foreign file is made again)?"""
     try:
-        state = load_checkpoint(job.path)
-    except Exception:  # torn or foreign: make it again  # noqa: BLE001
+        return load_checkpoint(path).get("kind") == KIND
+    except Exception:  # torn: make it again  # noqa: BLE001
         return False
-    return state.get("kind") == KIND and state.get("ids") == list(job.ids)
 
 
 def collect_round(
     data_dir: Path, config: TopologicalDaggerConfig, spec: RolloutSpec, collector_path: Path, digest: str,
     sim: SimConfig, progress: Callable[[int, int], None] | None = None,
 ) -> Path:
-    """Collect (or finish collecting) one round into ``data_dir``; refuse data another policy collected."""
+    """Collect (or finish collecting) one round into ``data_dir``; refuse data another policy collected
+    (:func:`autonav.retrain.rounds.collect_round_shards`)."""
     provenance = json_plain({"kind": KIND, "collector_digest": digest, "rollouts": config.demos,
                              "scenes": config.scenes, **dataclasses.asdict(spec), "sim": to_dict(sim)})
-    index = existing_round(data_dir, spec.round_index, provenance)
-    if index is not None and index.get("complete"):
-        return data_dir
-    data_dir.mkdir(parents=True, exist_ok=True)
-    write_index(data_dir, shards=[], fields={}, image_size=None, provenance=provenance, complete=False)
-    seeds = scene_seeds("train", config.scenes)
-    scene_of = [int(seeds[k * len(seeds) // config.demos]) for k in range(config.demos)]  # scene-major blocks
-    jobs = [ShardJob(str(data_dir / f"shard_{n:05d}.pt"), list(range(lo, min(lo + ROLLOUTS_PER_SHARD, config.demos))),
-                     scene_of[lo:lo + ROLLOUTS_PER_SHARD], str(collector_path), digest, spec, to_dict(sim))
-            for n, lo in enumerate(range(0, config.demos, ROLLOUTS_PER_SHARD))]
-    todo = [j for j in jobs if not _shard_ok(j)]
-    done = len(jobs) - len(todo)
-    if progress:
-        progress(done, len(jobs))
 
-    def shard_done(k: int) -> None:
-        if progress:
-            progress(done + k, len(jobs))
+    def jobs() -> list[ShardJob]:
+        seeds = scene_seeds("train", config.scenes)
+        scene_of = [int(seeds[k * len(seeds) // config.demos]) for k in range(config.demos)]  # scene-major blocks
+        return [ShardJob(str(data_dir / f"shard_{n:05d}.pt"), list(range(lo, min(lo + ROLLOUTS_PER_SHARD, config.demos))),
+                         scene_of[lo:lo + ROLLOUTS_PER_SHARD], str(collector_path), digest, spec, to_dict(sim))
+                for n, lo in enumerate(range(0, config.demos, ROLLOUTS_PER_SHARD))]
 
-    def cleanup() -> None:
-        close_worker_simulator()
-        _WORKER.clear()
+    def collect(todo: list[ShardJob], written: Callable[[int], None]) -> None:
+        def cleanup() -> None:
+            close_worker_simulator()
+            _WORKER.clear()
 
-    run_shard_jobs(todo, _collect_shard, config.workers, ignore_sigint, shard_done, cleanup)
-    shards = []
-    for job in jobs:
+        run_shard_jobs(todo, _collect_shard, config.workers, ignore_sigint, written, cleanup)
+
+    def entry(job: ShardJob) -> dict[str, Any]:
         demos = load_checkpoint(job.path)["demos"]
-        shards.append({"file": Path(job.path).name, "rollouts": len(job.ids),
-                       "frames": int(sum(d["actions"].shape[0] for d in demos))})
-    write_index(data_dir, shards=shards, fields={}, image_size=None, provenance=provenance, complete=True)
-    return data_dir
+        return {"file": Path(job.path).name, "rollouts": len(job.ids),
+                "frames": int(sum(d["actions"].shape[0] for d in demos))}
+
+    return collect_round_shards(data_dir, spec.round_index, provenance, jobs, _shard_whole, collect, entry, progress)
 
 
 def load_round(data_dir: Path) -> list[EncodedDemo]:
