@@ -293,7 +293,7 @@ def round_episodes(spec: RoundSpec, sim: Any) -> list[Episode]:
 
 def collect_round(
     data_dir: Path, spec: RoundSpec, collector_path: Path, digest: str, task: dict[str, Any], sim: Any,
-    progress: Callable[[int, int], None] | None = None,
+    progress: bool | Callable[[int, int], None] | None = None,
 ) -> Path:
     """Collect (or finish collecting) one round into ``data_dir``; refuse data another policy collected.
 
@@ -308,9 +308,9 @@ def collect_round(
 
     def jobs() -> list[ShardJob]:
         episodes = round_episodes(spec, sim)
-        return [ShardJob(str(data_dir / f"shard_{n:05d}.npz"), [ep.to_dict() for ep in episodes[lo:lo + EPISODES_PER_SHARD]],
-                         lo, str(collector_path), digest, task, spec.beta, spec.seed * 1000 + spec.round_index,
-                         temperature=spec.temperature)
+        return [ShardJob(str(data_dir / f"shard_{n:05d}.npz"),
+                         [ep.to_dict() for ep in episodes[lo:lo + EPISODES_PER_SHARD]], lo, str(collector_path),
+                         digest, task, spec.beta, spec.seed * 1000 + spec.round_index, temperature=spec.temperature)
                 for n, lo in enumerate(range(0, len(episodes), EPISODES_PER_SHARD))]
 
     def collect(todo: list[ShardJob], written: Callable[[int], None]) -> None:
@@ -346,7 +346,7 @@ def round_ready(data_dir: Path) -> bool:
 
 
 def recollect_round(data_dir: Path, spec: RoundSpec, collector_path: Path, task: dict[str, Any], sim: Any,
-                    progress: Callable[[int, int], None] | None = None) -> Path:
+                    progress: bool | Callable[[int, int], None] | None = None) -> Path:
     """Collect a finished round's data again (deleted or torn since) with the round's own saved collector.
 
     Why this works: a round's data depend only on its collector and its spec, both kept, so the new shards

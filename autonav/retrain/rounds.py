@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from tqdm import tqdm
 
 from autonav.data.collect import describe_difference
 from autonav.data.shards import read_index, write_index
@@ -76,22 +77,25 @@ def existing_round(data_dir: Path, round_index: int, provenance: dict[str, Any])
     return index
 
 
-def collect_round_shards(data_dir: Path, round_index: int, provenance: dict[str, Any], jobs: Callable[[], Sequence[Any]],
-                         whole: Callable[[Path], bool], collect: Callable[[list[Any], Callable[[int], None]], None],
+def collect_round_shards(data_dir: Path, round_index: int, provenance: dict[str, Any],
+                         jobs: Callable[[], Sequence[Any]], whole: Callable[[Path], bool],
+                         collect: Callable[[list[Any], Callable[[int], None]], None],
                          entry: Callable[[Any], dict[str, Any]],
-                         progress: Callable[[int, int], None] | None = None) -> Path:
+                         progress: bool | Callable[[int, int], None] | None = None) -> Path:
     """Collect (or finish collecting) one DAgger round into ``data_dir``; refuse data another policy collected.
 
     A complete round (:func:`existing_round` with ``provenance``, every shard ``whole``) is reused as it is.
     Otherwise the round's ``jobs()`` (each with a shard ``path``) are planned, torn shards deleted, and
     ``collect(todo, written)`` makes the missing ones (``written(k)`` once ``k`` of them are written); under
     torchrun they are dealt out over the ranks (rank r takes every W-th). Rank 0 decides every branch, and
-    writes the index (one ``entry(job)`` per shard) once every shard is there.
+    writes the index (one ``entry(job)`` per shard) once every shard is there. ``progress``: True shows a
+    tqdm bar over the shards, a callable gets ``progress(done, total)``.
     """
 
     def complete() -> bool:
         index = existing_round(data_dir, round_index, provenance)
-        return bool(index is not None and index.get("complete") and all(whole(data_dir / s["file"]) for s in index["shards"]))
+        return bool(index is not None and index.get("complete")
+                    and all(whole(data_dir / s["file"]) for s in index["shards"]))
 
     if on_main(complete):  # rank 0's view, so every rank takes the same branch
         return data_dir
@@ -107,11 +111,21 @@ def collect_round_shards(data_dir: Path, round_index: int, provenance: dict[str,
 
     missing = set(on_main(start))  # decided before any rank writes a shard
     ranks, done = context(), len(planned) - len(missing)
-    if progress:
-        progress(done, len(planned))
+    bar = tqdm(total=len(planned), initial=done, desc=f"dagger round {round_index}", unit="shard", leave=False,
+               disable=progress is not True)
+
+    def written(k: int) -> None:
+        if callable(progress):
+            progress(done + k, len(planned))
+        bar.update(done + k - bar.n)
+
+    written(0)
     todo = [j for j in planned if j.path in missing][ranks.rank::ranks.world_size]
-    if todo:
-        collect(todo, lambda written: progress(done + written, len(planned)) if progress else None)
+    try:
+        if todo:
+            collect(todo, written)
+    finally:
+        bar.close()
     barrier()  # every rank's shards are written
     on_main(lambda: write_index(data_dir, shards=[entry(job) for job in planned], fields={}, image_size=None,
                                 provenance=provenance, complete=True))

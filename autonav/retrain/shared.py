@@ -557,7 +557,8 @@ class StagedRetrain(AgentStages[T]):
         dagger, base = self.settings.dagger, getattr(self.settings, self.imitation)
         demos = self.aggregate(sets)
         config = dataclasses.replace(base, iterations=dagger.iterations, lr=dagger.lr or base.lr)
-        result = self.imitation_trainer(record, demos, config, self.seed + round_index, folder / "train").run(resume=True)
+        trainer = self.imitation_trainer(record, demos, config, self.seed + round_index, folder / "train")
+        result = trainer.run(resume=True)
         return {"rollouts": self.round_outcomes(folder / "data"), "demonstrations": len(demos),
                 "steps": int(sum(len(d) for d in demos)), "loss": result.loss, "accuracy": result.accuracy}
 

@@ -59,6 +59,7 @@ from autonav.errors import ConfigError
 from autonav.experiment import ExperimentConfig
 from autonav.policy import RGBD, RecurrentPolicy
 from autonav.policy.demos import DemoSet
+from autonav.retrain import dagger
 from autonav.retrain.agent import (
     TrainedAgent,
     check_weights,
@@ -238,11 +239,7 @@ class Retrain(StagedRetrain[TrainedAgent]):
         return make_agent(self.arch, self.config, record.encoder, record.policy, blind=self.blind, stage=stage,
                           provenance=provenance)
 
-    def save(self, path: Path, record: TrainedAgent) -> None:
-        save_agent(path, record)
-
-    def load(self, path: Path) -> TrainedAgent:
-        return load_agent(path)
+    save, load = staticmethod(save_agent), staticmethod(load_agent)
 
     def started(self, agent: TrainedAgent, stage: str, path: Path) -> TrainedAgent:
         if agent.arch.ops != self.arch.ops or agent.blind != self.blind:
@@ -268,8 +265,6 @@ class Retrain(StagedRetrain[TrainedAgent]):
     def dagger_round(self, record: TrainedAgent, round_index: int, beta: float, folder: Path,
                      finished: bool) -> DemoSet:
         """The round's episodes walked by the mixture in PointNav envs, labelled by the shortest-path expert."""
-        from autonav.retrain import dagger
-
         cfg, temperature = self.config.retrain.dagger, self.config.retrain.temperature
         spec = dagger.RoundSpec(round_index, cfg.episodes, cfg.episodes_per_scene, tuple(cfg.bands), beta, self.seed,
                                 cfg.workers, temperature, cfg.envs, cfg.groups)
@@ -281,22 +276,10 @@ class Retrain(StagedRetrain[TrainedAgent]):
                 dagger.recollect_round(data, spec, collector, task, self.config.sim)
         else:
             digest = on_main(lambda: dagger.save_collector(collector, record))
-            bar = _ShardBar(f"dagger round {round_index}", self.progress)
-            try:
-                dagger.collect_round(data, spec, collector, digest, task, self.config.sim, progress=bar.update)
-            finally:
-                bar.close()
+            dagger.collect_round(data, spec, collector, digest, task, self.config.sim, progress=self.progress)
         return dagger.load_round(data)
 
-    def aggregate(self, sets: list[DemoSet]) -> DemoSet:
-        from autonav.retrain.dagger import concat
-
-        return concat(sets)
-
-    def round_outcomes(self, data: Path) -> dict[str, float]:
-        from autonav.retrain.dagger import round_outcomes
-
-        return round_outcomes(data)
+    aggregate, round_outcomes = staticmethod(dagger.concat), staticmethod(dagger.round_outcomes)
 
     # -- stage 3 (:func:`autonav.retrain.shared.run_ppo_stage`) ----------------------------------------
     def ppo_trainee(self, record: TrainedAgent) -> Any:
@@ -306,27 +289,6 @@ class Retrain(StagedRetrain[TrainedAgent]):
 
     def ppo_info(self, record: TrainedAgent, started_from: str) -> dict[str, Any]:
         return {"ppo_started_from": started_from, "encoder_digest_after_ppo": state_digest(record.encoder)}
-
-
-class _ShardBar:
-    """A tqdm bar over shards fed by ``update(done, total)`` callbacks."""
-
-    def __init__(self, desc: str, enabled: bool) -> None:
-        self.desc, self.enabled, self.bar = desc, enabled, None
-
-    def update(self, done: int, total: int) -> None:
-        if not self.enabled:
-            return
-        if self.bar is None:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, initial=done, desc=self.desc, unit="shard", leave=False)
-        else:
-            self.bar.update(done - self.bar.n)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
 
 
 def run_retrain(

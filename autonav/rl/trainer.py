@@ -49,6 +49,7 @@ import hashlib
 import math
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -78,6 +79,28 @@ EPISODE_WINDOW = 100
 
 RANK_SEED_STRIDE = 1_000_003
 """A prime: rank ``r`` seeds its action sampling with ``seed + r * RANK_SEED_STRIDE`` (rank 0: ``seed``)."""
+
+
+@dataclass
+class _TrainState:
+    """Everything a PPO run carries from update to update, and what its checkpoint holds besides the policy."""
+
+    optimizer: torch.optim.Optimizer
+    critic_optimizer: torch.optim.Optimizer
+    """The value head's own Adam, for the critic warm-up."""
+    generator: torch.Generator
+    """This rank's action sampler."""
+    rng: np.random.Generator
+    """Draws the minibatch partitions; the same on every rank, so the minibatches are the global ones."""
+    start_policy: nn.Module | None
+    """The KL leash's frozen copy of the starting policy (None without the leash)."""
+    window: deque[EpisodeRecord] = field(default_factory=lambda: deque(maxlen=EPISODE_WINDOW))
+    update: int = 0
+    global_step: int = 0
+    warmed: int = 0
+    """Critic warm-up updates done."""
+    start_hidden: torch.Tensor | None = None
+    """The start policy's GRU state, carried over the rollouts."""
 
 
 def train_ppo(
@@ -111,114 +134,142 @@ def train_ppo(
     if total_steps < 1:
         raise ValueError(f"total_steps: expected >= 1, got {total_steps}")
     ctx = context()
-    device = agent.policy.actor.weight.device
     num_envs = env.num_envs if isinstance(env, VecEnv) else sum(group.num_envs for group in env)
-    global_envs = _check_env_shares(num_envs, config.num_minibatches, ctx, device)
+    global_envs = _check_env_shares(num_envs, config.num_minibatches, ctx, agent.policy.actor.weight.device)
     batch_size = global_envs * config.num_steps
     num_updates = math.ceil(total_steps / batch_size)
     ckpt_path = Path(out_dir) / CHECKPOINT_NAME
-    env_seed_offset = ctx.rank * num_envs  # rank r's envs are the global envs r * n .. r * n + n - 1
-
-    optimizer = make_optimizer(agent.policy, config)
-    if config.actor_warmup_updates > num_updates:
-        raise ValueError(f"actor_warmup_updates = {config.actor_warmup_updates} is longer than the run's "
-                         f"{num_updates} updates ({total_steps} steps of {batch_size})")
-    # The start policy, for the KL leash: a frozen copy of the policy PPO begins from (saved in the checkpoint,
-    # so a resumed run is leashed to the same policy), replayed over each rollout with its own GRU state.
-    start_policy = _frozen_copy(agent.policy) if config.kl_to_start_coef > 0 else None
-    start_hidden = None
-    critic_optimizer = torch.optim.Adam(critic_parameters(agent.policy), lr=config.critic_warmup_lr,
-                                        eps=config.adam_eps)
-    generator = torch.Generator(device=device).manual_seed(config.seed + ctx.rank * RANK_SEED_STRIDE)
-    rng = np.random.default_rng(config.seed)  # the same on every rank: it draws the global minibatches
-    window: deque[EpisodeRecord] = deque(maxlen=EPISODE_WINDOW)
-    start_update, global_step, warmed = 0, 0, 0
-    if ctx.distributed:
-        _check_same_encoder(agent.encoder)  # before the resume's own encoder check: every rank raises alike
-    exists = broadcast_object(ckpt_path.exists())  # rank 0's view decides, so every rank takes one branch
-    if exists and not resume:
-        raise CheckpointError(f"{ckpt_path}: a PPO checkpoint exists; pass resume=True or use another out_dir")
-    if resume and exists:
-        start_update, global_step, warmed = _restore(ckpt_path, agent, optimizer, critic_optimizer, generator, rng,
-                                                     window, ctx.rank, start_policy)
-    broadcast_module(agent.policy)  # DD-PPO: one set of weights, kept equal by identical steps
-    preemption = _preemption(config, ctx)
+    state = _start_state(agent, config, ctx, num_updates, f"({total_steps} steps of {batch_size})")
+    _resume_or_refuse(agent, state, ckpt_path, resume, ctx)
 
     encoder_was_training = agent.encoder.training
     agent.encoder.eval()  # frozen also means no BatchNorm statistics updates
-    collector = RolloutCollector(agent, env, config.num_steps, generator)
-    collector.reset(seed=config.seed + start_update + warmed + env_seed_offset)
+    rollouts = _Rollouts(agent, env, config, state.generator, ctx, env_offset=ctx.rank * num_envs)
+    rollouts.restart(state.update + state.warmed)
     stats: dict[str, float] = {}
     finished = 0
-    bar = _progress_bar(progress and ctx.main, num_updates, start_update)
+    bar = _progress_bar(progress and ctx.main, num_updates, state.update)
     writer = writer if ctx.main else None
-
-    def collect() -> tuple[Rollout, list[EpisodeRecord]]:
-        return collector.collect() if preemption is None else preemption.collect(collector)
-
-    def save(update: int, more: bool) -> None:
-        """Checkpoint, then restart the episodes exactly as a run resumed from this checkpoint will."""
-        _save(ckpt_path, agent, optimizer, critic_optimizer, generator, rng, window, config, update, global_step,
-              warmed, ctx, start_policy)
-        if more:
-            collector.reset(seed=config.seed + update + warmed + env_seed_offset)
-
     try:
-        while start_update == 0 and warmed < config.critic_warmup_updates:
-            rollout, _ = collect()
-            gae = compute_gae(rollout.rewards, rollout.values, rollout.masks, rollout.last_value, rollout.last_mask,
-                              config.gamma, 1.0, bootstrap=rollout.bootstrap)  # Monte Carlo targets
-            warm = value_only_update(agent.policy, critic_optimizer, rollout, gae.returns, config, rng)
-            warmed += 1
-            if writer is not None:
-                writer.add_scalar("warmup/value_loss", warm["value_loss"], warmed)
-                writer.add_scalar("warmup/explained_variance", warm["explained_variance"], warmed)
-            if warmed == config.critic_warmup_updates or warmed % config.checkpoint_interval == 0:
-                save(0, more=True)
-        for update in range(start_update, num_updates):
-            set_learning_rates(optimizer, config, update, num_updates)
-
-            rollout, episodes = collect()
-            steps, episodes = _gather_rollout_counts(rollout, episodes, ctx)
-            global_step += steps
-            window.extend(episodes)
+        while state.update == 0 and state.warmed < config.critic_warmup_updates:
+            _critic_warmup(agent, state, rollouts, config, writer)
+            if state.warmed == config.critic_warmup_updates or state.warmed % config.checkpoint_interval == 0:
+                _checkpoint(ckpt_path, agent, state, config, ctx, rollouts, more=True)
+        for update in range(state.update, num_updates):
+            set_learning_rates(state.optimizer, config, update, num_updates)
+            episodes, stats = _ppo_iteration(agent, state, rollouts, config, ctx, update, ckpt_path)
             finished += len(episodes)
-
-            gae = compute_gae(
-                rollout.rewards, rollout.values, rollout.masks, rollout.last_value, rollout.last_mask,
-                config.gamma, config.gae_lambda, bootstrap=rollout.bootstrap,
-            )
-            start_log_probs = None
-            if start_policy is not None:
-                start_log_probs, start_hidden = _start_log_probs(start_policy, rollout, start_hidden)
-            stats = ppo_update(agent.policy, optimizer, rollout, gae.advantages, gae.returns, config, rng,
-                               start_log_probs)
-            _check_finite(stats, update + 1, ckpt_path)
-
-            episode_means = _episode_means(window)
-            if writer is not None:
-                _log(writer, stats, episodes, episode_means, global_step)
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(ret=f"{episode_means['episode_return']:.2f}", kl=f"{stats['approx_kl']:.4f}")
-            if (update + 1) % config.checkpoint_interval == 0 or update + 1 == num_updates:
-                save(update + 1, more=update + 1 < num_updates)
-            if callback is not None and ((callback_every and (update + 1) % callback_every == 0)
-                                         or update + 1 == num_updates):
-                callback(update + 1, global_step)
+            _report(writer, bar, stats, episodes, state)
+            state.update = update + 1
+            if state.update % config.checkpoint_interval == 0 or state.update == num_updates:
+                _checkpoint(ckpt_path, agent, state, config, ctx, rollouts, more=state.update < num_updates)
+            if callback is not None and ((callback_every and state.update % callback_every == 0)
+                                         or state.update == num_updates):
+                callback(state.update, state.global_step)
     finally:
         agent.encoder.train(encoder_was_training)
         if bar is not None:
             bar.close()
-    return {
-        "updates": num_updates,
-        "warmup_updates": warmed,
-        "global_step": global_step,
-        "checkpoint": str(ckpt_path),
-        "episodes": finished,
-        **_episode_means(window),
-        "stats": stats,
-    }
+    return {"updates": num_updates, "warmup_updates": state.warmed, "global_step": state.global_step,
+            "checkpoint": str(ckpt_path), "episodes": finished, **_episode_means(state.window), "stats": stats}
+
+
+def _start_state(agent: Agent, config: PPOConfig, ctx: DistContext, num_updates: int, run: str) -> _TrainState:
+    """A fresh run's optimisers, sampler, minibatch RNG and (with the KL leash) frozen start policy."""
+    optimizer = make_optimizer(agent.policy, config)
+    if config.actor_warmup_updates > num_updates:
+        raise ValueError(f"actor_warmup_updates = {config.actor_warmup_updates} is longer than the run's "
+                         f"{num_updates} updates {run}")
+    # The start policy, for the KL leash: a frozen copy of the policy PPO begins from (saved in the checkpoint,
+    # so a resumed run is leashed to the same policy), replayed over each rollout with its own GRU state.
+    start_policy = _frozen_copy(agent.policy) if config.kl_to_start_coef > 0 else None
+    critic_optimizer = torch.optim.Adam(critic_parameters(agent.policy), lr=config.critic_warmup_lr,
+                                        eps=config.adam_eps)
+    generator = torch.Generator(device=agent.policy.actor.weight.device).manual_seed(
+        config.seed + ctx.rank * RANK_SEED_STRIDE)
+    return _TrainState(optimizer, critic_optimizer, generator, np.random.default_rng(config.seed), start_policy)
+
+
+def _resume_or_refuse(agent: Agent, state: _TrainState, path: Path, resume: bool, ctx: DistContext) -> None:
+    """Continue from ``path`` (with ``resume``), refuse to overwrite it (without), then hand every rank
+    rank 0's policy (DD-PPO: one set of weights, kept equal by identical steps)."""
+    if ctx.distributed:
+        _check_same_encoder(agent.encoder)  # before the resume's own encoder check: every rank raises alike
+    exists = broadcast_object(path.exists())  # rank 0's view decides, so every rank takes one branch
+    if exists and not resume:
+        raise CheckpointError(f"{path}: a PPO checkpoint exists; pass resume=True or use another out_dir")
+    if resume and exists:
+        _restore(path, agent, state, ctx.rank)
+    broadcast_module(agent.policy)
+
+
+class _Rollouts:
+    """The rollout collector with this rank's env seeds and, under torchrun, DD-PPO's straggler preemption."""
+
+    def __init__(self, agent: Agent, env: VecEnv | Sequence[VecEnv], config: PPOConfig, generator: torch.Generator,
+                 ctx: DistContext, env_offset: int) -> None:
+        self.preemption = _preemption(config, ctx)
+        self.collector = RolloutCollector(agent, env, config.num_steps, generator)
+        self.seed = config.seed + env_offset  # rank r's envs are the global envs r * n .. r * n + n - 1
+
+    def restart(self, offset: int) -> None:
+        """Restart every env's episode, seeded ``seed + offset`` (what a resume from here does too)."""
+        self.collector.reset(seed=self.seed + offset)
+
+    def collect(self) -> tuple[Rollout, list[EpisodeRecord]]:
+        return self.collector.collect() if self.preemption is None else self.preemption.collect(self.collector)
+
+
+def _critic_warmup(agent: Agent, state: _TrainState, rollouts: _Rollouts, config: PPOConfig,
+                   writer: SummaryWriter | None) -> None:
+    """One value-only update on Monte Carlo targets (module docstring, critic warm-up)."""
+    rollout, _ = rollouts.collect()
+    gae = compute_gae(rollout.rewards, rollout.values, rollout.masks, rollout.last_value, rollout.last_mask,
+                      config.gamma, 1.0, bootstrap=rollout.bootstrap)
+    warm = value_only_update(agent.policy, state.critic_optimizer, rollout, gae.returns, config, state.rng)
+    state.warmed += 1
+    if writer is not None:
+        writer.add_scalar("warmup/value_loss", warm["value_loss"], state.warmed)
+        writer.add_scalar("warmup/explained_variance", warm["explained_variance"], state.warmed)
+
+
+def _ppo_iteration(agent: Agent, state: _TrainState, rollouts: _Rollouts, config: PPOConfig, ctx: DistContext,
+                   update: int, ckpt_path: Path) -> tuple[list[EpisodeRecord], dict[str, float]]:
+    """One PPO update: a rollout (every rank's counted), GAE, the KL leash's start log-probabilities and the
+    epochs; the episodes finished (every rank's) and the update's statistics."""
+    rollout, episodes = rollouts.collect()
+    steps, episodes = _gather_rollout_counts(rollout, episodes, ctx)
+    state.global_step += steps
+    state.window.extend(episodes)
+    gae = compute_gae(rollout.rewards, rollout.values, rollout.masks, rollout.last_value, rollout.last_mask,
+                      config.gamma, config.gae_lambda, bootstrap=rollout.bootstrap)
+    start_log_probs = None
+    if state.start_policy is not None:
+        start_log_probs, state.start_hidden = _start_log_probs(state.start_policy, rollout, state.start_hidden)
+    stats = ppo_update(agent.policy, state.optimizer, rollout, gae.advantages, gae.returns, config, state.rng,
+                       start_log_probs)
+    _check_finite(stats, update + 1, ckpt_path)
+    return episodes, stats
+
+
+def _report(writer: SummaryWriter | None, bar: Any, stats: dict[str, float], episodes: list[EpisodeRecord],
+            state: _TrainState) -> None:
+    """TensorBoard scalars and the progress bar after an update."""
+    episode_means = _episode_means(state.window)
+    if writer is not None:
+        _log(writer, stats, episodes, episode_means, state.global_step)
+    if bar is not None:
+        bar.update(1)
+        bar.set_postfix(ret=f"{episode_means['episode_return']:.2f}", kl=f"{stats['approx_kl']:.4f}")
+
+
+def _checkpoint(path: Path, agent: Agent, state: _TrainState, config: PPOConfig, ctx: DistContext,
+                rollouts: _Rollouts, more: bool) -> None:
+    """Checkpoint, then (``more`` updates to come) restart the episodes exactly as a run resumed from this
+    checkpoint will."""
+    _save(path, agent, state, config, ctx)
+    if more:
+        rollouts.restart(state.update + state.warmed)
 
 
 def _check_finite(stats: dict[str, float], update: int, ckpt_path: Path) -> None:
@@ -347,25 +398,11 @@ def _encoder_digest(encoder: nn.Module) -> str:
     return digest.hexdigest()
 
 
-def _save(
-    path: Path,
-    agent: Agent,
-    optimizer: torch.optim.Optimizer,
-    critic_optimizer: torch.optim.Optimizer,
-    generator: torch.Generator,
-    rng: np.random.Generator,
-    window: deque[EpisodeRecord],
-    config: PPOConfig,
-    update: int,
-    global_step: int,
-    warmed: int,
-    ctx: DistContext,
-    start_policy: nn.Module | None = None,
-) -> None:
+def _save(path: Path, agent: Agent, state: _TrainState, config: PPOConfig, ctx: DistContext) -> None:
     """Rank 0 writes the checkpoint, with every rank's sampling-generator state; the others wait for it."""
     rank_states: list[Any] = [None] * ctx.world_size
     if ctx.distributed:
-        torch.distributed.all_gather_object(rank_states, generator.get_state())
+        torch.distributed.all_gather_object(rank_states, state.generator.get_state())
     if not ctx.main:
         barrier()
         return
@@ -374,69 +411,60 @@ def _save(
         path,
         {
             "kind": "ppo",
-            "update": update,
-            "global_step": global_step,
+            "update": state.update,
+            "global_step": state.global_step,
             "policy": agent.policy.state_dict(),
-            "optimizer": optimizer.state_dict(),
-            "critic_optimizer": critic_optimizer.state_dict(),
-            "warmup_updates": warmed,
-            "torch_rng": generator.get_state(),
-            "numpy_rng": rng.bit_generator.state,
-            "episodes": [list(e) for e in window],
+            "optimizer": state.optimizer.state_dict(),
+            "critic_optimizer": state.critic_optimizer.state_dict(),
+            "warmup_updates": state.warmed,
+            "torch_rng": state.generator.get_state(),
+            "numpy_rng": state.rng.bit_generator.state,
+            "episodes": [list(e) for e in state.window],
             "encoder_digest": _encoder_digest(agent.encoder),
             "config": to_dict(config),
-            **({"start_policy": start_policy.state_dict()} if start_policy is not None else {}),
+            **({"start_policy": state.start_policy.state_dict()} if state.start_policy is not None else {}),
             **extra,
         },
     )
     barrier()
 
 
-def _restore(
-    path: Path,
-    agent: Agent,
-    optimizer: torch.optim.Optimizer,
-    critic_optimizer: torch.optim.Optimizer,
-    generator: torch.Generator,
-    rng: np.random.Generator,
-    window: deque[EpisodeRecord],
-    rank: int = 0,
-    start_policy: nn.Module | None = None,
-) -> tuple[int, int, int]:
-    """Load a :func:`_save` checkpoint into the given objects; returns ``(update, global_step, warm-ups)``.
+def _restore(path: Path, agent: Agent, state: _TrainState, rank: int = 0) -> None:
+    """Load a :func:`_save` checkpoint into ``agent`` and ``state`` (update and step counters, warm-ups,
+    optimisers, RNGs, episode window, start policy).
 
     Rank ``r > 0`` takes its own sampling-generator state where the checkpoint has one (saved at the same
     or a larger world size), else a fresh stream of its own."""
-    state = load_checkpoint(path)
-    if state.get("kind") != "ppo":
-        raise CheckpointError(f"{path}: not a PPO checkpoint (kind={state.get('kind')!r})")
-    if state["encoder_digest"] != _encoder_digest(agent.encoder):
+    saved = load_checkpoint(path)
+    if saved.get("kind") != "ppo":
+        raise CheckpointError(f"{path}: not a PPO checkpoint (kind={saved.get('kind')!r})")
+    if saved["encoder_digest"] != _encoder_digest(agent.encoder):
         raise CheckpointError(f"{path}: saved with a different frozen encoder; resume with the same encoder weights")
     try:
-        agent.policy.load_state_dict(state["policy"])
-        optimizer.load_state_dict(state["optimizer"])
-        if "critic_optimizer" in state:
-            critic_optimizer.load_state_dict(state["critic_optimizer"])
+        agent.policy.load_state_dict(saved["policy"])
+        state.optimizer.load_state_dict(saved["optimizer"])
+        if "critic_optimizer" in saved:
+            state.critic_optimizer.load_state_dict(saved["critic_optimizer"])
     except (RuntimeError, ValueError, KeyError) as err:
         first = str(err).strip().splitlines()[0]
         raise CheckpointError(f"{path}: does not match this policy ({first})") from None
-    if start_policy is not None:
-        if "start_policy" not in state:
+    if state.start_policy is not None:
+        if "start_policy" not in saved:
             raise CheckpointError(f"{path}: saved without the KL leash's start policy (kl_to_start_coef was 0); "
                                   "resume with the same config or delete the folder's ppo/ to start over")
-        start_policy.load_state_dict(state["start_policy"])
-    update, warmed = int(state["update"]), int(state.get("warmup_updates", 0))
-    rank_states = state.get("torch_rng_ranks") or []
+        state.start_policy.load_state_dict(saved["start_policy"])
+    state.update, state.warmed = int(saved["update"]), int(saved.get("warmup_updates", 0))
+    rank_states = saved.get("torch_rng_ranks") or []
     if rank == 0:
-        generator.set_state(state["torch_rng"])
+        state.generator.set_state(saved["torch_rng"])
     elif rank < len(rank_states):
-        generator.set_state(rank_states[rank])
+        state.generator.set_state(rank_states[rank])
     else:
-        seed = int(state["config"].get("seed", 0)) + rank * RANK_SEED_STRIDE + update + warmed
-        generator.manual_seed(seed)
-    rng.bit_generator.state = state["numpy_rng"]
-    window.extend(EpisodeRecord(*row) for row in state["episodes"])
-    return update, int(state["global_step"]), warmed
+        seed = int(saved["config"].get("seed", 0)) + rank * RANK_SEED_STRIDE + state.update + state.warmed
+        state.generator.manual_seed(seed)
+    state.rng.bit_generator.state = saved["numpy_rng"]
+    state.window.extend(EpisodeRecord(*row) for row in saved["episodes"])
+    state.global_step = int(saved["global_step"])
 
 
 def _progress_bar(enabled: bool, total: int, initial: int) -> Any:

@@ -38,7 +38,7 @@ from autonav.errors import AutonavError, CheckpointError
 from autonav.retrain.agent import check_weights
 from autonav.search_space import Architecture, architecture_from_dict, architecture_to_dict, build_encoder
 from autonav.topological.agent import TopologicalAgent
-from autonav.topological.localization import LocalizationNet
+from autonav.topological.localization import build_localization_net
 from autonav.topological.navigation import NavigationConfig, TopologicalPolicy
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
 
@@ -98,7 +98,7 @@ def build_agent(vis_arch: Architecture, loc_arch: Architecture | None, feature_d
     localization = None
     if use_memory:
         assert loc_arch is not None
-        localization = LocalizationNet(build_encoder(loc_arch, feature_dim), feature_dim, embed_dim, loc_hidden)
+        localization = build_localization_net(loc_arch, feature_dim, embed_dim, loc_hidden)
     policy = TopologicalPolicy(feature_dim, embed_dim if use_memory else 0, capacity, num_actions, navigation)
     return TopologicalAgent(build_encoder(vis_arch, feature_dim), localization, policy, threshold)
 

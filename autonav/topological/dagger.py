@@ -219,7 +219,7 @@ def _shard_whole(path: Path) -> bool:
 
 def collect_round(
     data_dir: Path, config: TopologicalDaggerConfig, spec: RolloutSpec, collector_path: Path, digest: str,
-    sim: SimConfig, progress: Callable[[int, int], None] | None = None,
+    sim: SimConfig, progress: bool | Callable[[int, int], None] | None = None,
 ) -> Path:
     """Collect (or finish collecting) one round into ``data_dir``; refuse data another policy collected
     (:func:`autonav.retrain.rounds.collect_round_shards`)."""
@@ -229,7 +229,8 @@ def collect_round(
     def jobs() -> list[ShardJob]:
         seeds = scene_seeds("train", config.scenes)
         scene_of = [int(seeds[k * len(seeds) // config.demos]) for k in range(config.demos)]  # scene-major blocks
-        return [ShardJob(str(data_dir / f"shard_{n:05d}.pt"), list(range(lo, min(lo + ROLLOUTS_PER_SHARD, config.demos))),
+        return [ShardJob(str(data_dir / f"shard_{n:05d}.pt"),
+                         list(range(lo, min(lo + ROLLOUTS_PER_SHARD, config.demos))),
                          scene_of[lo:lo + ROLLOUTS_PER_SHARD], str(collector_path), digest, spec, to_dict(sim))
                 for n, lo in enumerate(range(0, config.demos, ROLLOUTS_PER_SHARD))]
 

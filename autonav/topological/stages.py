@@ -47,6 +47,7 @@ from autonav.envs import ImageNavEnv
 from autonav.errors import ConfigError
 from autonav.experiment import ExperimentConfig
 from autonav.policy import IN_CHANNELS
+from autonav.retrain import rounds
 from autonav.retrain.shared import (
     RETRAIN_TOPOLOGICAL,
     RetrainOutcome,
@@ -60,6 +61,7 @@ from autonav.retrain.shared import (
 from autonav.search_space import Architecture, architecture_to_dict, baseline_architecture
 from autonav.sim.agent import NUM_ACTIONS
 from autonav.sim.simulator import SimConfig
+from autonav.topological import dagger
 from autonav.topological.agent import TopologicalAgent
 from autonav.topological.checkpoint import (
     TopologicalCheckpoint,
@@ -69,7 +71,7 @@ from autonav.topological.checkpoint import (
 )
 from autonav.topological.config import STAGES
 from autonav.topological.evaluate import evaluate_topological
-from autonav.topological.localization import HIDDEN_DIM
+from autonav.topological.localization import HIDDEN_DIM, build_localization_net
 from autonav.utils.checkpoint import atomic_write_json, load_checkpoint
 from autonav.utils.json_data import json_plain, json_safe
 from autonav.utils.staged_run import Need, Stage, parse_stage_names
@@ -188,12 +190,8 @@ class TopologicalRetrain(StagedRetrain[TopologicalCheckpoint]):
         return {"adopted_from": str(source)}
 
     def _localization(self) -> Any:
-        from autonav.search_space import build_encoder
-        from autonav.topological.localization import LocalizationNet
-
         assert self.loc_arch is not None
-        return LocalizationNet(build_encoder(self.loc_arch, self.feature_dim), self.feature_dim,
-                               self.topo.localization.embed_dim)
+        return build_localization_net(self.loc_arch, self.feature_dim, self.topo.localization.embed_dim)
 
     def stage_loc(self) -> dict[str, Any]:
         """F_CNN + F_Loc on triplets of ``train`` scenes; scored on ``val`` triplets (``loc/eval.json``)."""
@@ -303,11 +301,7 @@ class TopologicalRetrain(StagedRetrain[TopologicalCheckpoint]):
     def record_at(self, record: TopologicalCheckpoint, stage: str, provenance: dict[str, Any]) -> TopologicalCheckpoint:
         return checkpoint_of(record.agent, self.arch, self.loc_arch, self.config, stage, provenance)
 
-    def save(self, path: Path, record: TopologicalCheckpoint) -> None:
-        save_topological_agent(path, record)
-
-    def load(self, path: Path) -> TopologicalCheckpoint:
-        return load_topological_agent(path)
+    save, load = staticmethod(save_topological_agent), staticmethod(load_topological_agent)
 
     def started(self, record: TopologicalCheckpoint, stage: str, path: Path) -> TopologicalCheckpoint:
         if stage == "ppo":
@@ -329,33 +323,22 @@ class TopologicalRetrain(StagedRetrain[TopologicalCheckpoint]):
 
     def dagger_round(self, record: TopologicalCheckpoint, round_index: int, beta: float, folder: Path,
                      finished: bool) -> list:
-        """Multi-goal mixture rollouts labelled by the shortest-path expert (:func:`autonav.topological.dagger.rollout`)."""
-        from autonav.retrain.rounds import save_collector
-        from autonav.topological import dagger
-
+        """Multi-goal mixture rollouts labelled by the shortest-path expert (:func:`.dagger.rollout`)."""
         if not finished:
             cfg, agent = self.topo.dagger, record.agent
             folder.mkdir(parents=True, exist_ok=True)
             collector = folder / "collector.pt"
-            digest = save_collector(collector, dagger.agent_digest(agent),
+            digest = rounds.save_collector(collector, dagger.agent_digest(agent),
                                     lambda path: dagger.agent_digest(load_topological_agent(path).agent),
                                     lambda path: save_topological_agent(
                                         path, self.record_at(record, "dagger", {"round": round_index})))
             spec = dagger.RolloutSpec(round_index, beta, self.seed, cfg.goals_per_demo, tuple(cfg.bands),
                                       self.topo.demos.stop_distance, self.topo.task.success_distance,
                                       cfg.max_steps_per_goal, cfg.temperature)
-            dagger.collect_round(folder / "data", cfg, spec, collector, digest, self.config.sim)
+            dagger.collect_round(folder / "data", cfg, spec, collector, digest, self.config.sim, self.progress)
         return dagger.load_round(folder / "data")
 
-    def aggregate(self, sets: list[Any]) -> list:
-        from autonav.topological.dagger import aggregate
-
-        return aggregate(sets)
-
-    def round_outcomes(self, data: Path) -> dict[str, float]:
-        from autonav.topological.dagger import round_outcomes
-
-        return round_outcomes(data)
+    aggregate, round_outcomes = staticmethod(dagger.aggregate), staticmethod(dagger.round_outcomes)
 
     # -- PPO (:func:`autonav.retrain.shared.run_ppo_stage`) ----------------------------------------------
     def ppo_trainee(self, record: TopologicalCheckpoint) -> Any:
