@@ -304,6 +304,71 @@ def _fair_step(learner: _Learner, batch: PairBatch) -> dict[str, float]:
     return logged
 
 
+@dataclass
+class _Stage1Run:
+    """The parts of one :func:`train_auxiliary` run the loop hands back and forth: what its checkpoint holds
+    (:meth:`state`, :meth:`load`) and its periodic evaluation (:meth:`evaluate`)."""
+
+    learner: _Learner
+    data: FrameShards
+    stream: Any
+    kind: str
+    """``supernet`` or ``encoder``: the checkpoint's kind."""
+    out_dir: Path
+    eval_shards: FrameShards | None = None
+    mean_depth: float = float("nan")
+    """The training frames' mean depth, the evaluation's constant-depth baseline."""
+    writer: Any = None
+    evaluations: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.out_dir / CHECKPOINT
+
+    def state(self) -> dict[str, Any]:
+        learner = self.learner
+        return {"config": to_dict(learner.config), "data_frames": self.data.num_frames,
+                "model": learner.model.state_dict(), "heads": learner.heads.state_dict(),
+                "optimizer": learner.optimizer.state_dict(), "rng": _rng_state(learner.generator),
+                "stream": self.stream.state_dict(), "evaluations": self.evaluations}
+
+    def load(self, state: dict[str, Any]) -> None:
+        learner, path = self.learner, self.checkpoint
+        _check_resume(state, learner.config, self.data, path)
+        _load_into(learner.model, state["model"], self.kind, path)
+        _load_into(learner.heads, state["heads"], "heads", path)
+        try:
+            learner.optimizer.load_state_dict(state["optimizer"])
+        except (ValueError, KeyError) as err:
+            raise CheckpointError(f"{path}: optimiser state does not match ({err})") from None
+        self.stream.load_state_dict(state["stream"])
+        _set_rng_state(state["rng"], learner.generator)
+        self.evaluations[:] = state.get("evaluations", [])
+
+    def evaluate(self, iteration: int) -> dict[str, float]:
+        """Metrics and a PNG grid per evaluated path; recorded here (``evaluations``), so the loop logs nothing."""
+        assert self.eval_shards is not None
+        learner, config, main = self.learner, self.learner.config, context().main
+        archs: list[list[int] | None] = [None]
+        if learner.supernet:
+            # the same paths at every evaluation, drawn from their own seed, not from the training RNG
+            archs = list(distinct_paths(learner.model, max(1, config.eval_paths), config.seed + 1_000_003))
+        for j, arch in enumerate(archs):
+            metrics = evaluate_auxiliary(
+                learner.model, learner.heads, self.eval_shards, mean_depth=self.mean_depth, arch=arch,
+                max_frames=config.eval_frames, calibration=self.data if learner.supernet else None,
+                calibration_batches=config.bn_calibration_batches, calibration_batch_size=config.batch_size,
+                grid_path=self.out_dir / "eval" / f"grid_{iteration:07d}_{j}.png" if main else None,
+                grid_frames=config.grid_frames, mask_collisions=config.mask_collisions, seed=config.seed)
+            self.evaluations.append({"iteration": iteration, "model": self.kind, "arch": arch, **metrics})
+            if self.writer is not None:
+                for name, value in metrics.items():
+                    self.writer.add_scalar(f"eval{j}/{name}", value, iteration)
+        if main:
+            atomic_write_json(self.out_dir / "eval" / "metrics.json", self.evaluations)
+        return {}
+
+
 def train_auxiliary(
     encoder_or_supernet: nn.Module,
     config: AuxiliaryConfig,
@@ -351,76 +416,39 @@ def train_auxiliary(
     generator = torch.Generator().manual_seed(config.seed)
     stream = pair_stream(data, config.batch_size, config.seed, buffer_shards=config.buffer_shards)
     learner = _Learner(model, heads, params, optimizer, generator, config, precision, device, supernet)
-    evaluations: list[dict[str, Any]] = []
-    ckpt_path = out_dir / CHECKPOINT
-    loop = TrainingLoop(kind, ckpt_path, config.iterations, log_every=config.log_every,
+    run = _Stage1Run(learner, data, stream, kind, out_dir, eval_shards)
+    loop = TrainingLoop(kind, run.checkpoint, config.iterations, log_every=config.log_every,
                         checkpoint_every=config.checkpoint_every, validate_every=config.eval_every, prefix="loss",
                         progress=config.progress, desc=f"aux {kind}", main=dist.main)
-
-    def load(state: dict[str, Any]) -> None:
-        _check_resume(state, config, data, ckpt_path)
-        _load_into(model, state["model"], kind, ckpt_path)
-        _load_into(heads, state["heads"], "heads", ckpt_path)
-        try:
-            optimizer.load_state_dict(state["optimizer"])
-        except (ValueError, KeyError) as err:
-            raise CheckpointError(f"{ckpt_path}: optimiser state does not match ({err})") from None
-        stream.load_state_dict(state["stream"])
-        _set_rng_state(state["rng"], generator)
-        evaluations[:] = state.get("evaluations", [])
-
     if resume:
-        loop.resume(load)
+        loop.resume(run.load)
     broadcast_module(model, heads)  # every rank starts from rank 0's weights (a no-op for one process)
-    mean_depth = training_mean_depth(data) if eval_shards is not None else float("nan")
-
-    def state() -> dict[str, Any]:
-        return {"config": to_dict(config), "data_frames": data.num_frames, "model": model.state_dict(),
-                "heads": heads.state_dict(), "optimizer": optimizer.state_dict(), "rng": _rng_state(generator),
-                "stream": stream.state_dict(), "evaluations": evaluations}
-
-    def evaluate(iteration: int) -> dict[str, float]:
-        """Metrics and a PNG grid per evaluated path; recorded here (``evaluations``), so the loop logs nothing."""
-        assert eval_shards is not None
-        archs: list[list[int] | None] = [None]
-        if supernet:
-            # the same paths at every evaluation, drawn from their own seed, not from the training RNG
-            archs = list(distinct_paths(model, max(1, config.eval_paths), config.seed + 1_000_003))
-        for j, arch in enumerate(archs):
-            metrics = evaluate_auxiliary(
-                model, heads, eval_shards, mean_depth=mean_depth, arch=arch, max_frames=config.eval_frames,
-                calibration=data if supernet else None, calibration_batches=config.bn_calibration_batches,
-                calibration_batch_size=config.batch_size,
-                grid_path=out_dir / "eval" / f"grid_{iteration:07d}_{j}.png" if dist.main else None,
-                grid_frames=config.grid_frames,
-                mask_collisions=config.mask_collisions, seed=config.seed)
-            entry = {"iteration": iteration, "model": kind, "arch": arch, **metrics}
-            evaluations.append(entry)
-            if writer is not None:
-                for name, value in metrics.items():
-                    writer.add_scalar(f"eval{j}/{name}", value, iteration)
-        if dist.main:
-            atomic_write_json(out_dir / "eval" / "metrics.json", evaluations)
-        return {}
-
-    writer = loop.writer = (SummaryWriter(str(out_dir / "tb"), purge_step=loop.iteration or None) if dist.main
-                            else None)
+    if eval_shards is not None:
+        run.mean_depth = training_mean_depth(data)
+    run.writer = loop.writer = (SummaryWriter(str(out_dir / "tb"), purge_step=loop.iteration or None) if dist.main
+                                else None)
     try:
-        loop.run(lambda: _step(learner, stream, far, dist), state, None if eval_shards is None else evaluate, callback)
+        loop.run(lambda: _step(learner, stream, far, dist), run.state, None if eval_shards is None else run.evaluate,
+                 callback)
     finally:
-        if writer is not None:
-            writer.close()
-
-    encoder_path = out_dir / "encoder.pt"
-    heads_path = out_dir / "heads.pt"
-    meta = {"kind": kind, "iterations": config.iterations, "config": to_dict(config), "precision": precision}
-    if dist.main:
-        save_checkpoint(encoder_path, {"model": model.state_dict(), **meta})
-        save_checkpoint(heads_path, {"heads": heads.state_dict(), "tasks": heads.tasks, **meta})
-    barrier()  # every rank returns once rank 0's files are there
+        if run.writer is not None:
+            run.writer.close()
+    encoder_path, heads_path = _save_outputs(run, precision)
     return AuxiliaryResult(
-        model=model, heads=heads, iterations=config.iterations, out_dir=out_dir, checkpoint=ckpt_path,
+        model=model, heads=heads, iterations=config.iterations, out_dir=out_dir, checkpoint=run.checkpoint,
         precision=precision,
         encoder_path=encoder_path, heads_path=heads_path,
-        losses=loop.last, history=loop.history, evaluations=evaluations,
+        losses=loop.last, history=loop.history, evaluations=run.evaluations,
     )
+
+
+def _save_outputs(run: _Stage1Run, precision: str) -> tuple[Path, Path]:
+    """Rank 0 writes the trained encoder (or supernet) and heads; every rank returns once they are there."""
+    learner, config = run.learner, run.learner.config
+    encoder_path, heads_path = run.out_dir / "encoder.pt", run.out_dir / "heads.pt"
+    meta = {"kind": run.kind, "iterations": config.iterations, "config": to_dict(config), "precision": precision}
+    if context().main:
+        save_checkpoint(encoder_path, {"model": learner.model.state_dict(), **meta})
+        save_checkpoint(heads_path, {"heads": learner.heads.state_dict(), "tasks": learner.heads.tasks, **meta})
+    barrier()
+    return encoder_path, heads_path
