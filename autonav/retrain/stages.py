@@ -127,9 +127,9 @@ class Retrain(StagedRetrain[TrainedAgent]):
     def __init__(self, arch: Architecture, config: ExperimentConfig, out_dir: str | Path, *, blind: bool = False,
                  inherit_supernet: str | Path | None = None, data_dir: str | Path | None = None,
                  progress: bool = True) -> None:
+        super().__init__(arch, config, out_dir, data_dir, progress, task_config(config.sim, config.retrain))
         if blind and inherit_supernet is not None:
             raise ConfigError("--blind and --inherit-supernet exclude each other (a blind agent ignores its encoder)")
-        super().__init__(arch, config, out_dir, data_dir, progress, task_config(config.sim, config.retrain))
         self.blind = blind
         self.inherit = Path(inherit_supernet) if inherit_supernet is not None else None
 
