@@ -58,6 +58,11 @@ class TopologicalEvalOptions:
     max_nodes: str | None = option(None, "--max-nodes",
                                    "node limit N of the graph memory for this evaluation (an integer or 'inf'; "
                                    "default: as trained)")
+    stop: str | None = option(None, "--stop", "who calls STOP: 'policy' or 'goal_head' (the goal-reached head; "
+                              "default: as trained)")
+    stop_threshold: float | None = option(None, "--stop-threshold",
+                                          "STOP when the goal-reached head's probability exceeds this (0..1; "
+                                          "default: as trained)", type=float)
 
 
 def _loc_architecture(options: TopologicalRetrainOptions, sim: SimConfig) -> Architecture | None:
@@ -145,7 +150,8 @@ def evaluator(ckpt: TopologicalCheckpoint, task: TaskSpec, options: TopologicalE
               run: EvalRun) -> TopologicalEvaluation:
     from autonav.topological.cli import TopologicalEvaluation
 
-    return TopologicalEvaluation(ckpt, task, run, max_nodes=options.max_nodes)
+    return TopologicalEvaluation(ckpt, task, run, max_nodes=options.max_nodes, stop=options.stop,
+                                 stop_threshold=options.stop_threshold)
 
 
 KIND = register_agent(

@@ -22,10 +22,12 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
 from autonav.envs.imagenav import IMAGEGOAL_DEPTH_KEY, IMAGEGOAL_KEY
+from autonav.errors import ConfigError
 from autonav.policy import RGBD, observations_to_image
 from autonav.topological.localization import LocalizationNet
 from autonav.topological.memory import GraphMemory, MemorySnapshot, MemoryUpdate
@@ -38,8 +40,21 @@ def goal_images(observations: Mapping[str, Any], device: torch.device | str | No
     missing = [k for k in (IMAGEGOAL_KEY, IMAGEGOAL_DEPTH_KEY) if k not in observations]
     if missing:
         raise KeyError(f"observation {missing[0]!r} missing: the topological agent needs ImageNav with goal_depth=True")
+    check_goal_image(observations)
     return observations_to_image({"rgb": observations[IMAGEGOAL_KEY], "depth": observations[IMAGEGOAL_DEPTH_KEY]},
                                  RGBD, device)
+
+
+def check_goal_image(observations: Mapping[str, Any]) -> None:
+    """One-line :class:`ConfigError` unless the goal picture has the view's size and channels: it goes through
+    the same F_vis (and F_CNN) as the view, so it must be an image those encoders take."""
+    for goal_key, view_key in ((IMAGEGOAL_KEY, "rgb"), (IMAGEGOAL_DEPTH_KEY, "depth")):
+        if view_key not in observations:
+            continue
+        goal, view = tuple(np.shape(observations[goal_key])), tuple(np.shape(observations[view_key]))
+        if goal != view:
+            raise ConfigError(f"{goal_key}: the goal image must have the view's size and channels {list(view[-3:])} "
+                              f"(H, W, C), got {list(goal[-3:])}")
 
 
 class TopologicalAgent(nn.Module):
@@ -74,6 +89,13 @@ class TopologicalAgent(nn.Module):
         """What the last :meth:`encode_step` did to the memories (node added / localised, eviction)."""
         self._goal_feature: Tensor | None = None
         self._goal_embedding: Tensor | None = None
+        self.goal_head: nn.Module | None = None
+        """The goal-reached head (:mod:`autonav.topological.goal_head`); None: not trained."""
+        self.stop_rule = "policy"
+        """``policy`` (the policy's own STOP) or ``goal_head`` (:func:`~autonav.topological.goal_head.choose_action`)."""
+        self.stop_threshold = 0.5
+        self.last_embedding: Tensor | None = None
+        """``e_t`` of the last :meth:`encode_step` (``[B, 0]`` without memory): for the goal head and diagnostics."""
 
     @property
     def use_memory(self) -> bool:
@@ -135,7 +157,8 @@ class TopologicalAgent(nn.Module):
         if self.use_memory:
             assert self.memory is not None
             self.memory.reset(starts)
-            self.last_update = self.memory.update(self.embeddings(images), self._similarity)
+            self.last_embedding = self.embeddings(images)
+            self.last_update = self.memory.update(self.last_embedding, self._similarity)
             snapshot = self.memory.snapshot()
         return features, self.policy.pack_context(self._goal_feature, self._goal_embedding, snapshot)
 
@@ -156,10 +179,14 @@ class TopologicalAgent(nn.Module):
             snapshot = trial.snapshot()
         return features, self.policy.pack_context(self._goal_feature[idx], self._goal_embedding[idx], snapshot)
 
+    def goal_codes(self) -> tuple[Tensor | None, Tensor | None]:
+        """``(s_goal, e_goal)`` of the running episodes (None before the first :meth:`encode_step`)."""
+        return self._goal_feature, self._goal_embedding
+
     def reset_memory(self) -> None:
         """Forget every env's state (the next ``encode_step`` starts all episodes afresh)."""
-        self.memory, self.last_update = None, None
+        self.memory, self.last_update, self.last_embedding = None, None, None
         self._goal_feature, self._goal_embedding = None, None
 
 
-__all__ = ["TopologicalAgent", "goal_images"]
+__all__ = ["TopologicalAgent", "check_goal_image", "goal_images"]

@@ -11,6 +11,8 @@ One atomic ``torch.save`` of plain data and tensors (``torch.load(..., weights_o
     threshold                epsilon of TM-Eq. 1
     navigation               the NavigationConfig fields
     vis, loc, policy         state dicts
+    goal_head                optional: the goal-reached head's ``hidden_dim`` and ``state``, the STOP rule
+                             (``stop``: policy / goal_head) and its ``threshold``; None or absent: no head
     stage                    "il", "dagger" or "ppo"
     config                   the agent's task spec (:class:`~autonav.envs.task.TaskSpec` as plain data: the
                              ImageNav env, step limit, reward, success distance and bands `autonav eval`
@@ -121,8 +123,36 @@ def save_topological_agent(path: str | Path, ckpt: TopologicalCheckpoint) -> Non
         "vis": agent.encoder["vis"].state_dict(),
         "loc": loc.state_dict() if loc is not None else None,
         "policy": agent.policy.state_dict(),
+        "goal_head": goal_head_state(agent),
         "stage": ckpt.stage, "config": task.to_dict(), "provenance": ckpt.provenance,
     })
+
+
+def goal_head_state(agent: TopologicalAgent) -> dict[str, Any] | None:
+    """``agent.pt``'s optional ``goal_head`` entry: the head's width and weights and the STOP rule (None: no head)."""
+    head = agent.goal_head
+    if head is None:
+        return None
+    return {"hidden_dim": int(head.hidden_dim), "state": head.state_dict(), "stop": agent.stop_rule,
+            "threshold": float(agent.stop_threshold)}
+
+
+def load_goal_head(agent: TopologicalAgent, entry: Any, where: str) -> None:
+    """Rebuild ``agent.goal_head`` and the STOP rule from :func:`goal_head_state`'s entry (absent: none)."""
+    from autonav.topological.goal_head import STOP_RULES, GoalHead
+
+    if entry is None:
+        return
+    try:
+        head = GoalHead(agent.policy.feature_dim, agent.policy.embed_dim, int(entry["hidden_dim"]))
+        rule, threshold = str(entry["stop"]), float(entry["threshold"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise CheckpointError(f"{where}: goal_head: cannot rebuild the goal-reached head ({err})") from None
+    if rule not in STOP_RULES:
+        raise CheckpointError(f"{where}: goal_head.stop: expected one of {list(STOP_RULES)}, got {rule!r}")
+    check_weights(head, entry.get("state") or {}, "goal-reached head", where)
+    agent.goal_head = head.requires_grad_(False).eval()
+    agent.stop_rule, agent.stop_threshold = rule, threshold
 
 
 def is_topological_checkpoint(state: dict[str, Any]) -> bool:
@@ -162,6 +192,7 @@ def load_topological_agent(path: str | Path, state: dict[str, Any] | None = None
     if agent.localization is not None:
         check_weights(agent.localization, state["loc"] or {}, "localisation network", where)
     check_weights(agent.policy, state["policy"], "navigation policy", where)
+    load_goal_head(agent, state.get("goal_head"), where)
     agent.encoder.requires_grad_(False)
     agent.eval()
     return TopologicalCheckpoint(agent=agent, vis_arch=vis_arch, loc_arch=loc_arch,

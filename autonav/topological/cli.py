@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from autonav.errors import ConfigError
+from autonav.errors import CheckpointError, ConfigError
 from autonav.episodes import Episode
 
 if TYPE_CHECKING:
@@ -47,9 +47,13 @@ class TopologicalEvaluation:
     """
 
     def __init__(self, ckpt: TopologicalCheckpoint, task: TaskSpec, run: EvalRun,
-                 max_nodes: str | None = None) -> None:
+                 max_nodes: str | None = None, stop: str | None = None, stop_threshold: float | None = None) -> None:
+        from autonav.topological.checkpoint import TopologicalCheckpoint
         from autonav.topological.evaluate import with_capacity
 
+        if not isinstance(ckpt, TopologicalCheckpoint):
+            raise CheckpointError(f"{run.checkpoint}: the topological evaluator needs a topological agent, got "
+                                  f"{type(ckpt).__name__} (another agent kind's checkpoint)")
         self.ckpt, self.task, self.run_settings = ckpt, task, run
         self.deterministic = run.deterministic is not False  # argmax unless --sampled
         self.mode = "deterministic" if self.deterministic else "sampled"
@@ -59,6 +63,8 @@ class TopologicalEvaluation:
             if not agent.use_memory:
                 raise ConfigError("--max-nodes: the memory-less agent has no graph memory")
             agent = with_capacity(agent, capacity)
+        if stop is not None or stop_threshold is not None:
+            agent = with_stop_rule(agent, stop, stop_threshold)
         self.agent = agent
         self.label = f"{ckpt.vis_arch.to_string()} {'memory' if agent.use_memory else 'no memory'} ({ckpt.stage})"
 
@@ -89,7 +95,8 @@ class TopologicalEvaluation:
         return {"memory": agent.use_memory, "arch_string": ckpt.vis_arch.to_string(),
                 "loc_arch_string": ckpt.loc_arch.to_string() if ckpt.loc_arch else None, "stage": ckpt.stage,
                 "max_nodes": agent.policy.capacity if agent.use_memory else 0, "threshold": agent.threshold,
-                "mode": self.mode, "nodes": node_statistics(result.records)}
+                "mode": self.mode, "nodes": node_statistics(result.records), "stop": agent.stop_rule,
+                "failures": failure_report(result.records)}
 
     def console(self, result: EvalResult, num_episodes: int, seconds: float, load: Any) -> tuple[str, list[str]]:
         from autonav.topological.evaluate import node_statistics
@@ -97,12 +104,47 @@ class TopologicalEvaluation:
         run = self.run_settings
         first = (f"{self.label}: {num_episodes} {run.split} ImageNav episodes, {self.mode} actions, {seconds:.1f} s "
                  f"with {run.workers} workers")
+        from autonav.topological.failures import breakdown_lines, failure_breakdown
+
         nodes = node_statistics(result.records)
+        failures = breakdown_lines(failure_breakdown(result.records))
         if not nodes:
-            return first, []
+            return first, failures
         limit = self.agent.policy.capacity if self.agent.use_memory else 0
         return first, [f"nodes per episode: mean {nodes['mean_nodes']:.1f}, max {nodes['max_nodes']:.0f} "
-                       f"(limit {limit}; {nodes['mean_steps']:.0f} steps on average)"]
+                       f"(limit {limit}; {nodes['mean_steps']:.0f} steps on average)", *failures]
 
 
-__all__ = ["TopologicalEvaluation", "parse_max_nodes"]
+def with_stop_rule(agent: Any, stop: str | None, threshold: float | None) -> Any:
+    """``--stop`` / ``--stop-threshold`` applied to a copy of the agent (the loaded one is left as it is)."""
+    import copy
+
+    from autonav.topological.goal_head import STOP_RULES
+
+    if stop is not None and stop not in STOP_RULES:
+        raise ConfigError(f"--stop: expected one of {', '.join(STOP_RULES)}, got {stop!r}")
+    if threshold is not None and not 0.0 < threshold < 1.0:
+        raise ConfigError(f"--stop-threshold: expected a probability in (0, 1), got {threshold!r}")
+    if (stop == "goal_head" or threshold is not None) and agent.goal_head is None:
+        raise ConfigError("--stop goal_head: this agent has no goal-reached head (trained before it existed, or "
+                          "with topological.goal_head.iterations: 0)")
+    agent = copy.copy(agent)  # shares the modules; only the rule differs
+    if stop is not None:
+        agent.stop_rule = stop
+    if threshold is not None:
+        agent.stop_threshold = float(threshold)
+    return agent
+
+
+def failure_report(records: Sequence[Any]) -> dict[str, Any]:
+    """results.json's ``failures``: :func:`~autonav.topological.failures.failure_breakdown` plus each failed
+    episode's category (``by_episode``; the sighting columns themselves are in the per-episode rows)."""
+    from autonav.topological.failures import failure_breakdown, failure_columns
+
+    report = failure_breakdown(records)
+    if report:
+        report["by_episode"] = {r.episode_id: c for r, c in zip(records, failure_columns(records)) if c is not None}
+    return report
+
+
+__all__ = ["TopologicalEvaluation", "failure_report", "parse_max_nodes"]

@@ -21,6 +21,7 @@ from autonav.retrain.config import RetrainPPOConfig, ValidationConfig
 from autonav.sim.simulator import SimConfig
 from autonav.sim.splits import SPLITS
 from autonav.topological.demos import MultiGoalDemoConfig
+from autonav.topological.goal_head import GoalHeadConfig, check_stop_rule
 from autonav.topological.loc_train import LocalizationConfig
 from autonav.topological.memory import MemoryConfig
 from autonav.topological.navigation import NavigationConfig
@@ -147,6 +148,15 @@ class TopologicalConfig:
     dagger: TopologicalDaggerConfig = field(default_factory=TopologicalDaggerConfig)
     ppo: RetrainPPOConfig = field(default_factory=_ppo_defaults)
     validation: ValidationConfig = field(default_factory=_validation_defaults)
+    stop: str = "policy"
+    """Who calls STOP: ``policy`` (its own STOP logit) or ``goal_head`` (:mod:`autonav.topological.goal_head`)."""
+    goal_head: GoalHeadConfig = field(default_factory=GoalHeadConfig)
+    """The goal-reached head, trained at the start of the ``il`` stage (``iterations: 0``: none)."""
+
+    def __post_init__(self) -> None:
+        check_stop_rule(self.stop)
+        if self.stop == "goal_head" and self.goal_head.iterations == 0:
+            raise ConfigValueError("stop", "goal_head needs a trained head (goal_head.iterations >= 1)")
 
     def capacity(self) -> int:
         """Node slots of the memory tensors: ``memory.max_nodes``, or one per step when unbounded."""

@@ -28,6 +28,8 @@ from autonav.evaluation import EvalResult, EvalState, evaluate, make_env, run_ep
 from autonav.policy import NO_ACTION
 from autonav.topological.agent import TopologicalAgent
 from autonav.topological.config import TopologicalConfig
+from autonav.topological.failures import GoalSightings, observe_state, stopped_at_end
+from autonav.topological.goal_head import act_with_stop_rule, goal_similarity
 
 
 class TopologicalEvalPolicy:
@@ -36,10 +38,13 @@ class TopologicalEvalPolicy:
     Picklable (the agent's tensors travel to spawn workers); one instance runs one episode at a time.
     """
 
-    def __init__(self, agent: TopologicalAgent, deterministic: bool = True, seed: int = 0) -> None:
+    def __init__(self, agent: TopologicalAgent, deterministic: bool = True, seed: int = 0,
+                 sightings: tuple[float, float] | None = None) -> None:
         self.agent = agent.eval()
         self.deterministic = deterministic
         self.seed = seed
+        self.sightings = sightings
+        """``(success_distance, hfov)``: log the goal sightings of the failure breakdown (:mod:`.failures`)."""
 
     def __getstate__(self) -> dict[str, Any]:
         self.agent.reset_memory()  # the live memories stay behind; a worker starts with none
@@ -60,11 +65,15 @@ class TopologicalEvalPolicy:
             episode_seed = zlib.crc32(state.episode.episode_id.encode())
             mem["generator"] = torch.Generator(device=device).manual_seed(self.seed * 1_000_003 + episode_seed)
             mem["added"] = 0
+            if self.sightings is not None:
+                mem["sightings"] = GoalSightings(*self.sightings)
         masks = torch.tensor([0.0 if state.step == 0 else 1.0], device=device)
         with torch.no_grad():
             features, context = agent.encode_step(obs, masks)
-            out = agent.policy.act(features, context, mem["prev"], mem["hidden"], masks,
-                                   deterministic=self.deterministic, generator=mem["generator"])
+            out, p_goal = act_with_stop_rule(agent, features, context, mem["prev"], mem["hidden"], masks,
+                                             self.deterministic, mem["generator"])
+        if "sightings" in mem:
+            observe_state(mem["sightings"], state, goal_similarity(agent), None if p_goal is None else float(p_goal[0]))
         mem["hidden"], mem["prev"] = out.hidden, out.action
         mem["features"], mem["context"] = features, context
         if agent.memory is not None and agent.last_update is not None and bool(agent.last_update.added[0]):
@@ -73,10 +82,17 @@ class TopologicalEvalPolicy:
 
     def episode_extras(self, state: EvalState) -> dict[str, float]:
         """Extra record columns: nodes held at the end and nodes ever added (none for the memory-less agent)."""
+        out: dict[str, float] = {}
+        sightings = state.memory.get("sightings")
+        if sightings is not None:  # the failure breakdown's columns; the final pose is seen too (after a move)
+            stopped = stopped_at_end(state)
+            if not stopped:
+                observe_state(sightings, state)
+            out.update(sightings.columns(stopped))
         memory = self.agent.memory
         if memory is None:  # the memory-less agent: no node columns
-            return {}
-        return {"nodes": float(memory.num_nodes()[0]), "nodes_added": float(state.memory.get("added", 0))}
+            return out
+        return {**out, "nodes": float(memory.num_nodes()[0]), "nodes_added": float(state.memory.get("added", 0))}
 
 
 def imagenav_config(config: TopologicalConfig | ImageNavConfig, sim_config: Any = None) -> ImageNavConfig:
@@ -111,8 +127,11 @@ def evaluate_topological(
 
     ``config``: the topological section (its task on the camera ``sim_config``) or the ImageNav env itself.
     """
-    policy = TopologicalEvalPolicy(agent, deterministic=deterministic, seed=seed)
-    return evaluate(policy, episodes, "imagenav", imagenav_config(config, sim_config), split=split,
+    env_config = imagenav_config(config, sim_config)
+    view = 360.0 if env_config.panorama else float(env_config.sim.hfov)
+    policy = TopologicalEvalPolicy(agent, deterministic=deterministic, seed=seed,
+                                   sightings=(float(env_config.success_distance), view))
+    return evaluate(policy, episodes, "imagenav", env_config, split=split,
                     num_workers=workers, record_trajectories=record_trajectories, progress=progress)
 
 
@@ -205,7 +224,9 @@ def with_capacity(agent: TopologicalAgent, capacity: int) -> TopologicalAgent:
                                dataclasses.replace(old.config))
     policy.load_state_dict(old.state_dict())
     policy.eval()
-    return TopologicalAgent(agent.encoder["vis"], agent.localization, policy, agent.threshold).eval()
+    rebuilt = TopologicalAgent(agent.encoder["vis"], agent.localization, policy, agent.threshold).eval()
+    rebuilt.goal_head, rebuilt.stop_rule, rebuilt.stop_threshold = agent.goal_head, agent.stop_rule, agent.stop_threshold
+    return rebuilt
 
 
 __all__ = ["GraphEpisode", "GraphStep", "TopologicalEvalPolicy", "episodes_for", "evaluate_topological",

@@ -132,6 +132,7 @@ class TopologicalRetrain(StagedRetrain[TopologicalCheckpoint]):
     (:class:`~autonav.retrain.shared.StagedRetrain`) leaves to the kind."""
 
     section, imitation, imitation_noun, run_kind = "topological", "il", "imitation", RETRAIN_TOPOLOGICAL
+    imitation_reports = ("goal_head",)
     env, validate_in_loop = ImageNavEnv, False  # one memory for all envs: validated between train_ppo calls
     dagger_tags = ("dagger/", "dagger/rollouts_")
 
@@ -287,7 +288,22 @@ class TopologicalRetrain(StagedRetrain[TopologicalCheckpoint]):
         """Imitation learning starts a fresh navigation module on the frozen perception."""
         agent = self.new_agent()
         demos = self._encoded_demos(agent)
-        return checkpoint_of(agent, self.arch, self.loc_arch, self.config, "il", {}), demos, {}
+        report = self._goal_head(agent, demos)
+        return checkpoint_of(agent, self.arch, self.loc_arch, self.config, "il", {}), demos, {"goal_head": report}
+
+    def _goal_head(self, agent: TopologicalAgent, demos: list) -> dict[str, float] | None:
+        """The goal-reached head on the encoded demonstrations, labels from their geodesic distances
+        (:func:`~autonav.topological.goal_head.fit_agent_goal_head`); the STOP rule of ``topological.stop``."""
+        from autonav.topological.demos import load_multigoal_demos
+        from autonav.topological.goal_head import fit_agent_goal_head
+
+        if self.topo.goal_head.iterations == 0:
+            return None
+        geodesics = [d.geodesic for d in load_multigoal_demos(self.data / "multigoal_demos").demos]
+        report = fit_agent_goal_head(agent, demos, geodesics, self.topo.task.success_distance, self.topo.goal_head,
+                                     self.seed)
+        agent.stop_rule, agent.stop_threshold = self.topo.stop, self.topo.goal_head.threshold
+        return report
 
     stage_il = StagedRetrain.stage_imitation
 
