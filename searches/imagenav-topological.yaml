@@ -26,6 +26,7 @@ topological:
   task:
     max_steps: 150        # seed: 500; a 3-5 m episode takes about 35 actions here
     bands: [medium]       # 3-5 m, the seed's evaluation range
+    success_distance: 1.0 # seed §4.1: STOP within 1 m (geodesic) is success (also the default of this kind)
     reward:               # seed: lambda (d_{t-1} - d_t) - 0.01; see TopologicalTaskConfig for the bonus
       success_bonus: 2.5
   memory:
@@ -62,6 +63,10 @@ topological:
     num_envs: 2
     num_minibatches: 2
     lr: 0.0001
+  stop: policy            # who calls STOP: policy (its own STOP logit) or goal_head (the goal-reached head)
+  goal_head:              # trained at the start of il on the demonstrations, label: geodesic < success_distance
+    threshold: 0.5        # STOP when its probability exceeds this (with stop: goal_head)
+    iterations: 400
   validation:
     episodes: 6
     every: 300
