@@ -16,6 +16,7 @@ Each section is defined by the lowest layer that reads it, and each component is
     search        autonav.search.config.BCSearchConfig      search Stage 2
     retrain       autonav.retrain.config.RetrainConfig      `autonav retrain` (gru)
     topological   autonav.topological.config.TopologicalConfig  `autonav retrain --agent topological`
+    siamese       autonav.siamese.config.SiameseConfig      `autonav retrain --agent siamese-reward`
 
 This module sits in the stage layer (with ``autonav.search``, ``autonav.retrain``, ``autonav.topological``
 and ``autonav.agents``, ``tests/test_import_layers.py``): it composes their sections, and their run drivers
@@ -37,6 +38,7 @@ from autonav.policy.config import DemoConfig
 from autonav.retrain.config import RetrainConfig
 from autonav.search.config import BCSearchConfig
 from autonav.search_space.config import EncoderConfig
+from autonav.siamese.config import SiameseConfig
 from autonav.sim.simulator import SimConfig
 from autonav.topological.config import TopologicalConfig
 
@@ -57,6 +59,8 @@ class ExperimentConfig:
     retrain: RetrainConfig = field(default_factory=RetrainConfig)
     topological: TopologicalConfig = field(default_factory=TopologicalConfig)
     """The topological-memory agent (`autonav retrain --agent topological`), which plugs in a searched encoder."""
+    siamese: SiameseConfig = field(default_factory=SiameseConfig)
+    """The siamese-reward agent (`autonav retrain --agent siamese-reward`): an SCNN's reward for a DQN."""
 
     def __post_init__(self) -> None:
         self.auxiliary = dataclasses.replace(self.auxiliary, seed=self.seed)

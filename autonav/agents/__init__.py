@@ -9,7 +9,8 @@ Public API:
   (imported on first use: it loads the envs);
 * the built-in kinds, which register themselves when this package imports them: ``gru``
   (:mod:`autonav.agents.gru`, PointNav), ``topological`` (:mod:`autonav.agents.topological`, ImageNav) and
-  ``random-actions`` (:mod:`autonav.agents.random_actions`, the floor and the smallest kind).
+  ``random-actions`` (:mod:`autonav.agents.random_actions`, the floor and the smallest kind) and
+  ``siamese-reward`` (:mod:`autonav.agents.siamese_reward`, ImageNav by a DQN on an SCNN's reward).
   A new kind is one more module here that calls :func:`register_agent`, and one more import below.
 
 The task spec every ``agent.pt`` carries is :class:`autonav.envs.task.TaskSpec`. Importing this package is
@@ -32,7 +33,7 @@ from autonav.agents.registry import (
     options_from_args,
     register_agent,
 )
-from autonav.agents import gru, topological, random_actions  # noqa: F401  (each registers its kind; gru first)
+from autonav.agents import gru, topological, random_actions, siamese_reward  # noqa: F401  (each registers; gru first)
 from autonav.utils.lazy import lazy_getattr
 
 if TYPE_CHECKING:
