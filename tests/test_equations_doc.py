@@ -17,14 +17,16 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "equations.md"
 
-PAPERS = {"AN": 15, "TM": 7, "VGM": 4}
+PAPERS = {"AN": 15, "TM": 7, "VGM": 4, "SR": 4}
 """Prefix -> number of numbered equations in that seed paper (all of them must be in the map)."""
+_PREFIXES = "|".join(PAPERS)
+_NAMED = "/".join(f"{p}-" for p in PAPERS)
 
-ID_RE = re.compile(r"^(AN|TM|VGM)-Eq\. ([1-9]\d*)$")
+ID_RE = re.compile(rf"^({_PREFIXES})-Eq\. ([1-9]\d*)$")
 SYMBOL_RE = re.compile(r"`(autonav(?:\.\w+)+)`")
 CITATION_RE = re.compile(r"\b([A-Za-z]+)-Eq\.\s*(\d+)(?:\s*[-–]\s*(\d+))?")
 UNPREFIXED_RE = re.compile(r"(?<![\w-])(?:Eqs?\.?|Equations?)\s*\(?\d")
-SECTION_RE = re.compile(r"^##\s+.*\((AN|TM|VGM)\)\s*$")
+SECTION_RE = re.compile(rf"^##\s+.*\(({_PREFIXES})\)\s*$")
 
 
 # -- parsing ----------------------------------------------------------------------------------------------
@@ -100,7 +102,7 @@ def id_problems(doc: str) -> list[str]:
         ident = cells[0]
         match = ID_RE.match(ident)
         if not match:
-            problems.append(f"line {lineno}: malformed id {ident!r} (want AN-/TM-/VGM-Eq. N)")
+            problems.append(f"line {lineno}: malformed id {ident!r} (want {_NAMED}Eq. N)")
             continue
         if match.group(1) != section:
             problems.append(f"line {lineno}: {ident} sits in the {section} table")
@@ -126,7 +128,7 @@ def citation_problems(files: dict[str, str], ids: set[str]) -> list[str]:
     for name, text in sorted(files.items()):
         for line, prefix, ident in citations(text):
             if prefix not in PAPERS:
-                problems.append(f"{name}:{line}: {ident}: unknown prefix {prefix!r} (use AN-, TM- or VGM-)")
+                problems.append(f"{name}:{line}: {ident}: unknown prefix {prefix!r} (use one of {_NAMED})")
             elif ident not in ids:
                 problems.append(f"{name}:{line}: {ident} is not in docs/equations.md")
     return problems
@@ -137,7 +139,7 @@ def unprefixed_problems(files: dict[str, str]) -> list[str]:
     for name, text in sorted(files.items()):
         for match in UNPREFIXED_RE.finditer(text):
             line = text.count("\n", 0, match.start()) + 1
-            problems.append(f"{name}:{line}: un-prefixed citation {match.group(0)!r} (write AN-/TM-/VGM-Eq. N)")
+            problems.append(f"{name}:{line}: un-prefixed citation {match.group(0)!r} (write {_NAMED}Eq. N)")
     return problems
 
 

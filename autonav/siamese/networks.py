@@ -99,7 +99,7 @@ def pair_distance(fa: Tensor, fb: Tensor) -> Tensor:
 
 
 def contrastive_loss(distance: Tensor, label: Tensor, margin: float = 1.0) -> Tensor:
-    """Mean contrastive loss of a batch (Hadsell, Chopra & LeCun, CVPR 2006, their Eq. 4), which the seed
+    """Mean contrastive loss of a batch (Hadsell, Chopra & LeCun, CVPR 2006, §2.1), which the seed
     names as its training loss without writing it out (§3.2)::
 
         L = (1 - Y) * D^2 / 2  +  Y * max(0, m - D)^2 / 2

@@ -72,9 +72,9 @@ class ScnnTrainer:
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
-        same = y == SIMILAR
-        return {"loss": float(loss), "d_similar": float(distance[same].mean()) if same.any() else math.nan,
-                "d_dissimilar": float(distance[~same].mean()) if (~same).any() else math.nan}
+        same, d = y == SIMILAR, distance.detach()
+        return {"loss": float(loss.detach()), "d_similar": float(d[same].mean()) if same.any() else math.nan,
+                "d_dissimilar": float(d[~same].mean()) if (~same).any() else math.nan}
 
     def state(self) -> dict[str, Any]:
         return {"model": self.net.state_dict(), "optimizer": self.optimizer.state_dict()}
