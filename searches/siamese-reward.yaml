@@ -34,14 +34,15 @@ siamese:
     epsilon: 0.6
     lr: 0.0001
     batch_size: 4
-    target_update: 10
+    target_update: 10     # seed: 10, read as episodes (of max_steps steps); see DqnConfig.target_update_unit
     steps: 40000
     buffer_size: 10000
     learning_starts: 200
     train_freq: 4
     backbone: seed        # Table 3: conv5x5 16, conv5x5 32, linear -> 3 Q-values
     input: rgb
-    eval_epsilon: 0.3
+    eval_epsilon: null    # chosen among eval_epsilons on the validation episodes (best SPL)
+    eval_epsilons: [0.0, 0.1, 0.2, 0.3]
     checkpoint_every: 10000
   task:
     min_distance: 1.0     # 1-3 m: a goal in the same room or the next

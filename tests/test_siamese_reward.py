@@ -269,7 +269,7 @@ def _dqn(steps: int = 40) -> tuple[Any, Any, dict[str, Any]]:
 
     env = SiameseRewardEnv(_imagenav(max_steps=15), OracleDistance(), RewardModelConfig())
     spec = q_spec("seed", 3, (32, 32), 3)
-    model = make_dqn(env, DqnConfig(steps=steps, learning_starts=10, buffer_size=100), spec, seed=0)
+    model = make_dqn(env, DqnConfig(steps=steps, learning_starts=10, buffer_size=100), spec, seed=0, max_steps=15)
     return model, env, spec
 
 

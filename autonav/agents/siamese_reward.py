@@ -54,8 +54,8 @@ class SiameseEvalOptions:
     """The `autonav eval` flags only the siamese-reward agent takes."""
 
     epsilon: float | None = option(None, "--epsilon",
-                                   "probability of a uniformly random action at each step (default: as trained, "
-                                   "siamese.dqn.eval_epsilon; --deterministic is 0)", type=float)
+                                   "probability of a uniformly random action at each step (default: the agent's, "
+                                   "chosen on its validation episodes; --deterministic is 0)", type=float)
 
     def __post_init__(self) -> None:
         if self.epsilon is not None and not (math.isfinite(self.epsilon) and 0.0 <= self.epsilon <= 1.0):
@@ -80,7 +80,7 @@ def build(arch: Architecture, config: ExperimentConfig, options: SiameseRetrainO
               **{k: getattr(config.siamese.reward, k) for k in ("threshold", "max_reward", "success_reward")}}
     return SiameseAgent(task=retrain.task_spec(), q_spec=retrain.q_spec, q_state=q.state_dict(), reward=reward,
                         scnn_spec=retrain.scnn_spec, scnn_state=scnn.state_dict() if scnn is not None else None,
-                        epsilon=config.siamese.dqn.eval_epsilon, stage="init", seed=config.seed)
+                        epsilon=config.siamese.dqn.eval_epsilon or 0.0, stage="init", seed=config.seed)
 
 
 def save(path: str | Path, agent: SiameseAgent) -> None:

@@ -167,7 +167,11 @@ class DqnConfig:
     batch_size: int = bounded(4, ge=1)
     """Transitions per update (seed: 4)."""
     target_update: int = bounded(10, ge=1)
-    """Copy the online Q-network to the target network every this many env steps (seed: 10)."""
+    """Copy the online Q-network to the target network every this many ``target_update_unit`` (seed: 10)."""
+    target_update_unit: Literal["episodes", "steps"] = "episodes"
+    """``episodes``: of ``task.max_steps`` env steps each (the seed's 10 read as episodes, as in the PyTorch DQN
+    tutorial whose gamma 0.999 and target update 10 its Table 1 shares; a copy every 10 env steps left our
+    Q-values far above any return the task can pay); ``steps``: env steps."""
     steps: int = bounded(20000, ge=1)
     """Env steps of training in total."""
     buffer_size: int = bounded(10000, ge=1)
@@ -183,18 +187,28 @@ class DqnConfig:
     """What the Q-network reads of the view and of the goal picture (seed: RGB)."""
     feature_dim: int = bounded(128, ge=1)
     """Feature size of an ``arch`` backbone (per image)."""
-    eval_epsilon: float = bounded(0.05, ge=0.0, le=1.0)
-    """Epsilon of the trained agent's epsilon-greedy actions in validation and `autonav eval` (0: argmax).
-    A little randomness keeps a memoryless policy from turning in place forever."""
+    eval_epsilon: float | None = bounded(None, ge=0.0, le=1.0)
+    """Epsilon of the trained agent's epsilon-greedy actions in `autonav eval` (0: argmax). None: the one of
+    ``eval_epsilons`` with the best validation SPL (ties: the smaller). Why not always 0: a memoryless
+    deterministic policy that meets an ambiguous view acts the same way every time it sees it, and can turn
+    in place or walk a loop forever; a little randomness breaks such loops."""
+    eval_epsilons: list[float] = field(default_factory=lambda: [0.0, 0.1, 0.2, 0.3])
+    """The candidates validated when ``eval_epsilon`` is None."""
     checkpoint_every: int = bounded(5000, ge=1)
     """Write ``dqn/checkpoint.pt`` (weights, optimiser, replay buffer) every this many env steps."""
 
     def __post_init__(self) -> None:
         check_bounds(self)
+        if not self.eval_epsilons or not all(0.0 <= e <= 1.0 for e in self.eval_epsilons):
+            raise ConfigValueError("eval_epsilons", f"expected probabilities in [0, 1], got {self.eval_epsilons}")
 
     @property
     def in_channels(self) -> int:
         return INPUT_CHANNELS[self.input]
+
+    def target_update_steps(self, max_steps: int) -> int:
+        """SB3's ``target_update_interval`` (env steps) of :attr:`target_update`."""
+        return self.target_update * (max_steps if self.target_update_unit == "episodes" else 1)
 
 
 @dataclass

@@ -5,7 +5,8 @@
   :class:`~autonav.siamese.reward.SiameseRewardEnv` with a learned or oracle distance.
 * :func:`make_dqn` builds ``DQN("CnnPolicy", ...)`` with the seed's Table 1 values
   (:class:`~autonav.siamese.config.DqnConfig`) and the Q-network of :mod:`autonav.siamese.networks`.
-  Epsilon is constant (the seed's 0.6); the replay buffer stores each observation once
+  Epsilon is constant (the seed's 0.6); the target network is a copy made every 10 episodes' worth of steps
+  (the seed's "10", see ``DqnConfig.target_update_unit``); the replay buffer stores each observation once
   (``optimize_memory_usage``) and treats the step limit as the end of the episode, which is what the
   success reward assumes (``max_reward`` per step left: a finite horizon).
 * :func:`train_dqn` learns in chunks of ``checkpoint_every`` env steps and writes, after each, one
@@ -54,11 +55,13 @@ def make_env(env_config: ImageNavConfig, episodes: Sequence[Episode], model: Dis
     return SiameseRewardEnv(ImageNavEnv(env_config, split, list(episodes)), model, reward, inputs)
 
 
-def make_dqn(env: Any, config: DqnConfig, spec: dict[str, Any], seed: int) -> DQN:
-    """SB3's DQN with the seed's hyperparameters (module docstring) and the Q-network of ``spec``."""
+def make_dqn(env: Any, config: DqnConfig, spec: dict[str, Any], seed: int, max_steps: int) -> DQN:
+    """SB3's DQN with the seed's hyperparameters (module docstring) and the Q-network of ``spec``; ``max_steps``
+    is the episode's step limit (the unit of an ``episodes`` target update)."""
     return DQN("CnnPolicy", env, learning_rate=config.lr, buffer_size=config.buffer_size,
                learning_starts=config.learning_starts, batch_size=config.batch_size, tau=1.0, gamma=config.gamma,
-               train_freq=config.train_freq, gradient_steps=1, target_update_interval=config.target_update,
+               train_freq=config.train_freq, gradient_steps=1,
+               target_update_interval=config.target_update_steps(max_steps),
                exploration_fraction=1.0, exploration_initial_eps=config.epsilon,
                exploration_final_eps=config.epsilon, optimize_memory_usage=True,
                replay_buffer_kwargs={"handle_timeout_termination": False}, policy_kwargs=policy_kwargs(spec),

@@ -177,7 +177,7 @@ class SiameseRetrain:
             max(1, -(-task.episodes // task.scenes)), self.config.sim, prefix="train-"))
         env_config = task_env_config(self.config.sim, task, self.depth)
         env = make_env(env_config, episodes, model_of_distance, self.settings.reward, dqn.input)
-        model = make_dqn(env, dqn, self.q_spec, self.seed)
+        model = make_dqn(env, dqn, self.q_spec, self.seed, task.max_steps)
         log = train_dqn(model, dqn.steps, folder / "checkpoint.pt", dqn.checkpoint_every, self.seed, self.progress)
         env.close()
         agent = self.agent(model)
@@ -188,7 +188,8 @@ class SiameseRetrain:
         tail = log[-50:]
         return {"steps": int(model.num_timesteps), "episodes": len(log),
                 "train_success_last50": float(np.mean([e["success"] for e in tail])) if tail else None,
-                "validation": validation.get("summary", {})}
+                "epsilon": agent.epsilon, "validation": validation.get("summary", {}),
+                "validation_by_epsilon": validation.get("by_epsilon", {})}
 
     def agent(self, model: Any) -> SiameseAgent:
         """The trained DQN as the agent ``agent.pt`` holds."""
@@ -202,7 +203,7 @@ class SiameseRetrain:
         return SiameseAgent(task=self.task_spec(), q_spec=self.q_spec,
                             q_state={k: v.detach().clone() for k, v in model.q_net.state_dict().items()},
                             reward=reward, scnn_spec=scnn_spec_, scnn_state=scnn_state,
-                            epsilon=self.settings.dqn.eval_epsilon, stage="dqn", seed=self.seed,
+                            epsilon=self.settings.dqn.eval_epsilon or 0.0, stage="dqn", seed=self.seed,
                             provenance={"run": str(self.out), "arch_string": self.arch.to_string(),
                                         "steps": int(model.num_timesteps)})
 
@@ -213,20 +214,28 @@ class SiameseRetrain:
         return sum(p.numel() for p in QValues(self.q_spec).parameters())
 
     def validate(self, agent: SiameseAgent) -> dict[str, Any]:
-        """Success and SPL of ``agent`` on the run's val episodes (``val_episodes.json.gz``)."""
+        """Success and SPL of ``agent`` on the run's val episodes (``val_episodes.json.gz``), at its epsilon or,
+        with ``eval_epsilon: null``, at each candidate; the best candidate's becomes ``agent.epsilon``."""
         from autonav.envs.task import TaskSpec
         from autonav.evaluation import evaluate
         from autonav.siamese.episodes import short_episodes
 
-        val, task = self.settings.validation, self.settings.task
+        val, task, dqn = self.settings.validation, self.settings.task, self.settings.dqn
         if val.episodes == 0:
             return {}
         episodes = self._episodes(self.out / "val_episodes.json.gz", lambda: short_episodes(
             "val", val.episodes, val.seed, task.min_distance, task.max_distance, val.episodes_per_scene,
             self.config.sim, prefix="val-"))
         spec = TaskSpec.parse(agent.task, "agent")
-        result = evaluate(agent.policy(), episodes, "imagenav", spec.env_config(), split="val")
-        return {"summary": result.summary, "episodes": [r.as_dict() for r in result.records]}
+        candidates = [dqn.eval_epsilon] if dqn.eval_epsilon is not None else sorted(set(dqn.eval_epsilons))
+        results = {eps: evaluate(agent.policy(eps), episodes, "imagenav", spec.env_config(), split="val")
+                   for eps in candidates}
+        best = max(candidates, key=lambda e: (results[e].summary["spl"]["mean"], -e))
+        agent.epsilon = float(best)
+        return {"epsilon": best, "summary": results[best].summary,
+                "by_epsilon": {f"{e:g}": {k: results[e].summary[k]["mean"] for k in ("success", "spl")}
+                               for e in candidates},
+                "episodes": [r.as_dict() for r in results[best].records]}
 
 
 def run_siamese_retrain(arch: Architecture, config: ExperimentConfig, out_dir: str | Path, *,

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from autonav.envs.task import TaskSpec
 from autonav.errors import ConfigError
 from autonav.evaluation import RandomActions, evaluate
 from autonav.experiment import ExperimentConfig, load_experiment_config
@@ -74,7 +75,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--probe-views", type=int, default=12, help="probe views per goal (default 12)")
     parser.add_argument("--few-shot", default="11,22,45,89,178,356", help="training-set sizes of the few-shot curve")
     parser.add_argument("--epsilon", type=float, default=None,
-                        help="epsilon of the DQNs' actions on the test episodes (default: siamese.dqn.eval_epsilon)")
+                        help="epsilon of the DQNs' actions on the test episodes (default: each agent's own, "
+                             "chosen on its validation episodes)")
     parser.add_argument("--no-dqn", action="store_true", help="SCNN measurements only (no DQN training or episodes)")
     parser.add_argument("--workers", type=int, default=0, help="evaluation worker processes (default 0)")
     parser.add_argument("--out", type=Path, default=Path("runs/siamese-reward"))
@@ -237,19 +239,19 @@ def _run(args: argparse.Namespace) -> int:
             started = time.perf_counter()
             oracle = retrain_agent(arch, config, folder / "oracle", oracle=True, progress=progress)
             timings[f"seed{seed}/oracle"] = time.perf_counter() - started
-            epsilon = settings.dqn.eval_epsilon if args.epsilon is None else args.epsilon
-            env_config = SiameseRetrain(arch, config, folder / "oracle", oracle=True).task_spec()
-            from autonav.envs.task import TaskSpec
-
-            env = TaskSpec.parse(env_config, "task").env_config()
-            key = {"episodes": args.test_episodes, "scenes": args.test_scenes, "epsilon": epsilon}
-            for name, policy in (("learned", learned.policy(epsilon)), ("oracle", oracle.policy(epsilon)),
-                                 ("random", RandomActions(seed))):
+            env = TaskSpec.parse(learned.task, "agent.pt").env_config()
+            epsilons = {"learned": learned.epsilon if args.epsilon is None else args.epsilon,
+                        "oracle": oracle.epsilon if args.epsilon is None else args.epsilon, "random": 1.0}
+            policies = {"learned": learned.policy(epsilons["learned"]), "oracle": oracle.policy(epsilons["oracle"]),
+                        "random": RandomActions(seed)}
+            for name, policy in policies.items():
+                key = {"episodes": args.test_episodes, "scenes": args.test_scenes, "epsilon": epsilons[name]}
                 rows = _cached(folder / f"eval_{name}.json", key, lambda p=policy: [
                     r.as_dict() for r in evaluate(p, episodes, "imagenav", env, split="test",
                                                   num_workers=args.workers).records])
                 nav[name] += rows
-            record["navigation"] = navigation_rows({k: v[-len(episodes):] for k, v in nav.items()})
+            record["navigation"] = {**navigation_rows({k: v[-len(episodes):] for k, v in nav.items()}),
+                                    "epsilon": epsilons}
         per_seed[seed] = record
 
     results = summarise(per_seed, sizes, nav if not args.no_dqn else None)
