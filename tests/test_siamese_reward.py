@@ -94,7 +94,8 @@ def test_seed_networks_have_the_seed_shapes() -> None:
 
     spec = scnn_spec("seed", 3, (32, 32))
     assert spec["embed_dim"] == 8 * 12 * 12  # Table 2 at 32x32: 32 -> pool 16 -> two valid 3x3 convs -> 12
-    assert [m.out_channels for m in build_scnn(spec).branch.features if isinstance(m, torch.nn.Conv2d)] == [16, 32, 16, 8]
+    convs = [m for m in build_scnn(spec).branch.features if isinstance(m, torch.nn.Conv2d)]
+    assert [m.out_channels for m in convs] == [16, 32, 16, 8] and [m.kernel_size for m in convs] == [(3, 3)] * 4
     q = QValues(q_spec("seed", 3, (32, 32), 3))
     assert q.q_net[0].in_features == 32768 and q.q_net[0].out_features == 3  # Table 3's linear layer
 
@@ -231,7 +232,8 @@ def test_the_policy_sees_images_only_never_the_pointgoal() -> None:
     assert env.observation_space == gym.spaces.Box(0, 255, (6, 32, 32), np.uint8)
     obs, _ = env.reset(seed=0)
     raw = inner._observe()
-    assert np.array_equal(obs[:3], raw["rgb"].transpose(2, 0, 1)) and np.array_equal(obs[3:], raw["imagegoal"].transpose(2, 0, 1))
+    assert np.array_equal(obs[:3], raw["rgb"].transpose(2, 0, 1))
+    assert np.array_equal(obs[3:], raw["imagegoal"].transpose(2, 0, 1))
     # Whatever else the inner env observed - a GPS+compass goal, depth - leaves the policy's input unchanged.
     extra = {**raw, "pointgoal_with_gps_compass": np.array([1.5, 0.3], np.float32)}
     assert np.array_equal(pack_observation(extra, "rgb"), pack_observation(raw, "rgb"))
@@ -405,6 +407,10 @@ def test_retrain_resumes_by_stage_and_evaluates_through_the_commands(tmp_path: P
     assert "skipped, complete: scnn" in printed and "reached       dqn" in printed
     summary = json.loads((out / "retrain_summary.json").read_text())
     assert summary["dqn"]["steps"] == 120 and set(summary["scnn"]["validation"]) >= {"accuracy@0.6", "rho_within_5m"}
+    by_epsilon = summary["dqn"]["validation_by_epsilon"]  # eval_epsilon: null -> chosen on the val episodes
+    assert set(by_epsilon) == {"0", "0.1", "0.2", "0.3"} and summary["dqn"]["epsilon"] in (0.0, 0.1, 0.2, 0.3)
+    best = max(by_epsilon.values(), key=lambda row: row["spl"])["spl"]
+    assert by_epsilon[f"{summary['dqn']['epsilon']:g}"]["spl"] == best
     assert main(["retrain", "--agent", "gru", "--arch", str(arch_file), "--config", str(config), "--out", str(out),
                  "--resume"]) == 2
     assert "siamese-reward agent's retrain, not a gru one" in one_line_error(capsys)

@@ -237,7 +237,8 @@ class PairSampler:
         return np.asarray(pairs, dtype=np.int64), np.asarray(labels, dtype=np.int8)
 
 
-def balanced_pairs(images: ImageSet, rule: PairLabelConfig, seed: int, limit: int = 2000) -> tuple[np.ndarray, np.ndarray]:
+def balanced_pairs(images: ImageSet, rule: PairLabelConfig, seed: int,
+                   limit: int = 2000) -> tuple[np.ndarray, np.ndarray]:
     """A fixed test set: up to ``limit // 2`` similar pairs and as many dissimilar ones (half of them from one
     scene), so a chance classifier scores 50% (the seed's Table 4 baseline)."""
     sampler = PairSampler(images, rule, seed, hard=0.5)

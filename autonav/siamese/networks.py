@@ -227,7 +227,8 @@ class QValues(nn.Module):
         super().__init__()
         space = q_observation_space(spec)
         kwargs = policy_kwargs(spec)
-        self.features_extractor = kwargs["features_extractor_class"](space, **kwargs.get("features_extractor_kwargs", {}))
+        extractor = kwargs["features_extractor_class"]
+        self.features_extractor = extractor(space, **kwargs.get("features_extractor_kwargs", {}))
         self.q_net = nn.Sequential(nn.Linear(self.features_extractor.features_dim, int(spec["num_actions"])))
 
     def forward(self, observations: Tensor) -> Tensor:

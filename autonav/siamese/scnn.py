@@ -145,7 +145,8 @@ def scnn_scores(net: SiameseNet, inputs: torch.Tensor, images: ImageSet, config:
     sweep = threshold_sweep(pair_distances(net, inputs, pairs), labels)
     best = max(sweep, key=lambda t: sweep[t])
     near = near_pairs(images)
-    rho = spearman(pair_distances(net, inputs, near), images.geodesic[near[:, 0], near[:, 1]]) if len(near) else math.nan
+    rho = (spearman(pair_distances(net, inputs, near), images.geodesic[near[:, 0], near[:, 1]]) if len(near)
+           else math.nan)
     return {"accuracy_best": sweep[best], "threshold_best": float(best), "rho_within_5m": rho,
             **{f"accuracy@{t}": v for t, v in sweep.items()}}
 

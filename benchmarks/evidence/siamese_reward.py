@@ -48,10 +48,10 @@ from autonav.search_space import baseline_architecture, load_architecture, save_
 from autonav.siamese.agent import load_siamese_agent
 from autonav.siamese.config import ImageSetConfig
 from autonav.siamese.episodes import short_episodes
-from autonav.siamese.images import ImageSet, balanced_pairs, collect_image_set, near_pairs, probe_pairs
+from autonav.siamese.images import ImageSet, balanced_pairs, collect_image_set, probe_pairs
 from autonav.siamese.networks import build_scnn
-from autonav.siamese.scnn import (NEAR, THRESHOLDS, ScnnTrainer, load_scnn, network_input, pair_distances,
-                                  save_scnn, spearman, threshold_sweep)
+from autonav.siamese.scnn import (NEAR, THRESHOLDS, ScnnTrainer, load_scnn, near_pairs, network_input,
+                                  pair_distances, save_scnn, spearman, threshold_sweep)
 from autonav.siamese.stages import SiameseRetrain
 from autonav.utils.bench import run_main, write_report
 from autonav.utils.checkpoint import atomic_write_json
@@ -66,7 +66,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--config", default="searches/siamese-reward.yaml", help="experiment YAML with siamese:")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config key (dotted, YAML value), e.g. siamese.dqn.steps=3000; repeatable")
-    parser.add_argument("--arch", default=None, help="architecture JSON for backbones set to 'arch' (default: SplitNet)")
+    parser.add_argument("--arch", default=None,
+                        help="architecture JSON for backbones set to 'arch' (default: SplitNet)")
     parser.add_argument("--seeds", default="0", help="comma-separated run seeds (default 0)")
     parser.add_argument("--test-scenes", type=int, default=20, help="unseen test scenes (default 20)")
     parser.add_argument("--test-episodes", type=int, default=200, help="1-3 m test episodes over them (default 200)")
@@ -339,7 +340,9 @@ def few_shot_plot(curve: dict[str, Any], path: Path) -> Path:
 
 
 def _ci(stats: dict[str, float]) -> str:
-    return f"{stats['mean']:.3f} ± {stats['ci95']:.3f}" if stats.get("n", 0) > 1 else f"{stats.get('mean', math.nan):.3f}"
+    if stats.get("n", 0) > 1:
+        return f"{stats['mean']:.3f} ± {stats['ci95']:.3f}"
+    return f"{stats.get('mean', math.nan):.3f}"
 
 
 def table(results: dict[str, Any]) -> str:
