@@ -14,6 +14,7 @@ from autonav.policy.config import DemoConfig
 from autonav.retrain.config import RetrainConfig
 from autonav.search.config import BCSearchConfig
 from autonav.search_space.config import EncoderConfig
+from autonav.siamese.config import SiameseConfig
 from autonav.sim.simulator import SimConfig
 from autonav.topological.config import TopologicalConfig
 
@@ -22,11 +23,11 @@ def test_the_sections_and_their_homes() -> None:
     """Same YAML keys as the search config had, each section defined by the layer that reads it."""
     types = {f.name: f.type for f in dataclasses.fields(ExperimentConfig)}
     assert list(types) == ["seed", "sim", "encoder", "frames", "auxiliary", "demos", "search", "retrain",
-                           "topological"]
+                           "topological", "siamese"]
     config = ExperimentConfig()
     for name, cls in [("sim", SimConfig), ("encoder", EncoderConfig), ("frames", FramesConfig),
                       ("auxiliary", AuxiliaryConfig), ("demos", DemoConfig), ("search", BCSearchConfig),
-                      ("retrain", RetrainConfig), ("topological", TopologicalConfig)]:
+                      ("retrain", RetrainConfig), ("topological", TopologicalConfig), ("siamese", SiameseConfig)]:
         assert type(getattr(config, name)) is cls, name
 
 

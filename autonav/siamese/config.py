@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from autonav.config import ConfigValueError, bounded, check_bounds
+from autonav.config import ConfigValueError, bounded, check_bounds, seed_field
 from autonav.sim.splits import SPLITS
 
 STAGES: tuple[str, ...] = ("scnn", "dqn")
@@ -245,7 +245,10 @@ class SiameseValidationConfig:
     episodes: int = bounded(20, ge=0)
     """0: no validation."""
     episodes_per_scene: int = bounded(2, ge=1)
-    seed: int = bounded(0, ge=0)
+    seed: int = seed_field()
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
 
 
 @dataclass
