@@ -16,6 +16,7 @@ Each section is defined by the lowest layer that reads it, and each component is
     search        autonav.search.config.BCSearchConfig      search Stage 2
     retrain       autonav.retrain.config.RetrainConfig      `autonav retrain` (gru)
     topological   autonav.topological.config.TopologicalConfig  `autonav retrain --agent topological`
+    dsac          autonav.dsac.config.DSACConfig            `autonav retrain --agent dsac`
 
 This module sits in the stage layer (with ``autonav.search``, ``autonav.retrain``, ``autonav.topological``
 and ``autonav.agents``, ``tests/test_import_layers.py``): it composes their sections, and their run drivers
@@ -32,6 +33,7 @@ from typing import Any
 
 from autonav.auxiliary.config import AuxiliaryConfig, FramesConfig
 from autonav.config import from_dict, load_config, load_yaml, seed_field
+from autonav.dsac.config import DSACConfig
 from autonav.errors import ConfigError
 from autonav.policy.config import DemoConfig
 from autonav.retrain.config import RetrainConfig
@@ -57,6 +59,8 @@ class ExperimentConfig:
     retrain: RetrainConfig = field(default_factory=RetrainConfig)
     topological: TopologicalConfig = field(default_factory=TopologicalConfig)
     """The topological-memory agent (`autonav retrain --agent topological`), which plugs in a searched encoder."""
+    dsac: DSACConfig = field(default_factory=DSACConfig)
+    """The target-driven siamese actor-critic (`autonav retrain --agent dsac`) on fixed scenes and targets."""
 
     def __post_init__(self) -> None:
         self.auxiliary = dataclasses.replace(self.auxiliary, seed=self.seed)

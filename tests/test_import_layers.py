@@ -14,6 +14,7 @@ Layers, lowest first (same-layer imports are allowed, downward imports are the p
     search             autonav.search (Stage 2)
     retrain            autonav.retrain (Stage 3, the GRU agent)
     topological        autonav.topological (the topological agent; borrows the GRU retrain's pieces)
+    dsac               autonav.dsac (the target-driven siamese actor-critic; borrows the DAgger driver)
     agents             autonav.agents (the registry and the kinds that adapt retrain / topological to it)
     studies            autonav.studies (the ranking study: searches and retrains composed)
     bench              autonav.bench (the runners the benchmarks/ scripts share; nothing imports them)
@@ -57,6 +58,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("search", ("autonav.search",)),
     ("retrain", ("autonav.retrain",)),
     ("topological", ("autonav.topological",)),
+    ("dsac", ("autonav.dsac",)),
     ("agents", ("autonav.agents",)),
     ("studies", ("autonav.studies",)),
     ("bench", ("autonav.bench",)),
@@ -72,6 +74,7 @@ ALLOWED: Mapping[tuple[str, str], str] = {
     ("autonav/experiment.py", "autonav.search.config"): "the root config composes the search: section",
     ("autonav/experiment.py", "autonav.retrain.config"): "the root config composes the retrain: section",
     ("autonav/experiment.py", "autonav.topological.config"): "the root config composes the topological: section",
+    ("autonav/experiment.py", "autonav.dsac.config"): "the root config composes the dsac: section",
 }
 
 

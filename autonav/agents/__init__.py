@@ -32,7 +32,7 @@ from autonav.agents.registry import (
     options_from_args,
     register_agent,
 )
-from autonav.agents import gru, topological, random_actions  # noqa: F401  (each registers its kind; gru first)
+from autonav.agents import gru, topological, random_actions, dsac  # noqa: F401  (each registers its kind; gru first)
 from autonav.utils.lazy import lazy_getattr
 
 if TYPE_CHECKING:
