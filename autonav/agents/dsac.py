@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from autonav.agents.registry import RetrainRun, option, register_agent
+from autonav.agents.registry import RetrainRun, register_agent
 from autonav.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -29,7 +29,7 @@ if TYPE_CHECKING:
 
 FORMAT = "autonav-dsac-agent"
 EVAL_SLOTS = 8
-"""Episodes the dsac evaluation plays side by side by default (it has no one-episode-per-worker layout)."""
+"""Episodes the dsac evaluation plays side by side (one batched forward per step)."""
 
 
 @dataclass
@@ -39,17 +39,8 @@ class DSACRetrainOptions:
 
 @dataclass
 class DSACEvalOptions:
-    """The `autonav eval` flags the dsac agent takes (shared with the GRU agent's)."""
-
-    temperature: float | None = option(None, "--temperature",
-                                       "sample from softmax(logits / T) (default: as the agent was validated, its "
-                                       "dsac.temperature; 0 = argmax)", type=float)
-    envs: int = option(EVAL_SLOTS, "--envs", f"envs stepped side by side, one batched forward per step (default "
-                                             f"{EVAL_SLOTS})", type=int)
-
-    def __post_init__(self) -> None:
-        if self.envs < 1:
-            raise ConfigError(f"--envs: the dsac agent plays episodes side by side; expected >= 1, got {self.envs}")
+    """No flags of its own: ``--deterministic`` / ``--sampled`` choose the action rule (default: as validated,
+    ``dsac.temperature``), and the episodes play :data:`EVAL_SLOTS` side by side."""
 
 
 def build(arch: Architecture, config: ExperimentConfig, options: DSACRetrainOptions | None = None) -> DSACAgent:
@@ -108,11 +99,11 @@ class DSACEvaluation:
 
     label = "dsac"
 
-    def __init__(self, agent: DSACAgent, task: TaskSpec, run: EvalRun, temperature: float | None, envs: int) -> None:
+    def __init__(self, agent: DSACAgent, task: TaskSpec, run: EvalRun, envs: int = EVAL_SLOTS) -> None:
         from autonav.retrain.evaluate import acting_temperature
 
         self.agent, self.task, self.run_settings, self.envs = agent, task, run, envs
-        self.temperature = acting_temperature(run.deterministic, temperature, agent.temperature)
+        self.temperature = acting_temperature(run.deterministic, None, agent.temperature)
         self.mode = "deterministic" if self.temperature == 0 else "sampled"
 
     def run(self, episodes: Sequence[Any], progress: Callable[[int], None] | None) -> EvalResult:
@@ -146,7 +137,7 @@ class DSACEvaluation:
 
 
 def evaluator(agent: DSACAgent, task: TaskSpec, options: DSACEvalOptions, run: EvalRun) -> DSACEvaluation:
-    return DSACEvaluation(agent, task, run, options.temperature, options.envs)
+    return DSACEvaluation(agent, task, run)
 
 
 KIND = register_agent(

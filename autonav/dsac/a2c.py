@@ -134,7 +134,7 @@ class A2CTrainer:
     def run(self) -> dict[str, Any]:
         self.loop.resume(self._load)
         self.loop.run(self.step, self._state, validate=self._validate if self.validate_fn else None)
-        return {"updates": self.loop.iteration, "env_steps": self.env_steps, **self.loop.last}
+        return {**self.loop.last, "updates": self.loop.iteration, "env_steps": self.env_steps}
 
     def _validate(self, iteration: int) -> dict[str, float]:
         assert self.validate_fn is not None

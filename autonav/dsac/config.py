@@ -198,8 +198,10 @@ class DSACConfig:
     dagger: DSACDaggerConfig = field(default_factory=DSACDaggerConfig)
     a2c: DSACA2CConfig = field(default_factory=DSACA2CConfig)
     validation: DSACValidationConfig = field(default_factory=DSACValidationConfig)
-    temperature: float = bounded(0.0, ge=0.0)
-    """How the trained agent acts in validation and `autonav eval` (0: argmax)."""
+    temperature: float = bounded(1.0, ge=0.0)
+    """How the trained agent acts in validation and `autonav eval`: sampled from ``softmax(logits / T)``, or
+    argmax at 0. Sampling is the default because argmax locks into loops where views look alike: a DAgger agent
+    (4 targets, 8 rounds) reached its targets in 95% of held-out episodes sampled and 35% argmax."""
 
     def __post_init__(self) -> None:
         check_bounds(self)

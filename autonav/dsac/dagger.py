@@ -60,6 +60,8 @@ class SampleSet:
     scene: torch.Tensor  # [S] long, the head
     episode: torch.Tensor  # [S] long, episode index within the set
     step: torch.Tensor  # [S] long, step within the episode (0: its start)
+    pose: torch.Tensor  # [S, 3] float64, the true pose (x, y, yaw) the label was computed at
+    action: torch.Tensor  # [S] long, the action executed there (the expert's or the learner's)
     outcomes: list[dict[str, float]] = field(default_factory=list)
     """Per episode: ``success``, ``steps``, ``spl``, ``expert_share`` (the closed-loop result of the mixture)."""
     env_steps: int = 0
@@ -73,25 +75,34 @@ class SampleSet:
         return torch.bincount(self.episode, minlength=len(self.outcomes)).tolist() if len(self) else []
 
     def state_dict(self) -> dict[str, Any]:
-        return {"rgb": self.rgb, "depth": self.depth, "label": self.label, "target": self.target,
-                "scene": self.scene, "episode": self.episode, "step": self.step, "outcomes": self.outcomes,
-                "env_steps": self.env_steps}
+        return {**{k: getattr(self, k) for k in TENSORS}, "outcomes": self.outcomes, "env_steps": self.env_steps}
 
     @classmethod
     def from_state(cls, state: dict[str, Any]) -> SampleSet:
-        return cls(**{k: state[k] for k in ("rgb", "depth", "label", "target", "scene", "episode", "step")},
-                   outcomes=list(state["outcomes"]), env_steps=int(state["env_steps"]))
+        return cls(**{k: state[k] for k in TENSORS}, outcomes=list(state["outcomes"]),
+                   env_steps=int(state["env_steps"]))
+
+    @classmethod
+    def empty(cls, height: int, width: int) -> SampleSet:
+        """No samples (a DAgger stage without expert demonstrations)."""
+        long = [torch.zeros(0, dtype=torch.long) for _ in range(4)]
+        return cls(torch.zeros(0, height, width, 3, dtype=torch.uint8),
+                   torch.zeros(0, height, width, 1, dtype=torch.float16), torch.zeros(0, 3), *long,
+                   torch.zeros(0, 3, dtype=torch.float64), torch.zeros(0, dtype=torch.long))
+
+
+TENSORS: tuple[str, ...] = ("rgb", "depth", "label", "target", "scene", "episode", "step", "pose", "action")
+"""The per-sample fields of a :class:`SampleSet`, in order."""
 
 
 def concat(sets: Sequence[SampleSet]) -> SampleSet:
     """One set of several, episode indices renumbered so each stays its own episode."""
-    sets = [s for s in sets if len(s)] or list(sets[:1])
-    offsets = np.cumsum([0] + [len(s.outcomes) for s in sets])
-    return SampleSet(*(torch.cat([getattr(s, name) for s in sets]) for name in ("rgb", "depth", "label", "target",
-                                                                               "scene")),
-                     episode=torch.cat([s.episode + int(o) for s, o in zip(sets, offsets)]),
-                     step=torch.cat([s.step for s in sets]),
-                     outcomes=[o for s in sets for o in s.outcomes], env_steps=sum(s.env_steps for s in sets))
+    kept = [s for s in sets if len(s)] or list(sets[:1])
+    offsets = np.cumsum([0] + [len(s.outcomes) for s in kept])
+    fields = {name: torch.cat([getattr(s, name) for s in kept]) for name in TENSORS}
+    fields["episode"] = torch.cat([s.episode + int(o) for s, o in zip(kept, offsets)])
+    return SampleSet(**fields, outcomes=[o for s in kept for o in s.outcomes],
+                     env_steps=sum(s.env_steps for s in sets))
 
 
 def round_episodes(targets: Sequence[Target], count: int, min_distance: float, max_distance: float, seed: int,
@@ -157,7 +168,8 @@ def collect(model: SiameseActorCritic, episodes: Sequence[Episode], target_of: S
                 label = expert.action_probs(state)
                 by_expert = rngs[slot].random() < beta
                 action = expert.action(state) if by_expert else int(learner[slot])
-                rows[k].append((obs[slot]["rgb"], obs[slot]["depth"], label, len(rows[k])))
+                rows[k].append((obs[slot]["rgb"], obs[slot]["depth"], label, len(rows[k]),
+                                (state.x, state.y, state.yaw), action))
                 expert_moves[k] += int(by_expert)
                 obs[slot], _, terminated, truncated, info = env.step(action)
                 env_steps += 1
@@ -184,6 +196,8 @@ def _as_set(rows: list[list[tuple[Any, ...]]], outcomes: list[dict[str, float]],
         scene=torch.tensor([scenes[k] for _, k in flat], dtype=torch.long),
         episode=torch.tensor([k for _, k in flat], dtype=torch.long),
         step=torch.tensor([r[3] for r, _ in flat], dtype=torch.long),
+        pose=torch.tensor([r[4] for r, _ in flat], dtype=torch.float64),
+        action=torch.tensor([r[5] for r, _ in flat], dtype=torch.long),
         outcomes=outcomes, env_steps=env_steps)
 
 
@@ -238,7 +252,7 @@ class DaggerTrainer:
     def run(self) -> dict[str, float]:
         self.loop.resume(self._load)
         self.loop.run(self.step, self._state)
-        return {"iterations": self.loop.iteration, **self.loop.last}
+        return {**self.loop.last, "iterations": self.loop.iteration}
 
     def _state(self) -> dict[str, Any]:
         return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(), "epoch": self.epoch,

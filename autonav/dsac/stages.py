@@ -160,8 +160,7 @@ class DSACRetrain(AgentStages[DSACAgent]):
 
         cfg = self.dsac.dagger
         if cfg.demo_episodes == 0:
-            return dagger.SampleSet(*(torch.zeros(0, dtype=d) for d in (torch.uint8, torch.float16, torch.float32,
-                                                                       torch.long, torch.long, torch.long, torch.long)))
+            return dagger.SampleSet.empty(self.config.sim.height, self.config.sim.width)
         return self._collect(record, 0, 1.0, self.out / "dagger" / "demos", cfg.demo_episodes, digest="expert")
 
     def dagger_round(self, record: DSACAgent, round_index: int, beta: float, folder: Path, finished: bool) -> Any:
