@@ -372,8 +372,9 @@ def test_retrain_then_eval_through_the_cli(inputs: tuple[Path, Path], tmp_path: 
     curve = json.loads((out / "a2c" / "validation.json").read_text())
     assert [v["env_steps"] for v in curve] == [6.0, 12.0]
     result = tmp_path / "eval.json"
-    assert main(["eval", "--checkpoint", str(out / "agent.pt"), "--episodes-file", str(out / "episodes" / "eval.json.gz"),
-                 "--split", "train", "--workers", "0", "--out", str(result), "--no-progress"]) == 0
+    episodes = out / "episodes" / "eval.json.gz"
+    assert main(["eval", "--checkpoint", str(out / "agent.pt"), "--episodes-file", str(episodes), "--split", "train",
+                 "--workers", "0", "--out", str(result), "--no-progress"]) == 0
     report = json.loads(result.read_text())
     assert report["agent"] == "dsac" and report["num_episodes"] == 2
     assert set(report["path_length"]) >= {"steps", "expert_steps", "path_ratio"}
@@ -462,3 +463,82 @@ def test_a2c_trains_from_the_target_driven_reward_and_resumes(tmp_path: Path) ->
     again = A2CTrainer(model, envs, longer, tmp_path)
     assert again.run()["env_steps"] == 36 and again.loop.iteration == 6  # continued from update 4
     envs.close()
+
+
+# -- the benchmark's statistics ----------------------------------------------------------------------------------
+def test_convergence_counts_the_env_steps_to_the_reference_final_both_ways() -> None:
+    from autonav.bench.dsac import convergence, paired, steps_to_reach
+
+    a2c = [{"env_steps": 1000.0, "steps": 180.0}, {"env_steps": 2000.0, "steps": 120.0},
+           {"env_steps": 3000.0, "steps": 130.0}]
+    dagger = [{"env_steps": 50.0, "steps": 150.0}, {"env_steps": 100.0, "steps": 60.0}, {"env_steps": 150.0,
+                                                                                       "steps": 20.0}]
+    assert steps_to_reach(a2c, 130.0) == 2000.0 and steps_to_reach(a2c, 100.0) is None
+    c = convergence({"a2c": a2c, "dagger": dagger})["dagger"]
+    assert c["reference_final"] == 130.0 and c["steps_to_reference_final"] == 100.0
+    assert c["reference_steps_to_its_final"] == 2000.0 and c["ratio"] == 20.0
+    assert c["reference_reaches_final"] is False and c["reference_budget"] == 3000.0
+    a = [{"episode_id": "x", "success": 0.0}, {"episode_id": "y", "success": 1.0}]
+    b = [{"episode_id": "y", "success": 1.0}, {"episode_id": "x", "success": 1.0}]
+    assert sorted(paired(a, b, "success")) == [0.0, 1.0]
+
+
+def test_the_grid_scores_both_symmetry_settings_on_the_same_new_target_episodes() -> None:
+    from autonav.bench.dsac import TrialSpec, grid_episodes
+    from autonav.config import from_dict
+    from autonav.dsac.agent import fresh_agent
+    from autonav.envs.task import TaskSpec
+    from autonav.experiment import ExperimentConfig
+    from autonav.dsac.targets import resolve_targets
+
+    config = from_dict(ExperimentConfig, tiny())
+    targets = resolve_targets([0], 2, [], 0.75, config.seed, SceneSims(config.sim))
+    agent = fresh_agent(baseline_architecture(4, SIZE), 16, targets, ["procgen/00000"], DSACModelConfig(),
+                        TaskSpec.from_env_config(config.dsac.task.env_config(config.sim)), 1.0, 0)
+    spec = TrialSpec("grid", "dagger", 1, "", (), ("dagger",), "", 2, 3, 1, (1, 2))
+    first, again = grid_episodes(agent, config, spec), grid_episodes(agent, config, spec)
+    assert [e.to_dict() for e in first[2]] == [e.to_dict() for e in again[2]] and len(first[1]) == 3
+    for ep in first[1]:  # one action from the trained target it was drawn from: a forward move, not a turn
+        base = targets[int(ep.episode_id.split("-")[1]) % len(targets)]
+        assert 0.3 <= math.hypot(ep.goal_xy[0] - base.x, ep.goal_xy[1] - base.y) <= 0.5 + 1e-6
+
+
+def test_the_kind_is_registered_with_its_stages_and_a_frozen_trunk_stays_put(tmp_path: Path) -> None:
+    from autonav.agents import get_agent_kind, kind_of_checkpoint
+    from autonav.dsac.agent import fresh_agent, load_dsac_agent, save_dsac_agent
+    from autonav.dsac.config import STAGES, DSACDaggerConfig
+    from autonav.dsac.dagger import DaggerTrainer, SampleSet
+    from autonav.envs.task import TaskSpec
+    from autonav.utils.checkpoint import save_checkpoint
+
+    assert get_agent_kind("dsac").stages == STAGES == ("dagger", "a2c")
+    arch = baseline_architecture(4, SIZE)
+    encoder = tmp_path / "encoder.pt"
+    donor = build_encoder(arch, 16)
+    save_checkpoint(encoder, {"model": donor.state_dict()})
+    targets = [Target("procgen/00000", 1.0, 1.0, 0.0)]
+    task = TaskSpec.from_env_config(DSACConfig().task.env_config(SIM))
+    agent = fresh_agent(arch, 16, targets, ["procgen/00000"], DSACModelConfig(trunk="frozen", trunk_from=str(encoder),
+                                                                             fusion_dim=8, hidden_dim=4), task, 1.0, 0)
+    assert all(torch.equal(a, b) for a, b in zip(donor.state_dict().values(), agent.model.trunk.state_dict().values()))
+    n = 6
+    data = SampleSet(torch.randint(0, 255, (n, SIZE, SIZE, 3), dtype=torch.uint8), torch.rand(n, SIZE, SIZE, 1).half(),
+                     torch.tensor([[0.0, 1.0, 0.0]] * n), torch.zeros(n, dtype=torch.long),
+                     torch.zeros(n, dtype=torch.long), torch.zeros(n, dtype=torch.long), torch.arange(n),
+                     torch.zeros(n, 3, dtype=torch.float64), torch.zeros(n, dtype=torch.long),
+                     outcomes=[{"success": 0.0, "steps": float(n), "spl": 0.0, "expert_share": 1.0}])
+    head_before = agent.model.heads[0].policy.weight.clone()
+    DaggerTrainer(agent.model, data, torch.rand(1, 4, SIZE, SIZE), DSACDaggerConfig(iterations=3, batch_size=4),
+                  0, tmp_path / "train").run()
+    assert all(torch.equal(a, b) for a, b in zip(donor.state_dict().values(), agent.model.trunk.state_dict().values()))
+    assert not torch.equal(head_before, agent.model.heads[0].policy.weight)
+    save_dsac_agent(tmp_path / "agent.pt", agent)
+    from autonav.utils.checkpoint import load_checkpoint
+
+    assert kind_of_checkpoint(load_checkpoint(tmp_path / "agent.pt"), "agent.pt").name == "dsac"
+    again = load_dsac_agent(tmp_path / "agent.pt")
+    assert again.model.frozen_trunk and again.targets == targets
+    with pytest.raises(ConfigError, match="--stages: dsac.a2c.total_steps is 0"):
+        from autonav.dsac.stages import parse_dsac_stages
+
+        parse_dsac_stages("dagger,a2c", DSACConfig())

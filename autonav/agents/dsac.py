@@ -79,7 +79,8 @@ def task_spec(agent: DSACAgent, where: str) -> TaskSpec:
     return task
 
 
-def retrain(arch: Architecture, config: ExperimentConfig, run: RetrainRun, options: DSACRetrainOptions) -> RetrainOutcome:
+def retrain(arch: Architecture, config: ExperimentConfig, run: RetrainRun,
+            options: DSACRetrainOptions) -> RetrainOutcome:
     """`autonav retrain --agent dsac`: dagger -> a2c in ``run.out`` (each with a budget in the config)."""
     from autonav.dsac.stages import parse_dsac_stages, run_dsac_retrain
     from autonav.utils.distributed import context

@@ -36,16 +36,18 @@ NAV_METHODS: dict[str, tuple[list[str], list[str]]] = {
     "a2c": (["a2c"], ["dsac.model.head=feedforward", "dsac.a2c.start=fresh"]),
 }
 """nav methods: the stages each runs and the config keys that make it."""
+SCORING = 2
+"""Version of what a trial's ``scores.json`` holds (a cache of another version is recomputed)."""
 GRID_TARGETS: tuple[int, ...] = (1, 2, 4, 8)
 GRID_STEPS: tuple[int, ...] = (1, 2, 4, 8)
 
 SCALES: dict[str, dict[str, Any]] = {
     "small": {
         "nav": ["dsac.scenes=[0]", "dsac.targets_per_scene=2", "dsac.task.max_steps=200",
-                "dsac.task.max_start_distance=3.0", "dsac.dagger.rounds=4", "dsac.dagger.demo_episodes=8",
-                "dsac.dagger.episodes=12", "dsac.dagger.iterations=120", "dsac.a2c.total_steps=6000",
-                "dsac.a2c.num_envs=4", "dsac.a2c.validate_every=100", "dsac.validation.episodes_per_target=4",
-                "dsac.validation.eval_episodes_per_target=6"],
+                "dsac.task.max_start_distance=3.0", "dsac.dagger.rounds=6", "dsac.dagger.demo_episodes=12",
+                "dsac.dagger.episodes=16", "dsac.dagger.iterations=150", "dsac.a2c.total_steps=10000",
+                "dsac.a2c.num_envs=4", "dsac.a2c.validate_every=50", "dsac.validation.episodes_per_target=4",
+                "dsac.validation.eval_episodes_per_target=8"],
         "grid": ["dsac.scenes=[0]", "dsac.task.max_steps=500", "dsac.task.max_start_distance=3.0",
                  "dsac.dagger.rounds=3", "dsac.dagger.demo_episodes=8", "dsac.dagger.episodes=8",
                  "dsac.dagger.iterations=80", "dsac.validation.episodes_per_target=1"],
@@ -121,29 +123,43 @@ def run_trial(trial: Trial) -> dict[str, Any]:
     torch.set_num_threads(1)
     config = dataclasses.replace(load_experiment_config(spec.config, spec.overrides), seed=spec.seed)
     arch = load_architecture(spec.arch)
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.process_time()
     resume = (trial.out / "config.yaml").is_file()
-    run_dsac_retrain(arch, config, trial.out, stages=list(spec.stages), resume=resume, progress=False)
-    train_seconds = time.perf_counter() - started
+    outcome = run_dsac_retrain(arch, config, trial.out, stages=list(spec.stages), resume=resume, progress=False)
+    train_seconds, train_cpu = _training_time(trial.out, time.perf_counter() - started, time.process_time() - cpu,
+                                              bool(outcome.stages_run))
     agent_path = trial.out / "agent.pt"
     cache = trial.out / "scores.json"
-    stamp = {"agent_mtime": agent_path.stat().st_mtime_ns, "new_targets": spec.new_targets,
+    stamp = {"scoring": SCORING, "agent_mtime": agent_path.stat().st_mtime_ns, "new_targets": spec.new_targets,
              "new_episodes": spec.new_episodes, "steps": list(spec.steps)}
     if cache.is_file():
         cached = json.loads(cache.read_text())
         if cached.get("stamp") == stamp:
-            return cached
+            return {**cached, "train_seconds": train_seconds, "train_cpu_seconds": train_cpu, "eval_seconds": 0.0}
     agent = load_dsac_agent(agent_path)
     started = time.perf_counter()
     scores = _grid_scores(agent, config, spec) if spec.study == "grid" else _nav_scores(agent, config, trial.out)
     result = {"stamp": stamp, "trial": trial.name, "study": spec.study, "method": spec.method, "seed": spec.seed,
-              "targets": spec.targets, "train_seconds": train_seconds, "eval_seconds": time.perf_counter() - started,
-              "curve": curve_of(trial.out, spec.stages[-1]), **scores}
+              "targets": spec.targets, "train_seconds": train_seconds, "train_cpu_seconds": train_cpu,
+              "eval_seconds": time.perf_counter() - started, "curve": curve_of(trial.out, spec.stages[-1]), **scores}
     from autonav.utils.checkpoint import atomic_write_json
     from autonav.utils.json_data import json_safe
 
     atomic_write_json(cache, json_safe(result))
     return json.loads(json.dumps(json_safe(result)))
+
+
+def _training_time(out: Path, wall: float, cpu: float, ran: bool) -> tuple[float, float]:
+    """Wall and CPU seconds of the trial's training over every call that trained (``train_time.json``), so a
+    rerun that finds the stages done reports the first run's time, not its own few milliseconds."""
+    from autonav.utils.checkpoint import atomic_write_json
+
+    path = out / "train_time.json"
+    before = json.loads(path.read_text()) if path.is_file() else {"wall": 0.0, "cpu": 0.0}
+    if ran:
+        before = {"wall": before["wall"] + wall, "cpu": before["cpu"] + cpu}
+        atomic_write_json(path, before)
+    return float(before["wall"]), float(before["cpu"])
 
 
 def _rows(records: Sequence[Any]) -> list[dict[str, float]]:
@@ -190,15 +206,22 @@ def grid_episodes(agent: Any, config: Any, spec: TrialSpec) -> dict[int, list[An
 
 
 def _grid_scores(agent: Any, config: Any, spec: TrialSpec) -> dict[str, Any]:
+    """Success on the new targets; the plain DAgger trial also scores the untrained network (same targets, same
+    episodes, sampled actions: close to a random walk), the chance level a 500-step budget leaves."""
+    from autonav.dsac.agent import fresh_agent
     from autonav.dsac.evaluate import evaluate_dsac
 
     env_config = config.dsac.task.env_config(config.sim)
-    scores = {}
+    untrained = fresh_agent(agent.arch, agent.feature_dim, agent.targets, agent.scenes, config.dsac.model,
+                            agent.task, agent.temperature, config.seed) if spec.method == "dagger" else None
+    scores: dict[str, Any] = {"new_targets": {}, "untrained": {}}
     for k, episodes in grid_episodes(agent, config, spec).items():
-        result = evaluate_dsac(agent.model, episodes, env_config, temperature=agent.temperature, seed=config.seed,
-                               envs=config.dsac.validation.envs)
-        scores[str(k)] = _rows(result.records)
-    return {"new_targets": scores}
+        for key, who in (("new_targets", agent), ("untrained", untrained)):
+            if who is not None:
+                result = evaluate_dsac(who.model, episodes, env_config, temperature=agent.temperature,
+                                       seed=config.seed, envs=config.dsac.validation.envs)
+                scores[key][str(k)] = _rows(result.records)
+    return scores
 
 
 def curve_of(out: Path, stage: str) -> list[dict[str, float]]:
@@ -272,7 +295,8 @@ def nav_table(results: Sequence[Mapping[str, Any]]) -> tuple[list[str], dict[str
              "Path length in steps (an episode that never reaches its target counts its whole step limit); the "
              "shortest path is the expert's own step count from the same start. Mean ± 95% CI over seeds of each "
              "seed's mean; Success and SPL likewise.", "",
-             "| Method | Seeds | Path length | Shortest path | Ratio | Success | SPL | Env steps | Train s |",
+             "| Method | Seeds | Path length | Shortest path | Ratio | Success | SPL | Env steps "
+             "| Train wall / CPU s |",
              "| --- | --: | --: | --: | --: | --: | --: | --: | --: |"]
     summary: dict[str, Any] = {}
     for m in methods:
@@ -285,10 +309,11 @@ def nav_table(results: Sequence[Mapping[str, Any]]) -> tuple[list[str], dict[str
         spl = seed_means({s: [e["spl"] for e in r] for s, r in rows.items()})
         env_steps = np.mean([by[(m, s)]["curve"][-1]["env_steps"] for s in rows if by[(m, s)]["curve"]] or [0])
         seconds = np.mean([by[(m, s)]["train_seconds"] for s in rows])
+        cpu = np.mean([by[(m, s)]["train_cpu_seconds"] for s in rows])
         summary[m] = {"path_length": steps, "shortest_path": ref, "ratio": ratio, "success": success, "spl": spl,
-                      "env_steps": float(env_steps), "train_seconds": float(seconds)}
+                      "env_steps": float(env_steps), "train_seconds": float(seconds), "train_cpu_seconds": float(cpu)}
         lines.append(f"| {m} | {len(rows)} | {_ci(steps)} | {_ci(ref)} | {_ci(ratio, 2)} | {_ci(success, 3)} | "
-                     f"{_ci(spl, 3)} | {env_steps:,.0f} | {seconds:.0f} |")
+                     f"{_ci(spl, 3)} | {env_steps:,.0f} | {seconds:.0f} / {cpu:.0f} |")
     if "dagger" in methods and "dagger-lstm" in methods:
         lines += ["", "Trajectory-aware (LSTM) - feed-forward heads under DAgger, paired on the same episodes:", "",
                   "| Metric | Over seeds (n seeds) | Episodes pooled (n) |", "| --- | --: | --: |"]
@@ -332,11 +357,12 @@ def grid_table(results: Sequence[Mapping[str, Any]], max_steps: int) -> tuple[li
     by = {(r["targets"], r["method"], r["seed"]): r for r in grid}
     seeds = sorted({r["seed"] for r in grid})
     lines = ["## New targets (success within the step limit)", "",
-             f"Success within {max_steps} steps on new targets k actions from a trained one; DAgger and DAgger + "
-             "symmetry are scored on the same episodes. Proportions: Wilson 95% CI over all episodes of all seeds; "
+             f"Success within {max_steps} steps on new targets k actions from a trained one; the untrained network "
+             "(chance), DAgger and DAgger + symmetry are scored on the same episodes. Proportions: Wilson 95% CI "
+             "over all episodes of all seeds; "
              "difference: mean ± 95% t-CI over the paired episodes (n).", "",
-             "| Training targets | Steps away | DAgger | DAgger + symmetry | Symmetry - DAgger (n) |",
-             "| --: | --: | --: | --: | --: |"]
+             "| Training targets | Steps away | Untrained | DAgger | DAgger + symmetry | Symmetry - DAgger (n) |",
+             "| --: | --: | --: | --: | --: | --: |"]
     summary: dict[str, Any] = {}
     for n in GRID_TARGETS:
         for k in GRID_STEPS:
@@ -349,9 +375,12 @@ def grid_table(results: Sequence[Mapping[str, Any]], max_steps: int) -> tuple[li
             diff = mean_ci95([d for s in seeds if (n, "dagger", s) in by and (n, "dagger-sym", s) in by
                               for d in paired(by[(n, "dagger", s)]["new_targets"].get(str(k), []),
                                               by[(n, "dagger-sym", s)]["new_targets"].get(str(k), []), "success")])
+            chance = [e for s in seeds if (n, "dagger", s) in by
+                      for e in by[(n, "dagger", s)].get("untrained", {}).get(str(k), [])]
             p, q = proportion_ci95([e["success"] for e in plain]), proportion_ci95([e["success"] for e in sym])
-            summary[f"{n}/{k}"] = {"dagger": p, "dagger-sym": q, "difference": diff}
-            lines.append(f"| {n} | {k} | {_wilson(p)} | {_wilson(q)} | {_ci(diff, 3)} ({diff['n']}) |")
+            u = proportion_ci95([e["success"] for e in chance])
+            summary[f"{n}/{k}"] = {"untrained": u, "dagger": p, "dagger-sym": q, "difference": diff}
+            lines.append(f"| {n} | {k} | {_wilson(u)} | {_wilson(p)} | {_wilson(q)} | {_ci(diff, 3)} ({diff['n']}) |")
     return lines, summary
 
 

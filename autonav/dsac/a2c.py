@@ -203,12 +203,14 @@ class A2CTrainer:
                 "entropy": float(entropy.detach()), "env_steps": float(self.env_steps), **window}
 
     @torch.no_grad()
-    def _truncation_values(self, done: np.ndarray, infos: Sequence[dict[str, Any]], state: torch.Tensor) -> torch.Tensor:
+    def _truncation_values(self, done: np.ndarray, infos: Sequence[dict[str, Any]],
+                           state: torch.Tensor) -> torch.Tensor:
         """``V`` of the last observation of every env cut off by the time limit (0 elsewhere)."""
         boot = torch.zeros(len(infos))
         cut = [i for i, (d, info) in enumerate(zip(done, infos)) if d and info.get("TimeLimit.truncated", False)]
         if cut:
-            last = {k: np.stack([infos[i]["terminal_observation"][k] for i in cut]) for k in infos[cut[0]]["terminal_observation"]}
+            keys = infos[cut[0]]["terminal_observation"]
+            last = {k: np.stack([infos[i]["terminal_observation"][k] for i in cut]) for k in keys}
             out = self._forward(last, state[cut].detach(), torch.ones(len(cut)))
             boot[cut] = out.value
         return boot

@@ -322,7 +322,8 @@ class DaggerTrainer:
             hit = swap.label.gather(-1, out.logits.argmax(-1, keepdim=True)).squeeze(-1) > 0
             counted = weight > 0
             accuracy = float(hit[counted].float().mean()) if counted.any() else float("nan")
-        return {"loss": float(loss.detach()), "accuracy": accuracy, "swapped": float(swap.swapped[valid].float().mean())}
+        swapped = float(swap.swapped[valid].float().mean())
+        return {"loss": float(loss.detach()), "accuracy": accuracy, "swapped": swapped}
 
 
 __all__ = ["DaggerTrainer", "KIND", "SampleSet", "collect", "concat", "load_samples", "round_episodes",

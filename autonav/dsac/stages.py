@@ -21,9 +21,7 @@ pose inside an obstacle refused) before the folder is touched.
 
 from __future__ import annotations
 
-import dataclasses
 import json
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -76,7 +74,6 @@ class DSACRetrain(AgentStages[DSACAgent]):
                                                      self.dsac.min_target_depth, self.seed, self.sims)
         self._goals: torch.Tensor | None = None
         self._expert_cache: dict[str, int] = {}
-        task = self.dsac.task
         self.val_episodes = CachedEpisodes(self.out / "episodes" / "val.json.gz", lambda: self._episodes("val"),
                                            config.sim)
 
@@ -241,8 +238,9 @@ class DSACRetrain(AgentStages[DSACAgent]):
         validations = trainer.loop.validations
         atomic_write_json(folder / "validation.json", json_safe(validations))
         record.stage = "a2c"
+        last = validations[-1] if validations else None
         record.provenance = {**record.provenance, "a2c_updates": result["updates"],
-                             "a2c_env_steps": result["env_steps"], "validation": validations[-1] if validations else None}
+                             "a2c_env_steps": result["env_steps"], "validation": last}
         self.publish("a2c", record)
         return {"updates": result["updates"], "env_steps": result["env_steps"],
                 "validation": validations[-1] if validations else None}
@@ -262,7 +260,8 @@ class DSACRetrain(AgentStages[DSACAgent]):
 
 
 def run_dsac_retrain(arch: Architecture, config: ExperimentConfig, out_dir: str | Path, *,
-                     stages: Sequence[str] | None = None, resume: bool = False, progress: bool = True) -> RetrainOutcome:
+                     stages: Sequence[str] | None = None, resume: bool = False,
+                     progress: bool = True) -> RetrainOutcome:
     """Run (or continue) the requested stages of a dsac retrain in ``out_dir`` (module docstring)."""
     stages = list(stages) if stages is not None else parse_dsac_stages(None, config.dsac)
     run = DSACRetrain(arch, config, out_dir, progress=progress)

@@ -95,9 +95,11 @@ def _run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     results = run_trials(trials, run_trial, args.ray, args.max_retries, cpus_per_trial=args.trial_cpus)
     seconds = time.perf_counter() - started
+    train = sum(r["train_seconds"] for r in results) / 60
+    scoring = sum(r["eval_seconds"] for r in results) / 60
     lines = [f"# DSAC evidence ({args.scale} scale, {args.seeds} seeds, config {args.config})", "",
-             f"{len(trials)} trials, {seconds / 60:.1f} min wall (training {sum(r['train_seconds'] for r in results) / 60:.1f} "
-             f"min, scoring {sum(r['eval_seconds'] for r in results) / 60:.1f} min, summed over trials).", ""]
+             f"{len(trials)} trials, {seconds / 60:.1f} min wall (training {train:.1f} min, scoring {scoring:.1f} "
+             "min, summed over trials; a resumed trial counts only what this call ran).", ""]
     summary = {}
     if "nav" in studies:
         nav_lines, summary["nav"] = nav_table(results)
