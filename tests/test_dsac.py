@@ -252,6 +252,7 @@ def test_the_goal_pictures_of_the_targets_are_what_the_env_shows() -> None:
 def test_dagger_labels_come_from_the_expert_at_the_learners_poses() -> None:
     from autonav.dsac.config import DSACTaskConfig
     from autonav.dsac.dagger import collect, round_episodes
+    from autonav.dsac.rollout import EnvPool
     from autonav.dsac.targets import draw_targets
     from autonav.sim.agent import AgentState
     from autonav.sim.expert import ShortestPathExpert
@@ -262,8 +263,10 @@ def test_dagger_labels_come_from_the_expert_at_the_learners_poses() -> None:
     model = net(scenes=("procgen/00000",))
     episodes = round_episodes(targets, 3, 1.0, 3.0, seed=0, round_index=1, sims=sims)
     env_config = DSACTaskConfig(max_steps=30).env_config(SIM)
-    data = collect(model, episodes, [int(ep.info["dsac_target"]) for ep in episodes], env_config, beta=0.0,
-                   temperature=0.0, max_steps=15, envs=2, seed=0, round_index=1)
+    pool = EnvPool(env_config, 2, 1)
+    data = collect(model, episodes, [int(ep.info["dsac_target"]) for ep in episodes], pool, beta=0.0,
+                   temperature=0.0, max_steps=15, seed=0, round_index=1)
+    pool.close()
     assert len(data) == data.env_steps and len(data.outcomes) == 3
     disagreements = 0
     for i in range(len(data)):
@@ -296,6 +299,7 @@ def test_dagger_trainer_learns_and_resumes_exactly(tmp_path: Path) -> None:
     from autonav.dsac.config import DSACDaggerConfig, DSACTaskConfig
     from autonav.dsac.dagger import DaggerTrainer, collect, round_episodes
     from autonav.dsac.model import stored_images
+    from autonav.dsac.rollout import EnvPool
     from autonav.dsac.targets import draw_targets, goal_picture
 
     sims = SceneSims(SIM)
@@ -305,9 +309,9 @@ def test_dagger_trainer_learns_and_resumes_exactly(tmp_path: Path) -> None:
     goals = stored_images(torch.from_numpy(np.stack([p[0] for p in pictures])),
                           torch.from_numpy(np.stack([p[1] for p in pictures])))
     episodes = round_episodes(targets, 2, 1.0, 3.0, seed=0, round_index=0, sims=sims)
+    pool = EnvPool(DSACTaskConfig().env_config(SIM), 2, 1)
     for head in ("feedforward", "lstm"):
-        data = collect(net(("procgen/00000",), head), episodes, [0, 1], DSACTaskConfig().env_config(SIM), 1.0, 0.0,
-                       10, 2, 0, 0)
+        data = collect(net(("procgen/00000",), head), episodes, [0, 1], pool, 1.0, 0.0, 10, 0, 0)
         cfg = DSACDaggerConfig(iterations=6, batch_size=8, chunk_len=4, lanes=2, checkpoint_every=3, log_every=3,
                                symmetry=True)
         whole = net(("procgen/00000",), head)

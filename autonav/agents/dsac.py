@@ -51,7 +51,7 @@ def build(arch: Architecture, config: ExperimentConfig, options: DSACRetrainOpti
     try:
         return run.fresh()
     finally:
-        run.sims.close()
+        run.close()
 
 
 def save(path: str | Path, agent: DSACAgent) -> None:

@@ -23,6 +23,7 @@ optimiser and the env-step count, and a resumed run continues from the last upda
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -60,7 +61,8 @@ class TargetEnv(gym.Env):
     def __init__(self, env_config: ImageNavConfig, targets: Sequence[Target], scenes: Sequence[str],
                  mine: Sequence[int], min_distance: float, max_distance: float, success_reward: float,
                  step_reward: float, seed: int) -> None:
-        self.env = ImageNavEnv(env_config, split="train")
+        self.env = ImageNavEnv(dataclasses.replace(env_config, max_simulators=max(env_config.max_simulators,
+                                                                                  len(scenes))), split="train")
         self.targets, self.scenes, self.mine = list(targets), list(scenes), list(mine)
         self.min_distance, self.max_distance = min_distance, max_distance
         self.success_reward, self.step_reward = success_reward, step_reward

@@ -3,7 +3,7 @@
 The stage driver is the project's :func:`autonav.retrain.shared.run_dagger_stage` (rounds, resume, keep rule);
 this module holds what is this agent's own. A round ``i``:
 
-1. plays ``dagger.episodes`` episodes, dealt round-robin over the fixed targets, each from a random start,
+1. plays ``dagger.episodes`` episodes, dealt over the fixed targets, each from a random start,
    with the mixture ``beta_i * expert + (1 - beta_i) * learner``: per step the expert's action is executed
    with probability ``beta_i`` (:func:`autonav.retrain.rounds.mixing_rate`), else the learner's;
 2. labels every visited pose - the learner's poses, wherever its own actions took it - with the shortest-path
@@ -23,7 +23,6 @@ Episode ``k`` of round ``i`` depends only on ``(seed, i, k)``.
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,15 +32,13 @@ import numpy as np
 import torch
 
 from autonav.dsac.config import DSACDaggerConfig
-from autonav.dsac.evaluate import DSACBatchPolicy
 from autonav.dsac.model import SiameseActorCritic, clear_absent_heads, stored_images
+from autonav.dsac.rollout import EnvPool, play
 from autonav.dsac.symmetry import symmetric_swap
 from autonav.dsac.targets import SceneSims, Target, draw_start, episode_to
-from autonav.envs import ImageNavConfig, ImageNavEnv
 from autonav.episodes import Episode
 from autonav.errors import ConfigError
 from autonav.policy.bc import plan_chunks
-from autonav.sim.expert import ShortestPathExpert
 from autonav.utils.checkpoint import load_checkpoint, save_checkpoint
 from autonav.utils.training import TrainingLoop
 
@@ -107,11 +104,12 @@ def concat(sets: Sequence[SampleSet]) -> SampleSet:
 
 def round_episodes(targets: Sequence[Target], count: int, min_distance: float, max_distance: float, seed: int,
                    round_index: int, sims: SceneSims) -> list[Episode]:
-    """``count`` episodes of round ``round_index``: episode ``k`` goes to target ``k mod K`` from a start drawn
-    with ``rng(seed, round, k)``."""
+    """``count`` episodes of round ``round_index``, dealt over the targets in contiguous blocks (episode ``k``
+    goes to target ``k K // count``; every target gets one once ``count >= K``), each from a start drawn with
+    ``rng(seed, round, k)``."""
     out = []
     for k in range(count):
-        t = k % len(targets)
+        t = k * len(targets) // count
         sim = sims(targets[t].scene_id)
         start = draw_start(sim, targets[t], min_distance, max_distance,
                            np.random.default_rng([seed, _SALT, round_index, k]))
@@ -119,68 +117,16 @@ def round_episodes(targets: Sequence[Target], count: int, min_distance: float, m
     return out
 
 
-def collect(model: SiameseActorCritic, episodes: Sequence[Episode], target_of: Sequence[int],
-            env_config: ImageNavConfig, beta: float, temperature: float, max_steps: int, envs: int,
-            seed: int, round_index: int) -> SampleSet:
-    """Play ``episodes`` with the mixture (module docstring, steps 1-2), ``envs`` side by side with one
-    batched forward per step; ``target_of[k]`` is episode ``k``'s target index."""
-    model.eval()
-    policy = DSACBatchPolicy(model, temperature, seed * 7 + round_index)
-    n = max(1, min(envs, len(episodes)))
-    pool = [ImageNavEnv(env_config, split="train") for _ in range(n)]
-    queue = deque(range(len(episodes)))
-    playing: list[int | None] = [None] * n
-    obs: list[dict[str, np.ndarray] | None] = [None] * n
-    experts: list[ShortestPathExpert | None] = [None] * n
-    rngs: list[np.random.Generator | None] = [None] * n
-    rows: list[list[tuple[Any, ...]]] = [[] for _ in episodes]
-    outcomes: list[dict[str, float]] = [{} for _ in episodes]
-    expert_moves = [0] * len(episodes)
-    env_steps = 0
-    policy.begin(n)
-
-    def start(slot: int) -> None:
-        if not queue:
-            playing[slot] = None
-            return
-        k = queue.popleft()
-        env, episode = pool[slot], episodes[k]
-        obs[slot], _ = env.reset(options={"episode": episode})
-        assert env.sim is not None
-        experts[slot] = ShortestPathExpert(env.sim, episode.goal_xy, goal_radius=env_config.success_distance,
-                                           with_stop=False)
-        rngs[slot] = np.random.default_rng([seed, _SALT, round_index, k, 1])
-        policy.start_episode(slot, episode)
-        playing[slot] = k
-
-    try:
-        for slot in range(n):
-            start(slot)
-        while any(k is not None for k in playing):
-            live = [s for s in range(n) if playing[s] is not None]
-            stacked = {key: np.stack([obs[s if playing[s] is not None else live[0]][key] for s in range(n)])
-                       for key in obs[live[0]]}
-            learner = policy.act(stacked)
-            for slot in live:
-                k, env, expert = playing[slot], pool[slot], experts[slot]
-                assert k is not None and env.sim is not None and expert is not None
-                state = env.sim.state
-                label = expert.action_probs(state)
-                by_expert = rngs[slot].random() < beta
-                action = expert.action(state) if by_expert else int(learner[slot])
-                rows[k].append((obs[slot]["rgb"], obs[slot]["depth"], label, len(rows[k]),
-                                (state.x, state.y, state.yaw), action))
-                expert_moves[k] += int(by_expert)
-                obs[slot], _, terminated, truncated, info = env.step(action)
-                env_steps += 1
-                if terminated or truncated or len(rows[k]) >= max_steps:
-                    outcomes[k] = {"success": float(info["success"]), "steps": float(info["steps"]),
-                                   "spl": float(info["spl"]), "expert_share": expert_moves[k] / len(rows[k])}
-                    start(slot)
-    finally:
-        for env in pool:
-            env.close()
-    return _as_set(rows, outcomes, target_of, [model.scene_index(ep.scene_id) for ep in episodes], env_steps)
+def collect(model: SiameseActorCritic, episodes: Sequence[Episode], target_of: Sequence[int], pool: EnvPool,
+            beta: float, temperature: float, max_steps: int, seed: int, round_index: int) -> SampleSet:
+    """Play ``episodes`` with the mixture and label every visited pose (module docstring, steps 1-2), on the
+    run's envs (:func:`autonav.dsac.rollout.play`); ``target_of[k]`` is episode ``k``'s target index."""
+    played = play(model, episodes, pool, temperature=temperature, seed=seed * 7 + round_index, beta=beta,
+                  labels=True, max_steps=max_steps, rng_seed=(seed, _SALT, round_index))
+    outcomes = [{"success": float(r.success), "steps": float(r.steps), "spl": float(r.spl), "expert_share": share}
+                for r, share in zip(played.records, played.expert_share)]
+    return _as_set(played.rows, outcomes, target_of, [model.scene_index(ep.scene_id) for ep in episodes],
+                   played.env_steps)
 
 
 def _as_set(rows: list[list[tuple[Any, ...]]], outcomes: list[dict[str, float]], target_of: Sequence[int],

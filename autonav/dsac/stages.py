@@ -31,9 +31,10 @@ import torch
 
 from autonav.dsac.agent import DSACAgent, fresh_agent, load_dsac_agent, save_dsac_agent
 from autonav.dsac.config import STAGES, DSACConfig
-from autonav.dsac.evaluate import evaluate_dsac, headline_means
+from autonav.dsac.evaluate import headline_means, with_expert_steps
 from autonav.dsac.model import stored_images
-from autonav.dsac.targets import SceneSims, Target, goal_picture, resolve_targets, target_episodes
+from autonav.dsac.targets import (SceneSims, Target, check_episode_scenes, goal_picture, resolve_targets,
+                                  target_episodes)
 from autonav.envs.task import TaskSpec
 from autonav.errors import ConfigError
 from autonav.experiment import ExperimentConfig, config_difference
@@ -73,6 +74,7 @@ class DSACRetrain(AgentStages[DSACAgent]):
         self.targets: list[Target] = resolve_targets(self.dsac.scenes, self.dsac.targets_per_scene, self.dsac.targets,
                                                      self.dsac.min_target_depth, self.seed, self.sims)
         self._goals: torch.Tensor | None = None
+        self._pool: Any = None
         self._expert_cache: dict[str, int] = {}
         self.val_episodes = CachedEpisodes(self.out / "episodes" / "val.json.gz", lambda: self._episodes("val"),
                                            config.sim)
@@ -130,17 +132,36 @@ class DSACRetrain(AgentStages[DSACAgent]):
             raise ConfigError(f"{path}: this agent was trained on other targets than this run's; use another --out")
         return agent
 
-    def validate(self, record: DSACAgent) -> dict[str, float]:
-        return headline_means(self._evaluate(record).records)
+    def pool(self) -> Any:
+        """The run's envs (:class:`autonav.dsac.rollout.EnvPool`), built once: rounds and validations share them."""
+        from autonav.dsac.rollout import EnvPool
 
-    def _evaluate(self, record: DSACAgent) -> Any:
-        return evaluate_dsac(record.model, self.val_episodes(), self.env_config, temperature=self.dsac.temperature,
-                             seed=self.seed, envs=self.dsac.validation.envs, sims=self.sims,
-                             cache=self._expert_cache, where=str(self.val_episodes.path))
+        if self._pool is None:
+            self._pool = EnvPool(self.env_config, max(self.dsac.dagger.envs, self.dsac.validation.envs),
+                                 len(self.scenes))
+        return self._pool
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+        self.sims.close()
+
+    def validate(self, record: DSACAgent) -> dict[str, float]:
+        return headline_means(self._evaluate(record))
+
+    def _evaluate(self, record: DSACAgent) -> list:
+        """The validation episodes' records, with the reference path length (``expert_steps``)."""
+        from autonav.dsac.rollout import play
+
+        episodes = self.val_episodes()
+        check_episode_scenes(episodes, record.model.scenes, str(self.val_episodes.path))
+        played = play(record.model, episodes, self.pool(), temperature=self.dsac.temperature, seed=self.seed)
+        return with_expert_steps(played.records, episodes, self.env_config.success_distance,
+                                 self.env_config.max_steps, self.sims, self._expert_cache)
 
     def paired_gain(self, record: DSACAgent, reference: DSACAgent) -> dict[str, float]:
-        return spl_gain([r.spl for r in self._evaluate(record).records],
-                        [r.spl for r in self._evaluate(reference).records])
+        return spl_gain([r.spl for r in self._evaluate(record)], [r.spl for r in self._evaluate(reference)])
 
     # -- DAgger ----------------------------------------------------------------------------------------
     def stage_dagger(self) -> dict[str, Any]:
@@ -187,8 +208,7 @@ class DSACRetrain(AgentStages[DSACAgent]):
         episodes = dagger.round_episodes(self.targets, count, task.min_start_distance, task.max_start_distance,
                                          self.seed, round_index, self.sims)
         samples = dagger.collect(record.model, episodes, [int(ep.info["dsac_target"]) for ep in episodes],
-                                 self.env_config, beta, cfg.temperature, cfg.max_steps, cfg.envs, self.seed,
-                                 round_index)
+                                 self.pool(), beta, cfg.temperature, cfg.max_steps, self.seed, round_index)
         dagger.save_samples(path, samples, provenance)
         return samples
 
@@ -278,7 +298,7 @@ def run_dsac_retrain(arch: Architecture, config: ExperimentConfig, out_dir: str 
         result = staged.run(stages, resume=resume, on_new=run.write_records, header=header,
                             closing=lambda result: {"files": summary_files(staged, agent_path)})
     finally:
-        run.sims.close()
+        run.close()
     return retrain_outcome(staged, arch, result, agent_path, ("dagger", "a2c"))
 
 
