@@ -347,6 +347,12 @@ def test_a_checkpoint_of_another_kind_is_one_line(tmp_path: Path) -> None:
     save_random(other, RandomAgent(seed=0, task={}))
     with pytest.raises(CheckpointError, match="not a dsac agent .*another agent kind"):
         load_dsac_agent(other)
+    from autonav.dsac.agent import fresh_agent
+    from autonav.envs.task import TaskSpec
+
+    with pytest.raises(CheckpointError, match="trunk_from: not a Stage 1 encoder checkpoint"):
+        fresh_agent(baseline_architecture(4, SIZE), 16, [Target("procgen/00000", 1.0, 1.0, 0.0)], ["procgen/00000"],
+                    DSACModelConfig(trunk_from=str(other)), TaskSpec(task="imagenav"), 1.0, 0)
     save_checkpoint(tmp_path / "train" / "checkpoint.pt", {"kind": "dsac-a2c", "iteration": 1})
     trainer = DaggerTrainer(net(), SampleSet.empty(SIZE, SIZE), torch.zeros(1, 4, SIZE, SIZE), DSACDaggerConfig(),
                             0, tmp_path / "train")

@@ -7,6 +7,7 @@ with the seed's symmetry) or by synchronous A2C. Modules, each with one job:
   the expert's reference path length (geometry only);
 * :mod:`~autonav.dsac.model` - siamese trunk, fusion layer, scene-specific feed-forward or LSTM heads;
 * :mod:`~autonav.dsac.symmetry` - the observation/target swap and the inverse-action labels;
+* :mod:`~autonav.dsac.rollout` - the run's envs and the lockstep episode loop (DAgger's rollouts, validation);
 * :mod:`~autonav.dsac.dagger` and :mod:`.a2c` - the trainers; :mod:`.evaluate` - Success, SPL, path length;
 * :mod:`~autonav.dsac.agent` - the agent and its ``agent.pt``; :mod:`.stages` - `autonav retrain --agent dsac`.
 

@@ -72,7 +72,10 @@ def build_model(arch: Architecture, feature_dim: int, scenes: Sequence[str], mod
 def load_trunk(model: SiameseActorCritic, path: str | Path, arch: Architecture) -> None:
     """Start the trunk from a Stage 1 ``encoder.pt`` of the same architecture (``dsac.model.trunk_from``)."""
     state = load_checkpoint(path)
-    check_weights(model.trunk, state.get("model", state), f"the trunk ({arch.to_string()})", str(path))
+    if "format" in state or "model" not in state:
+        raise CheckpointError(f"{path}: dsac.model.trunk_from: not a Stage 1 encoder checkpoint (format="
+                              f"{state.get('format')!r}; expected RUN/aux/encoder.pt of `autonav retrain`)")
+    check_weights(model.trunk, state["model"], f"the trunk ({arch.to_string()})", str(path))
 
 
 def fresh_agent(arch: Architecture, feature_dim: int, targets: Sequence[Target], scenes: Sequence[str],
