@@ -15,6 +15,7 @@ Layers, lowest first (same-layer imports are allowed, downward imports are the p
     retrain            autonav.retrain (Stage 3, the GRU agent)
     topological        autonav.topological (the topological agent; borrows the GRU retrain's pieces)
     siamese            autonav.siamese (the siamese-reward agent: an SCNN's reward for SB3's DQN)
+    dsac               autonav.dsac (the target-driven siamese actor-critic; borrows the DAgger driver)
     agents             autonav.agents (the registry and the kinds that adapt retrain / topological to it)
     studies            autonav.studies (the ranking study: searches and retrains composed)
     bench              autonav.bench (the runners the benchmarks/ scripts share; nothing imports them)
@@ -59,6 +60,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("retrain", ("autonav.retrain",)),
     ("topological", ("autonav.topological",)),
     ("siamese", ("autonav.siamese",)),
+    ("dsac", ("autonav.dsac",)),
     ("agents", ("autonav.agents",)),
     ("studies", ("autonav.studies",)),
     ("bench", ("autonav.bench",)),
@@ -75,6 +77,7 @@ ALLOWED: Mapping[tuple[str, str], str] = {
     ("autonav/experiment.py", "autonav.retrain.config"): "the root config composes the retrain: section",
     ("autonav/experiment.py", "autonav.topological.config"): "the root config composes the topological: section",
     ("autonav/experiment.py", "autonav.siamese.config"): "the root config composes the siamese: section",
+    ("autonav/experiment.py", "autonav.dsac.config"): "the root config composes the dsac: section",
 }
 
 

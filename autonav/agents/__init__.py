@@ -8,9 +8,10 @@ Public API:
 * :class:`EvalRun`, :class:`Evaluation` -- the evaluation contract, re-exported from :mod:`autonav.evaluation`
   (imported on first use: it loads the envs);
 * the built-in kinds, which register themselves when this package imports them: ``gru``
-  (:mod:`autonav.agents.gru`, PointNav), ``topological`` (:mod:`autonav.agents.topological`, ImageNav) and
-  ``random-actions`` (:mod:`autonav.agents.random_actions`, the floor and the smallest kind) and
-  ``siamese-reward`` (:mod:`autonav.agents.siamese_reward`, ImageNav by a DQN on an SCNN's reward).
+  (:mod:`autonav.agents.gru`, PointNav), ``topological`` (:mod:`autonav.agents.topological`, ImageNav),
+  ``random-actions`` (:mod:`autonav.agents.random_actions`, the floor and the smallest kind),
+  ``siamese-reward`` (:mod:`autonav.agents.siamese_reward`, ImageNav by a DQN on an SCNN's reward) and
+  ``dsac`` (:mod:`autonav.agents.dsac`, the target-driven siamese actor-critic on fixed targets).
   A new kind is one more module here that calls :func:`register_agent`, and one more import below.
 
 The task spec every ``agent.pt`` carries is :class:`autonav.envs.task.TaskSpec`. Importing this package is
@@ -33,7 +34,7 @@ from autonav.agents.registry import (
     options_from_args,
     register_agent,
 )
-from autonav.agents import gru, topological, random_actions, siamese_reward  # noqa: F401  (each registers; gru first)
+from autonav.agents import gru, topological, random_actions, siamese_reward, dsac  # noqa: F401  (each registers; gru first)
 from autonav.utils.lazy import lazy_getattr
 
 if TYPE_CHECKING:
