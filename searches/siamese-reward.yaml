@@ -35,7 +35,7 @@ siamese:
     lr: 0.0001
     batch_size: 4
     target_update: 10     # seed: 10, read as episodes (of max_steps steps); see DqnConfig.target_update_unit
-    steps: 40000
+    steps: 100000
     buffer_size: 10000
     learning_starts: 200
     train_freq: 4
@@ -43,7 +43,7 @@ siamese:
     input: rgb
     eval_epsilon: null    # chosen among eval_epsilons on the validation episodes (best SPL)
     eval_epsilons: [0.0, 0.1, 0.2, 0.3]
-    checkpoint_every: 10000
+    checkpoint_every: 20000
   task:
     min_distance: 1.0     # 1-3 m: a goal in the same room or the next
     max_distance: 3.0

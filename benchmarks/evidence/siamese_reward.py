@@ -24,6 +24,8 @@ For each seed it trains, with `autonav retrain --agent siamese-reward`'s own sta
   with CIs apart.
 
 Every training resumes in its folder and every evaluation is cached (rerun the same command to continue).
+The test episodes are kept in ``OUT/test_episodes.json.gz``, so `autonav eval --checkpoint
+OUT/seed<k>/learned/agent.pt --episodes-file OUT/test_episodes.json.gz` scores an agent on the same set.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ import numpy as np
 import torch
 
 from autonav.envs.task import TaskSpec
+from autonav.episodes import save_episodes
 from autonav.errors import ConfigError
 from autonav.evaluation import RandomActions, evaluate
 from autonav.experiment import ExperimentConfig, load_experiment_config
@@ -201,6 +204,7 @@ def _run(args: argparse.Namespace) -> int:
     task = settings.task
     episodes = short_episodes("test", args.test_episodes, 12345, task.min_distance, task.max_distance,
                               max(1, math.ceil(args.test_episodes / args.test_scenes)), sim, prefix="test-")
+    save_episodes(out / "test_episodes.json.gz", episodes)  # `autonav eval --episodes-file` scores on the same set
     per_seed: dict[int, dict[str, Any]] = {}
     nav: dict[str, list[dict[str, Any]]] = {"learned": [], "oracle": [], "random": []}
     timings: dict[str, float] = {}
