@@ -20,20 +20,21 @@ dsac:
     max_steps: 500        # seed: success within 500 steps
     success_distance: 0.3
     min_start_distance: 1.0
-    max_start_distance: 0.0   # 0: starts anywhere in the scene's connected free space, as the seed's
+    max_start_distance: 4.0   # seed: anywhere in a one-room THOR scene (shortest paths 13-18 steps); ours have
+                              # several rooms, so starts lie within 4 m (geodesic) of the target: ~15 steps
   model:
     head: feedforward     # or lstm, the trajectory-aware heads (seed §4.2)
     trunk: trained
     fusion_dim: 256       # seed: 512
     hidden_dim: 128       # seed: 512
   dagger:
-    rounds: 10
+    rounds: 12
     demo_episodes: 40
     episodes: 80          # per round, 4 per target
     beta: 0.5
     beta_decay: 0.5
     max_steps: 150
-    iterations: 300
+    iterations: 600
     batch_size: 64
     lr: 0.001
     symmetry: false       # true: the seed's symmetry (§5.2), for new targets
@@ -42,6 +43,6 @@ dsac:
     num_envs: 20          # one per scene-target pair, as the seed's threads
     num_steps: 5          # A3C's t_max
   validation:
-    episodes_per_target: 3
+    episodes_per_target: 2
     eval_episodes_per_target: 10
   temperature: 1.0        # sampled actions (argmax loops where views look alike)

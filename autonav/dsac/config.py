@@ -122,10 +122,14 @@ class DSACDaggerConfig:
     """Updates per round on the aggregate."""
     batch_size: int = bounded(64, ge=1)
     """Samples per update of a feed-forward head (steps drawn at random from the aggregate)."""
-    chunk_len: int = bounded(8, ge=1)
-    """LSTM heads: steps per truncated-BPTT chunk; the state is carried, detached, from chunk to chunk."""
-    lanes: int = bounded(8, ge=1)
-    """LSTM heads: episodes side by side in an update."""
+    chunk_len: int = bounded(4, ge=1)
+    """LSTM heads: steps per truncated-BPTT chunk (the seed unrolls 5); the state is carried, detached, from
+    chunk to chunk."""
+    lanes: int = bounded(32, ge=1)
+    """LSTM heads: episodes side by side in an update. Consecutive steps of few episodes make correlated
+    batches, on which the LSTM heads sat on their starting plateau: on 64 expert episodes, 300 updates left the
+    loss at 0.92 with 8 lanes x 8 steps, 0.76 with 16 x 4 and 0.65 with 32 x 4 (feed-forward heads on 64
+    random samples: 0.23). So an LSTM update carries 128 samples, twice a feed-forward one."""
     lr: float = bounded(1e-3, gt=0.0)
     grad_clip: float = bounded(1.0, gt=0.0)
     symmetry: bool = False
