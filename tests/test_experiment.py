@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from autonav.auxiliary.config import AuxiliaryConfig, FramesConfig
+from autonav.dsac.config import DSACConfig
 from autonav.errors import ConfigError
 from autonav.experiment import ExperimentConfig, config_difference, load_experiment_config
 from autonav.policy.config import DemoConfig
@@ -22,11 +23,11 @@ def test_the_sections_and_their_homes() -> None:
     """Same YAML keys as the search config had, each section defined by the layer that reads it."""
     types = {f.name: f.type for f in dataclasses.fields(ExperimentConfig)}
     assert list(types) == ["seed", "sim", "encoder", "frames", "auxiliary", "demos", "search", "retrain",
-                           "topological"]
+                           "topological", "dsac"]
     config = ExperimentConfig()
     for name, cls in [("sim", SimConfig), ("encoder", EncoderConfig), ("frames", FramesConfig),
                       ("auxiliary", AuxiliaryConfig), ("demos", DemoConfig), ("search", BCSearchConfig),
-                      ("retrain", RetrainConfig), ("topological", TopologicalConfig)]:
+                      ("retrain", RetrainConfig), ("topological", TopologicalConfig), ("dsac", DSACConfig)]:
         assert type(getattr(config, name)) is cls, name
 
 

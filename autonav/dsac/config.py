@@ -42,6 +42,9 @@ class TargetConfig:
     yaw: float = 0.0
     """Heading of the goal picture, degrees (0 along +x, counter-clockwise)."""
 
+    def __post_init__(self) -> None:
+        check_bounds(self)
+
 
 @dataclass
 class DSACTaskConfig:
@@ -97,6 +100,9 @@ class DSACModelConfig:
     hidden_dim: int = bounded(128, ge=1)
     """Width of each scene-specific layer, and of its LSTM cell (seed: 512)."""
 
+    def __post_init__(self) -> None:
+        check_bounds(self)
+
 
 @dataclass
 class DSACDaggerConfig:
@@ -144,6 +150,9 @@ class DSACDaggerConfig:
     checkpoint_every: int = bounded(50, ge=1)
     log_every: int = bounded(25, ge=1)
 
+    def __post_init__(self) -> None:
+        check_bounds(self)
+
 
 @dataclass
 class DSACA2CConfig:
@@ -172,6 +181,9 @@ class DSACA2CConfig:
     checkpoint_every: int = bounded(100, ge=1)
     log_every: int = bounded(20, ge=1)
 
+    def __post_init__(self) -> None:
+        check_bounds(self)
+
 
 @dataclass
 class DSACValidationConfig:
@@ -183,6 +195,9 @@ class DSACValidationConfig:
     envs: int = bounded(8, ge=1)
     """Episodes played side by side in validation."""
     seed: int = seed_field()
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
 
 
 @dataclass
