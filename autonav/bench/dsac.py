@@ -36,7 +36,7 @@ NAV_METHODS: dict[str, tuple[list[str], list[str]]] = {
     "a2c": (["a2c"], ["dsac.model.head=feedforward", "dsac.a2c.start=fresh"]),
 }
 """nav methods: the stages each runs and the config keys that make it."""
-SCORING = 2
+SCORING = 3
 """Version of what a trial's ``scores.json`` holds (a cache of another version is recomputed)."""
 GRID_TARGETS: tuple[int, ...] = (1, 2, 4, 8)
 GRID_STEPS: tuple[int, ...] = (1, 2, 4, 8)
@@ -163,7 +163,7 @@ def _training_time(out: Path, wall: float, cpu: float, ran: bool) -> tuple[float
 
 
 def _rows(records: Sequence[Any]) -> list[dict[str, float]]:
-    keep = ("success", "spl", "steps", "expert_steps", "path_ratio")
+    keep = ("success", "spl", "steps", "expert_steps", "expert_success", "path_ratio")
     return [{"episode_id": r.episode_id, **{k: float(r.as_dict()[k]) for k in keep}} for r in records]
 
 
@@ -293,24 +293,28 @@ def nav_table(results: Sequence[Mapping[str, Any]]) -> tuple[list[str], dict[str
     seeds = sorted({r["seed"] for r in nav})
     lines = ["## Trained targets (held-out starts)", "",
              "Path length in steps (an episode that never reaches its target counts its whole step limit); the "
-             "shortest path is the expert's own step count from the same start. Mean ± 95% CI over seeds of each "
-             "seed's mean; Success and SPL likewise.", "",
+             "shortest path is the expert's own step count from the same start (episodes the expert does not "
+             "finish have no reference and are left out of these three columns). Mean ± 95% CI over seeds of each "
+             "seed's mean; Success and SPL (all episodes) likewise.", "",
              "| Method | Seeds | Path length | Shortest path | Ratio | Success | SPL | Env steps "
              "| Train wall / CPU s |",
              "| --- | --: | --: | --: | --: | --: | --: | --: | --: |"]
     summary: dict[str, Any] = {}
     for m in methods:
-        rows = {s: by[(m, s)]["episodes"] for s in seeds if (m, s) in by}
+        every = {s: by[(m, s)]["episodes"] for s in seeds if (m, s) in by}
+        rows = {s: [e for e in r if e.get("expert_success", 1.0)] for s, r in every.items()}  # with a reference
         steps = seed_means({s: [e["steps"] for e in r] for s, r in rows.items()})
         ref = seed_means({s: [e["expert_steps"] for e in r] for s, r in rows.items()})
         ratio = mean_ci95([np.mean([e["steps"] for e in r]) / max(np.mean([e["expert_steps"] for e in r]), 1e-9)
                            for r in rows.values()])
-        success = seed_means({s: [e["success"] for e in r] for s, r in rows.items()})
-        spl = seed_means({s: [e["spl"] for e in r] for s, r in rows.items()})
+        success = seed_means({s: [e["success"] for e in r] for s, r in every.items()})
+        spl = seed_means({s: [e["spl"] for e in r] for s, r in every.items()})
+        dropped = sum(len(every[s]) - len(rows[s]) for s in every)
         env_steps = np.mean([by[(m, s)]["curve"][-1]["env_steps"] for s in rows if by[(m, s)]["curve"]] or [0])
         seconds = np.mean([by[(m, s)]["train_seconds"] for s in rows])
         cpu = np.mean([by[(m, s)]["train_cpu_seconds"] for s in rows])
         summary[m] = {"path_length": steps, "shortest_path": ref, "ratio": ratio, "success": success, "spl": spl,
+                      "expert_failures": dropped,
                       "env_steps": float(env_steps), "train_seconds": float(seconds), "train_cpu_seconds": float(cpu)}
         lines.append(f"| {m} | {len(rows)} | {_ci(steps)} | {_ci(ref)} | {_ci(ratio, 2)} | {_ci(success, 3)} | "
                      f"{_ci(spl, 3)} | {env_steps:,.0f} | {seconds:.0f} / {cpu:.0f} |")

@@ -4,8 +4,9 @@ The seed measures an agent by its average path length in steps (Tables 1 and 3),
 reaches the target counting its whole step budget; the reference is the shortest path's length. Here the
 reference of an episode is the shortest-path expert's own step count from the same start
 (:func:`autonav.dsac.targets.expert_steps`), added to every episode record as ``expert_steps`` beside the
-agent's ``steps``. :func:`path_summary` gives the means with 95% CIs and ``path_ratio``, the ratio of the
-mean path length to the mean shortest path (the seed's "52.7 against 13.1").
+agent's ``steps`` (and ``expert_success``: whether the expert got there within the step limit).
+:func:`path_summary` gives the means with 95% CIs and ``path_ratio``, the ratio of the mean path length to the
+mean shortest path (the seed's "52.7 against 13.1").
 
 :class:`DSACBatchPolicy` is the agent as an :class:`autonav.evaluation.BatchPolicy`: one batched forward for
 all env slots per step, each slot's goal embedding computed once per episode and its LSTM state reset at the
@@ -88,6 +89,7 @@ def with_expert_steps(records: Sequence[EpisodeMetrics], episodes: Sequence[Epis
             cache[ep.episode_id] = expert_steps(sims(ep.scene_id), ep, success_distance, max_steps)
         ref = cache[ep.episode_id]
         out.append(dataclasses.replace(rec, extra={**rec.extra, "expert_steps": float(ref),
+                                                   "expert_success": float(ref < max_steps),
                                                    "path_ratio": float(rec.steps) / max(ref, 1)}))
     return out
 
@@ -96,9 +98,12 @@ def path_summary(records: Sequence[EpisodeMetrics | Mapping[str, Any]]) -> dict[
     """Path length in steps (failures count their whole budget) against the shortest path, with 95% CIs.
 
     ``path_ratio`` is mean steps / mean expert steps (the seed's comparison); ``episode_ratio`` the mean of
-    the per-episode ratios; ``success_ratio`` that mean over successful episodes only.
+    the per-episode ratios; ``success_ratio`` that mean over successful episodes only. Episodes the expert
+    itself does not finish (its greedy rule can circle at a few poses) have no reference and are left out of
+    all of them; ``expert_failures`` counts them.
     """
-    rows = [r.as_dict() if isinstance(r, EpisodeMetrics) else dict(r) for r in records]
+    every = [r.as_dict() if isinstance(r, EpisodeMetrics) else dict(r) for r in records]
+    rows = [r for r in every if r.get("expert_success", 1.0)]
     steps = [float(r["steps"]) for r in rows]
     ref = [float(r["expert_steps"]) for r in rows]
     ratio = [float(r["path_ratio"]) for r in rows]
@@ -106,7 +111,8 @@ def path_summary(records: Sequence[EpisodeMetrics | Mapping[str, Any]]) -> dict[
     mean_ref = float(np.mean(ref)) if ref else float("nan")
     return {"steps": mean_ci95(steps), "expert_steps": mean_ci95(ref),
             "path_ratio": float(np.mean(steps)) / mean_ref if ref and mean_ref > 0 else float("nan"),
-            "episode_ratio": mean_ci95(ratio), "success_ratio": mean_ci95(won)}
+            "episode_ratio": mean_ci95(ratio), "success_ratio": mean_ci95(won),
+            "expert_failures": len(every) - len(rows)}
 
 
 def headline_means(records: Sequence[EpisodeMetrics]) -> dict[str, float]:
