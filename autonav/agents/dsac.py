@@ -132,9 +132,11 @@ class DSACEvaluation:
         steps, ref = paths["steps"], paths["expert_steps"]
         first = (f"dsac agent ({self.agent.model.head_kind} heads, stage {self.agent.stage}, {self.mode}): "
                  f"{num_episodes} episodes, {seconds:.1f} s")
+        unsolved = paths["expert_failures"]
+        note = f"; {unsolved} episodes the expert did not finish left out" if unsolved else ""
         return first, [f"path length {steps['mean']:.1f} ± {steps['ci95']:.1f} steps against the shortest path's "
                        f"{ref['mean']:.1f} ± {ref['ci95']:.1f} (ratio {paths['path_ratio']:.2f}; failures count "
-                       f"{self.task.max_steps})"]
+                       f"{self.task.max_steps}{note})"]
 
 
 def evaluator(agent: DSACAgent, task: TaskSpec, options: DSACEvalOptions, run: EvalRun) -> DSACEvaluation:
