@@ -39,7 +39,7 @@ from autonav.envs.task import TaskSpec
 from autonav.errors import ConfigError
 from autonav.experiment import ExperimentConfig, config_difference
 from autonav.retrain.shared import AgentStages, CachedEpisodes, run_dagger_stage, spl_gain, summary_files
-from autonav.retrain.stages import RetrainOutcome, retrain_outcome, retrain_run_info
+from autonav.retrain.shared import RetrainOutcome, retrain_outcome, retrain_run_info
 from autonav.search_space import Architecture, save_architecture
 from autonav.sim.splits import scene_id
 from autonav.utils.checkpoint import atomic_write_json, load_checkpoint
